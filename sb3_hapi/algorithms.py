@@ -1,0 +1,189 @@
+"""LSPI, KLSPI, HLSPI and HKLSPI: the paper's algorithms as Stable-Baselines3 off-policy algorithms."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from sb3_hapi.api import AldKernelSpec, FeatureSpec, FixedFeatureSpec
+from sb3_hapi.common import ApiAlgorithm, HierarchyConfig
+from sb3_hapi.features import KernelFeatures, PolynomialFeatures
+
+__all__ = ["HKLSPI", "HLSPI", "KLSPI", "LSPI"]
+
+
+def _hierarchy(beta: float, n_min: int, max_depth: int, terminal_reward: float | str, shared_features: bool) -> HierarchyConfig:
+    if not (0.0 < beta < 1.0):
+        raise ValueError(f"beta must be in (0, 1) (eq. 19; the paper uses 0.3), got {beta!r}")
+    for name, value in (("n_min", n_min), ("max_depth", max_depth)):
+        if int(value) != value or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if isinstance(terminal_reward, str) and terminal_reward != "auto":
+        raise ValueError(f"terminal_reward must be a float or 'auto', got {terminal_reward!r}")
+    return HierarchyConfig(float(beta), int(n_min), int(max_depth), terminal_reward, bool(shared_features))
+
+
+class _PolynomialMixin(ApiAlgorithm):
+    """Linear features: the polynomial basis of eq. (46) per state dimension."""
+
+    degree: int
+    feature_scale: float | Sequence[float] | None
+
+    def _init_polynomial(self, degree: int, feature_scale: float | Sequence[float] | None) -> None:
+        if int(degree) != degree or degree < 1:
+            raise ValueError(f"degree must be a positive integer, got {degree!r}")
+        if feature_scale is not None and not np.all(np.asarray(feature_scale, dtype=float) > 0):
+            raise ValueError(f"feature_scale must be positive, got {feature_scale!r}")
+        self.degree = int(degree)
+        self.feature_scale = feature_scale
+
+    def _feature_spec(self) -> FeatureSpec:
+        if self.feature_scale is None:
+            low, high = self._obs_bounds()
+            scale: Any = tuple(1.0 / np.maximum(np.maximum(np.abs(low), np.abs(high)), 1e-12))
+        else:
+            scale = self.feature_scale if np.ndim(self.feature_scale) == 0 else tuple(self.feature_scale)  # type: ignore[arg-type]
+        return FixedFeatureSpec(PolynomialFeatures(self.degree, scale, self.obs_dim))
+
+
+class _KernelMixin(ApiAlgorithm):
+    """Gaussian kernel features (eqs. 47, 50) over an ALD-sparsified or a fixed dictionary."""
+
+    kernel_widths: Sequence[float] | None
+    dictionary: np.ndarray | None
+    ald_threshold: float
+    max_dictionary_size: int
+
+    def _init_kernel(self, kernel_widths: Sequence[float] | float | None, dictionary: Any, ald_threshold: float,
+                     max_dictionary_size: int) -> None:
+        if not (0.0 < ald_threshold < 1.0):
+            raise ValueError(f"ald_threshold must be in (0, 1), got {ald_threshold!r}")
+        if int(max_dictionary_size) != max_dictionary_size or max_dictionary_size < 1:
+            raise ValueError(f"max_dictionary_size must be a positive integer, got {max_dictionary_size!r}")
+        if kernel_widths is not None:
+            widths = np.atleast_1d(np.asarray(kernel_widths, dtype=float))
+            if not np.all(widths > 0) or not np.all(np.isfinite(widths)):
+                raise ValueError(f"kernel_widths must be positive and finite, got {kernel_widths!r}")
+            if self.observation_space is not None and len(widths) != self.obs_dim:
+                raise ValueError(
+                    f"kernel_widths has {len(widths)} entries but observations have {self.obs_dim} dimensions; "
+                    "give one width per observation dimension"
+                )
+            kernel_widths = tuple(float(w) for w in widths)
+        if dictionary is not None:
+            dictionary = np.asarray(dictionary, dtype=np.float64)
+            dictionary = dictionary.reshape(-1, 1) if dictionary.ndim == 1 else dictionary
+            if self.observation_space is not None and dictionary.shape[1] != self.obs_dim:
+                raise ValueError(f"dictionary has states of dimension {dictionary.shape[1]}, observations have {self.obs_dim}")
+        self.kernel_widths = kernel_widths  # type: ignore[assignment]
+        self.dictionary = dictionary
+        self.ald_threshold = float(ald_threshold)
+        self.max_dictionary_size = int(max_dictionary_size)
+
+    def _widths(self) -> tuple[float, ...]:
+        if self.kernel_widths is not None:
+            return tuple(self.kernel_widths)
+        low, high = self._obs_bounds()
+        return tuple(float(w) for w in np.maximum((high - low) / 4.0, 1e-12))
+
+    def _feature_spec(self) -> FeatureSpec:
+        widths = self._widths()
+        if self.dictionary is not None:
+            return FixedFeatureSpec(KernelFeatures(self.dictionary, np.asarray(widths)))
+        return AldKernelSpec(widths, self.ald_threshold, self.max_dictionary_size)
+
+
+_COMMON_DOC = """
+    Common keyword arguments (all algorithms):
+
+    :param gamma: discount factor (paper: 0.9).
+    :param ridge: relative ridge of every LSTDQ solve (times the mean diagonal of ``Phi^T Phi``).
+    :param max_iterations: cap on policy iterations per API solve.
+    :param tol: relative weight-change tolerance that stops policy iteration.
+    :param exploration_rate: eta of the epsilon-greedy collection (paper: 0.1).
+    :param sticky_steps: a random exploratory action is held this many steps (1: the paper's epsilon-greedy).
+    :param collection_episodes: episodes collected by ``learn()`` without ``total_timesteps`` (paper: 10).
+    :param collection_policy: ``"online"`` (the paper: online flat API) or ``"tree"`` (hierarchical algorithms:
+        collect with the combined policy once a goal was reached, refitted every ``tree_refit_freq`` steps).
+    :param train_freq: the online API is re-solved on the buffer every ``train_freq`` steps.
+    :param learning_starts: steps of uniformly random actions before the first online solve.
+    :param buffer_size: replay buffer capacity.
+    :param seed: seeds exploration, the random initial policies and the environment.
+"""
+
+
+class LSPI(_PolynomialMixin):
+    """Least-squares policy iteration (Lagoudakis and Parr) with the polynomial basis of eq. (46).
+
+    :param policy: ``"HAPIPolicy"``, or an environment id when it is the only positional argument.
+    :param env: the environment (an instance or a registered id).
+    :param degree: polynomial degree per state dimension (paper: 4).
+    :param feature_scale: state scale ``s`` of eq. (46) (paper, chain: 10/201); ``None``: ``1 / max|bound|``
+        per dimension, so the scaled state lies in [-1, 1].
+    """
+
+    __doc__ = (__doc__ or "") + _COMMON_DOC
+
+    def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, degree: int = 4,
+                 feature_scale: float | Sequence[float] | None = None, **kwargs: Any):
+        self._init_polynomial(degree, feature_scale)
+        super().__init__(policy, env, **kwargs)
+
+
+class KLSPI(_KernelMixin):
+    """Kernel-based LSPI (Xu et al. 2007): Gaussian kernel features over an ALD dictionary.
+
+    :param policy: ``"HAPIPolicy"``, or an environment id when it is the only positional argument.
+    :param env: the environment (an instance or a registered id).
+    :param kernel_widths: one Gaussian width per state dimension (eq. 50; paper, mountain car: (0.5, 0.05));
+        ``None``: a quarter of each dimension's range.
+    :param dictionary: a fixed dictionary of states ``(n, d)`` (eq. 47) instead of ALD sparsification.
+    :param ald_threshold: ALD threshold delta (paper, robot: 0.01).
+    :param max_dictionary_size: cap on the ALD dictionary.
+    """
+
+    __doc__ = (__doc__ or "") + _COMMON_DOC
+
+    def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, kernel_widths: Sequence[float] | float | None = None,
+                 dictionary: Any = None, ald_threshold: float = 0.05, max_dictionary_size: int = 500, **kwargs: Any):
+        init_setup_model = kwargs.pop("_init_setup_model", True)
+        # The widths are checked against the observation space, known only once SB3 has the env.
+        super().__init__(policy, env, _init_setup_model=False, **kwargs)
+        self._init_kernel(kernel_widths, dictionary, ald_threshold, max_dictionary_size)
+        if init_setup_model:
+            self._setup_model()
+
+
+_HIER_DOC = """
+    Hierarchy (Algorithm 1):
+
+    :param beta: threshold factor of eq. (19), ``mu_i = beta * max V_i`` (paper: 0.3).
+    :param n_min: the decomposition stops when at most ``n_min`` samples remain (paper: 100; chain: 20).
+    :param max_depth: cap on the number of nodes.
+    :param terminal_reward: ``r_T`` given to boundary samples (eq. 16); ``"auto"``: the largest terminal reward seen.
+    :param shared_features: reuse the root's features (dictionary) in every node instead of one per node.
+"""
+
+
+class HLSPI(LSPI):
+    """Hierarchical LSPI: HAPI's binary-tree decomposition over LSPI with polynomial features."""
+
+    __doc__ = (__doc__ or "") + _HIER_DOC + (LSPI.__doc__ or "")
+    hierarchical = True
+
+    def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, beta: float = 0.3, n_min: int = 100,
+                 max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = False, **kwargs: Any):
+        super().__init__(policy, env, hierarchy=_hierarchy(beta, n_min, max_depth, terminal_reward, shared_features), **kwargs)
+
+
+class HKLSPI(KLSPI):
+    """Hierarchical KLSPI: HAPI's binary-tree decomposition over KLSPI (kernel features, ALD dictionary)."""
+
+    __doc__ = (__doc__ or "") + _HIER_DOC + (KLSPI.__doc__ or "")
+    hierarchical = True
+
+    def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, beta: float = 0.3, n_min: int = 100,
+                 max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = False, **kwargs: Any):
+        super().__init__(policy, env, hierarchy=_hierarchy(beta, n_min, max_depth, terminal_reward, shared_features), **kwargs)

@@ -1,0 +1,173 @@
+"""Approximate policy iteration solvers (LSPI and KLSPI) on batches of samples.
+
+Data flows one way: a :class:`SampleBatch` (``obs, actions, rewards, next_obs, terminated``) is
+featurised by a :class:`FeatureSpec`, solved by LSTDQ policy iteration, and returned as a
+:class:`QFunction`. Nothing here knows about Stable-Baselines3.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from sb3_hapi.features import FeatureMap, ald_dictionary, as_states
+from sb3_hapi.lstdq import LSTDQSystem, PolicyIterationInfo, policy_iteration, q_values
+
+__all__ = [
+    "AldKernelSpec",
+    "ApiSolver",
+    "FeatureSpec",
+    "FixedFeatureSpec",
+    "QFunction",
+    "SampleBatch",
+]
+
+
+@dataclass(frozen=True)
+class SampleBatch:
+    """Transitions ``(x, a, r, x', terminated)`` as arrays; ``obs``/``next_obs`` are ``(m, d)`` float64."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    next_obs: np.ndarray
+    terminated: np.ndarray
+
+    def __post_init__(self) -> None:
+        m = len(self.obs)
+        for name in ("actions", "rewards", "next_obs", "terminated"):
+            if len(getattr(self, name)) != m:
+                raise ValueError(f"SampleBatch.{name} has {len(getattr(self, name))} rows, obs has {m}")
+
+    @classmethod
+    def from_arrays(
+        cls,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_obs: np.ndarray,
+        terminated: np.ndarray,
+    ) -> SampleBatch:
+        """Build a batch, coercing dtypes and shapes, and reject non-finite values with the offending row."""
+        obs = as_states(obs)
+        next_obs = as_states(next_obs)
+        rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
+        for name, arr in (("observations", obs), ("next observations", next_obs), ("rewards", rewards)):
+            bad = ~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1)
+            if bad.any():
+                raise ValueError(
+                    f"non-finite {name} in the samples (first at sample {int(np.flatnonzero(bad)[0])}); "
+                    "fix the environment or wrap it with a gymnasium observation/reward transform"
+                )
+        return cls(
+            obs,
+            np.asarray(actions, dtype=np.int64).reshape(-1),
+            rewards,
+            next_obs,
+            np.asarray(terminated, dtype=bool).reshape(-1),
+        )
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    def subset(self, mask: np.ndarray) -> SampleBatch:
+        """The samples selected by a boolean mask or index array (copies)."""
+        return SampleBatch(self.obs[mask], self.actions[mask], self.rewards[mask], self.next_obs[mask], self.terminated[mask])
+
+    def relabel_terminal(self, mask: np.ndarray, reward: float) -> SampleBatch:
+        """A copy in which the masked samples become terminal with reward ``reward`` (eq. 16)."""
+        rewards = self.rewards.copy()
+        terminated = self.terminated.copy()
+        rewards[mask] = reward
+        terminated[mask] = True
+        return replace(self, rewards=rewards, terminated=terminated)
+
+
+@dataclass(frozen=True)
+class QFunction:
+    """A linear action-value function ``Q(x, a) = f(x)^T W[a]`` (eq. 6)."""
+
+    features: FeatureMap
+    weights: np.ndarray  # (n_actions, n_features)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Q-values ``(m, n_actions)``."""
+        return q_values(self.features(as_states(obs)), self.weights)
+
+    def value(self, obs: np.ndarray) -> np.ndarray:
+        """``V(x) = max_a Q(x, a)`` (eq. 20), ``(m,)``."""
+        return self(obs).max(axis=1)
+
+    def greedy(self, obs: np.ndarray) -> np.ndarray:
+        """Greedy actions ``(m,)``."""
+        return np.argmax(self(obs), axis=1)
+
+
+class FeatureSpec:
+    """How a solver builds its state features from a batch (a fixed basis, or an ALD dictionary)."""
+
+    def build(self, batch: SampleBatch) -> FeatureMap:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class FixedFeatureSpec(FeatureSpec):
+    """Always the same feature map (LSPI's polynomial basis, or KLSPI with a fixed dictionary as in eq. 47)."""
+
+    feature_map: FeatureMap
+
+    def build(self, batch: SampleBatch) -> FeatureMap:
+        return self.feature_map
+
+
+@dataclass(frozen=True)
+class AldKernelSpec(FeatureSpec):
+    """Gaussian kernel features over an ALD dictionary built from the batch's states (KLSPI)."""
+
+    widths: tuple[float, ...]
+    threshold: float = 0.1
+    max_size: int | None = 500
+
+    def build(self, batch: SampleBatch) -> FeatureMap:
+        widths = np.asarray(self.widths, dtype=np.float64)
+        return ald_dictionary(batch.obs, widths, self.threshold, self.max_size).features()
+
+
+@dataclass(frozen=True)
+class ApiSolver:
+    """Approximate policy iteration (LSPI / KLSPI) on a batch: features, then bounded LSTDQ iterations.
+
+    :param feature_spec: how the state features are built.
+    :param n_actions: number of discrete actions.
+    :param gamma: discount factor.
+    :param ridge: relative ridge of the LSTDQ solve.
+    :param max_iterations: cap on policy iterations.
+    :param tol: relative weight-change tolerance.
+    """
+
+    feature_spec: FeatureSpec
+    n_actions: int
+    gamma: float = 0.9
+    ridge: float = 1e-3
+    max_iterations: int = 30
+    tol: float = 1e-6
+
+    def solve(
+        self,
+        batch: SampleBatch,
+        rng: np.random.Generator,
+        feature_map: FeatureMap | None = None,
+        initial_weights: np.ndarray | None = None,
+    ) -> tuple[QFunction, PolicyIterationInfo]:
+        """Fit a Q-function on ``batch`` from a random initial policy (seeded by ``rng``) or ``initial_weights``."""
+        fmap = self.feature_spec.build(batch) if feature_map is None else feature_map
+        features = fmap(batch.obs)
+        next_features = fmap(batch.next_obs)
+        next_features[batch.terminated] = 0.0
+        system = LSTDQSystem(features, batch.actions, batch.rewards, next_features, self.n_actions, self.gamma)
+        if initial_weights is None or initial_weights.shape != (self.n_actions, fmap.n_features):
+            initial_weights = rng.standard_normal((self.n_actions, fmap.n_features))
+        weights, info = policy_iteration(system, initial_weights, self.max_iterations, self.tol, self.ridge)
+        return QFunction(fmap, weights), info
+

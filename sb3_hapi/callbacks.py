@@ -1,0 +1,64 @@
+"""Callbacks that see the HAPI decomposition tree."""
+
+from __future__ import annotations
+
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EventCallback
+
+from sb3_hapi.tree import DecompositionTree, TreeNode
+
+__all__ = ["HAPICallback", "TreeRecorder", "dispatch_tree_event"]
+
+
+class HAPICallback(BaseCallback):
+    """Base class for callbacks that want the decomposition tree.
+
+    Override :meth:`on_decomposition` (called once per fitted node, in order, as Algorithm 1 runs)
+    and :meth:`on_tree` (called with the finished tree at the end of every fit). The hooks reach
+    callbacks nested in :class:`CallbackList` and :class:`EventCallback` (rl-zoo3 passes lists).
+    """
+
+    def on_decomposition(self, node: TreeNode) -> None:
+        """Called for each node of the tree as soon as it is fitted."""
+
+    def on_tree(self, tree: DecompositionTree) -> None:
+        """Called with the complete tree."""
+
+    def _on_step(self) -> bool:
+        return True
+
+
+class TreeRecorder(HAPICallback):
+    """Records every split and every finished tree (handy in notebooks and tests)."""
+
+    def __init__(self, verbose: int = 0):
+        super().__init__(verbose)
+        self.nodes: list[TreeNode] = []
+        self.trees: list[DecompositionTree] = []
+
+    def on_decomposition(self, node: TreeNode) -> None:
+        self.nodes.append(node)
+
+    def on_tree(self, tree: DecompositionTree) -> None:
+        self.trees.append(tree)
+
+
+def _walk(callback: BaseCallback | None) -> list[HAPICallback]:
+    if callback is None:
+        return []
+    found: list[HAPICallback] = [callback] if isinstance(callback, HAPICallback) else []
+    if isinstance(callback, CallbackList):
+        for child in callback.callbacks:
+            found += _walk(child)
+    if isinstance(callback, EventCallback):
+        found += _walk(callback.callback)
+        found += _walk(getattr(callback, "callback_after_eval", None))  # EvalCallback
+    return found
+
+
+def dispatch_tree_event(callback: BaseCallback | None, node: TreeNode | None = None, tree: DecompositionTree | None = None) -> None:
+    """Call ``on_decomposition(node)`` / ``on_tree(tree)`` on every HAPI callback inside ``callback``."""
+    for target in _walk(callback):
+        if node is not None:
+            target.on_decomposition(node)
+        if tree is not None:
+            target.on_tree(tree)

@@ -1,0 +1,216 @@
+"""State features for (kernel) least-squares policy iteration.
+
+Every feature map here maps a batch of states ``(m, d)`` to state features ``(m, k)``.
+State-action features are the per-action blocks ``phi(x, a) = e_a (x) f(x)`` (the kernel
+``k(x, x') * [a == a']``), so they are never materialised: a Q-function is ``f(x) @ W[a]``
+with ``W`` of shape ``(n_actions, k)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from scipy.linalg import solve_triangular
+
+__all__ = [
+    "AldDictionary",
+    "FeatureMap",
+    "KernelFeatures",
+    "PolynomialFeatures",
+    "ald_dictionary",
+    "ald_residuals",
+    "as_states",
+    "gaussian_kernel",
+]
+
+FloatArray = np.ndarray
+
+
+def as_states(states: FloatArray) -> FloatArray:
+    """States as a float64 ``(m, d)`` array; a 1-D input is read as ``m`` one-dimensional states."""
+    x = np.asarray(states, dtype=np.float64)
+    return x.reshape(-1, 1) if x.ndim == 1 else x.reshape(x.shape[0], -1)
+
+
+@runtime_checkable
+class FeatureMap(Protocol):
+    """A map from states ``(m, d)`` to state features ``(m, n_features)``."""
+
+    @property
+    def n_features(self) -> int: ...
+
+    def __call__(self, states: FloatArray) -> FloatArray: ...
+
+
+@dataclass(frozen=True)
+class PolynomialFeatures:
+    """Polynomial basis of eq. (46), per state dimension: ``(1, s x, (s x)^2, ..., (s x)^degree)``.
+
+    The paper's chain uses ``degree=4`` and ``scale=10/201`` (5 entries per action; the printed
+    eq. 46 has 6 for the left action, a typo). For ``d > 1`` dimensions the powers of every
+    dimension are stacked after one shared constant: ``1 + d * degree`` features.
+
+    :param degree: highest power.
+    :param scale: factor ``s`` applied to the state before taking powers (scalar or one per dimension).
+    """
+
+    degree: int = 4
+    scale: float | tuple[float, ...] = 10.0 / 201.0
+    n_dims: int = 1
+
+    def __post_init__(self) -> None:
+        if int(self.degree) != self.degree or self.degree < 1:
+            raise ValueError(f"degree must be a positive integer, got {self.degree!r}")
+        if self.n_dims < 1:
+            raise ValueError(f"n_dims must be at least 1, got {self.n_dims!r}")
+
+    @property
+    def n_features(self) -> int:
+        return 1 + self.n_dims * self.degree
+
+    def __call__(self, states: FloatArray) -> FloatArray:
+        x = as_states(states) * np.asarray(self.scale, dtype=np.float64)
+        powers = x[:, :, None] ** np.arange(1, self.degree + 1)  # (m, d, degree)
+        return np.hstack([np.ones((len(x), 1)), powers.reshape(len(x), -1)])
+
+
+def gaussian_kernel(x: FloatArray, y: FloatArray, widths: FloatArray) -> FloatArray:
+    """Gaussian kernel matrix of eqs. (47) and (50): ``exp(-sum_j ((x_j - y_j) / sigma_j)^2)``.
+
+    :param x: states ``(m, d)``.
+    :param y: states ``(n, d)``.
+    :param widths: kernel widths ``sigma`` ``(d,)``, one per state dimension.
+    :return: kernel matrix ``(m, n)``.
+    """
+    xs = np.asarray(x, dtype=np.float64) / widths
+    ys = np.asarray(y, dtype=np.float64) / widths
+    # |x - y|^2 = |x|^2 + |y|^2 - 2 x.y: one matrix product instead of an (m, n, d) tensor.
+    sq = (xs * xs).sum(1)[:, None] + (ys * ys).sum(1)[None, :] - 2.0 * (xs @ ys.T)
+    return np.exp(-np.maximum(sq, 0.0))
+
+
+@dataclass(frozen=True)
+class KernelFeatures:
+    """Kernel features ``f(x) = (k(x, c_1), ..., k(x, c_n))`` over a dictionary of centres (KLSPI).
+
+    :param centres: dictionary states ``(n, d)``.
+    :param widths: Gaussian widths ``(d,)``.
+    """
+
+    centres: FloatArray
+    widths: FloatArray
+
+    @property
+    def n_features(self) -> int:
+        return int(len(self.centres))
+
+    def __call__(self, states: FloatArray) -> FloatArray:
+        return gaussian_kernel(as_states(states), self.centres, self.widths)
+
+
+@dataclass
+class AldDictionary:
+    """An approximately-linearly-dependent (ALD) dictionary and the Cholesky factor of its kernel matrix.
+
+    ``cholesky`` is lower triangular with ``cholesky @ cholesky.T = K_DD + jitter * I``.
+    """
+
+    centres: FloatArray
+    cholesky: FloatArray
+    widths: FloatArray
+    threshold: float
+    indices: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @property
+    def size(self) -> int:
+        return int(len(self.centres))
+
+    def features(self) -> KernelFeatures:
+        return KernelFeatures(self.centres, self.widths)
+
+
+def ald_residuals(states: FloatArray, dictionary: AldDictionary) -> FloatArray:
+    """ALD residuals ``delta(x) = k(x, x) - k_D(x)^T K_DD^{-1} k_D(x)`` of states ``(m, d)`` against a dictionary."""
+    states = as_states(states)
+    if dictionary.size == 0:
+        return np.ones(len(states))
+    k = gaussian_kernel(dictionary.centres, states, dictionary.widths)  # (n, m)
+    z = solve_triangular(dictionary.cholesky, k, lower=True, check_finite=False)
+    return np.maximum(1.0 - (z * z).sum(0), 0.0)
+
+
+def ald_dictionary(
+    states: FloatArray,
+    widths: FloatArray,
+    threshold: float,
+    max_size: int | None = None,
+    initial: AldDictionary | None = None,
+    index_offset: int = 0,
+    chunk_size: int = 8192,
+    jitter: float = 1e-10,
+) -> AldDictionary:
+    """Sparsify ``states`` by approximate linear dependence (Engel et al.; KLSPI's dictionary).
+
+    Samples are scanned in order; a state joins the dictionary when its residual against the
+    current dictionary exceeds ``threshold``. This is exactly the sequential ALD test, computed as
+    an incomplete Cholesky factorisation: residuals of a whole chunk are updated with one rank-one
+    step per added centre, so the Python loop runs once per centre, never once per sample.
+
+    :param states: candidate states ``(m, d)``.
+    :param widths: Gaussian widths ``(d,)``.
+    :param threshold: ALD threshold ``delta`` in (0, 1).
+    :param max_size: cap on the dictionary size (``None``: no cap).
+    :param initial: a dictionary to extend (incremental use during sample collection).
+    :param index_offset: added to the recorded sample indices of new centres.
+    :return: the dictionary; every scanned state has residual ``<= threshold`` unless the cap was hit.
+    """
+    states = as_states(states)
+    widths = np.asarray(widths, dtype=np.float64)
+    cap = np.inf if max_size is None else int(max_size)
+    if initial is not None:
+        centres = list(initial.centres)
+        chol = initial.cholesky.copy()
+        indices = list(initial.indices)
+    else:
+        centres, chol, indices = [], np.zeros((0, 0)), []
+    n_dim = states.shape[1]
+    for start in range(0, len(states), chunk_size):
+        if len(centres) >= cap:
+            break
+        chunk = states[start : start + chunk_size]
+        n = len(centres)
+        # z[:, j] = L^{-1} k_D(x_j): the chunk's coordinates on the current (orthogonalised) dictionary.
+        cols = max(n, 1) + 64
+        z = np.zeros((cols, len(chunk)))
+        if n:
+            kd = gaussian_kernel(np.asarray(centres).reshape(n, n_dim), chunk, widths)
+            z[:n] = solve_triangular(chol, kd, lower=True, check_finite=False)
+        residual = 1.0 - (z[:n] ** 2).sum(0)
+        pos = 0
+        while len(centres) < cap:
+            above = np.flatnonzero(residual[pos:] > threshold)
+            if above.size == 0:
+                break
+            i = pos + int(above[0])
+            n = len(centres)
+            pivot = np.sqrt(max(residual[i], jitter))
+            # New Cholesky row: [z[:n, i]^T, pivot]; new coordinate of the remaining chunk states.
+            k_new = gaussian_kernel(chunk[i:], chunk[i : i + 1], widths)[:, 0]
+            z_new = (k_new - z[:n, i:].T @ z[:n, i]) / pivot
+            if n + 1 > len(z):
+                z = np.vstack([z, np.zeros((len(z), len(chunk)))])
+            z[n, i:] = z_new
+            residual[i:] -= z_new * z_new
+            residual[i] = 0.0
+            new_chol = np.zeros((n + 1, n + 1))
+            new_chol[:n, :n] = chol
+            new_chol[n, :n] = z[:n, i]
+            new_chol[n, n] = pivot
+            chol = new_chol
+            centres.append(chunk[i].copy())
+            indices.append(index_offset + start + i)
+            pos = i + 1
+    centre_array = np.asarray(centres, dtype=np.float64).reshape(len(centres), n_dim)
+    return AldDictionary(centre_array, chol, widths, float(threshold), np.asarray(indices, dtype=np.int64))

@@ -1,0 +1,245 @@
+"""LSTDQ (eq. 8) in per-action blocks, and bounded least-squares policy iteration.
+
+With state-action features ``phi(x, a) = e_a (x) f(x)``:
+
+* ``Phi^T Phi`` is block-diagonal, blocks ``G_a = F_a^T F_a``, fixed across policy iterations;
+* ``Phi^T Phi'`` has blocks ``C[a, a'] = sum_{i: a_i = a, pi(x'_i) = a'} f(x_i) f(x'_i)^T``: only
+  these change with the policy, and only through the samples whose greedy next action changed,
+  so :meth:`LSTDQSystem.set_policy` updates them with the changed samples alone;
+* ``Phi^T R`` has blocks ``b_a = F_a^T r_a``.
+
+Next-state features are zero on terminated samples (true absorbing transitions and HAPI boundary
+samples); time-limit truncations are not termination and bootstrap.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "LSTDQSystem",
+    "NumericalError",
+    "PolicyIterationInfo",
+    "greedy_actions",
+    "lstdq",
+    "policy_iteration",
+    "q_values",
+]
+
+logger = logging.getLogger(__name__)
+
+_CHUNK = 65536  # samples per block update: bounds temporaries to _CHUNK x n_features
+
+
+class NumericalError(ArithmeticError):
+    """The least-squares system could not be solved to finite weights."""
+
+
+def q_values(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Q-values ``(m, n_actions)`` of eq. (6) from state features ``(m, k)`` and weights ``(n_actions, k)``."""
+    return features @ weights.T
+
+
+def greedy_actions(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Greedy actions ``(m,)`` of eq. (8) (ties go to the lowest action index)."""
+    return np.argmax(q_values(features, weights), axis=1)
+
+
+@dataclass
+class LSTDQSystem:
+    """The normal equations ``A W = b`` of eq. (8), kept in per-action blocks.
+
+    :param features: state features of the samples, ``(m, k)``.
+    :param actions: actions ``(m,)`` in ``0..n_actions-1``.
+    :param rewards: rewards ``(m,)``.
+    :param next_features: next-state features ``(m, k)``; rows of terminated samples must be zero.
+    :param n_actions: number of discrete actions.
+    :param gamma: discount factor.
+    """
+
+    features: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    next_features: np.ndarray
+    n_actions: int
+    gamma: float
+    gram: np.ndarray = field(init=False)
+    rhs: np.ndarray = field(init=False)
+    cross: np.ndarray = field(init=False)
+    next_actions: np.ndarray = field(init=False)
+    action_counts: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        m, k = self.features.shape
+        n_a = self.n_actions
+        self.actions = np.asarray(self.actions, dtype=np.int64)
+        self.gram = np.zeros((n_a, k, k))
+        self.rhs = np.zeros((n_a, k))
+        self.action_counts = np.bincount(self.actions, minlength=n_a)
+        for a in range(n_a):
+            rows = np.flatnonzero(self.actions == a)
+            for lo in range(0, len(rows), _CHUNK):
+                f_a = self.features[rows[lo : lo + _CHUNK]]
+                self.gram[a] += f_a.T @ f_a
+                self.rhs[a] += f_a.T @ self.rewards[rows[lo : lo + _CHUNK]]
+        self.cross = np.zeros((n_a, n_a, k, k))
+        self.next_actions = np.full(m, -1, dtype=np.int64)
+
+    @property
+    def n_features(self) -> int:
+        return int(self.features.shape[1])
+
+    def add_samples(
+        self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_features: np.ndarray
+    ) -> None:
+        """Append samples: only their rows are featurised into the fixed blocks; the cross blocks pick them
+        up at the next :meth:`set_policy` (their next action is unset)."""
+        actions = np.asarray(actions, dtype=np.int64)
+        for a in range(self.n_actions):
+            rows = np.flatnonzero(actions == a)
+            f_a = features[rows]
+            self.gram[a] += f_a.T @ f_a
+            self.rhs[a] += f_a.T @ rewards[rows]
+        self.action_counts += np.bincount(actions, minlength=self.n_actions)
+        self.features = np.concatenate([self.features, features])
+        self.next_features = np.concatenate([self.next_features, next_features])
+        self.actions = np.concatenate([self.actions, actions])
+        self.rewards = np.concatenate([self.rewards, rewards])
+        self.next_actions = np.concatenate([self.next_actions, np.full(len(actions), -1, dtype=np.int64)])
+
+    def _accumulate(self, rows: np.ndarray, next_actions: np.ndarray, sign: float) -> None:
+        """Add ``sign * f(x_i) f(x'_i)^T`` to block ``(a_i, next_actions_i)`` for the given rows."""
+        code = self.actions[rows] * self.n_actions + next_actions
+        order = np.argsort(code, kind="stable")
+        rows, code = rows[order], code[order]
+        bounds = np.flatnonzero(np.diff(code)) + 1
+        for group in np.split(np.arange(len(rows)), bounds):
+            if group.size == 0:
+                continue
+            a, b = divmod(int(code[group[0]]), self.n_actions)
+            for lo in range(0, group.size, _CHUNK):
+                sel = rows[group[lo : lo + _CHUNK]]
+                self.cross[a, b] += sign * (self.features[sel].T @ self.next_features[sel])
+
+    def set_policy(self, next_actions: np.ndarray) -> int:
+        """Point the cross blocks at a new policy's next actions; returns how many samples changed."""
+        next_actions = np.asarray(next_actions, dtype=np.int64)
+        changed = np.flatnonzero(next_actions != self.next_actions)
+        if changed.size == 0:
+            return 0
+        old = self.next_actions[changed]
+        had = old >= 0
+        if had.any():
+            self._accumulate(changed[had], old[had], -1.0)
+        self._accumulate(changed, next_actions[changed], +1.0)
+        self.next_actions = next_actions.copy()
+        return int(changed.size)
+
+    def matrix(self) -> np.ndarray:
+        """The dense ``A = Phi^T (Phi - gamma Phi')``, ``(n_actions * k, n_actions * k)``."""
+        n_a, k = self.n_actions, self.n_features
+        a_mat = -self.gamma * self.cross.transpose(0, 2, 1, 3).reshape(n_a * k, n_a * k)
+        for a in range(n_a):
+            a_mat[a * k : (a + 1) * k, a * k : (a + 1) * k] += self.gram[a]
+        return a_mat
+
+    def solve(self, ridge: float = 1e-3) -> np.ndarray:
+        """Weights ``(n_actions, k)`` solving ``(A + lambda I) W = b`` with ``lambda = ridge * mean(diag(Phi^T Phi))``."""
+        n_a, k = self.n_actions, self.n_features
+        a_mat = self.matrix()
+        scale = float(np.mean(np.einsum("aii->ai", self.gram))) if k else 1.0
+        lam = ridge * (scale if scale > 0 else 1.0)
+        a_mat[np.diag_indices_from(a_mat)] += lam
+        b = self.rhs.reshape(-1)
+        try:
+            w = np.linalg.solve(a_mat, b)
+        except np.linalg.LinAlgError:
+            w = np.full_like(b, np.nan)
+        if not np.all(np.isfinite(w)):
+            logger.warning("LSTDQ system singular at ridge %.3g; falling back to least squares", ridge)
+            w = np.linalg.lstsq(a_mat, b, rcond=None)[0]
+        if not np.all(np.isfinite(w)):
+            raise NumericalError(
+                "LSTDQ produced non-finite weights: the samples or rewards contain inf/NaN or the features are degenerate; "
+                "check the data and increase `ridge`."
+            )
+        return w.reshape(n_a, k)
+
+
+def lstdq(
+    features: np.ndarray,
+    actions: np.ndarray,
+    rewards: np.ndarray,
+    next_features: np.ndarray,
+    next_actions: np.ndarray,
+    n_actions: int,
+    gamma: float,
+    ridge: float = 0.0,
+) -> np.ndarray:
+    """One policy evaluation, eq. (8): weights ``(n_actions, k)`` of ``Q^pi`` for the next actions ``pi(x')``."""
+    system = LSTDQSystem(features, actions, rewards, next_features, n_actions, gamma)
+    system.set_policy(next_actions)
+    return system.solve(ridge)
+
+
+@dataclass(frozen=True)
+class PolicyIterationInfo:
+    """Why and when policy iteration stopped.
+
+    ``stop_reason`` is ``"converged"`` (greedy policy unchanged on the samples), ``"weights"``
+    (relative weight change below ``tol``), ``"cycled"`` (a greedy policy seen before came back)
+    or ``"max_iterations"``.
+    """
+
+    iterations: int
+    stop_reason: str
+    weight_change: float
+
+
+def _policy_key(next_actions: np.ndarray) -> bytes:
+    return hashlib.blake2b(next_actions.astype(np.int8).tobytes(), digest_size=16).digest()
+
+
+def policy_iteration(
+    system: LSTDQSystem,
+    initial_weights: np.ndarray,
+    max_iterations: int = 30,
+    tol: float = 1e-6,
+    ridge: float = 1e-3,
+) -> tuple[np.ndarray, PolicyIterationInfo]:
+    """Least-squares policy iteration, eq. (8), from ``initial_weights`` ``(n_actions, k)``.
+
+    Each iteration evaluates the greedy policy of the current weights (only samples whose greedy
+    next action changed touch the system). Bounded by ``max_iterations``; a repeated policy is
+    reported as cycling.
+
+    :return: final weights and a :class:`PolicyIterationInfo`.
+    """
+    weights = np.asarray(initial_weights, dtype=np.float64)
+    seen: set[bytes] = set()
+    reason, change = "max_iterations", float("inf")
+    iterations = 0
+    for iterations in range(1, max_iterations + 1):
+        next_actions = greedy_actions(system.next_features, weights)
+        key = _policy_key(next_actions)
+        if iterations > 1 and np.array_equal(next_actions, system.next_actions):
+            reason, change = "converged", 0.0
+            iterations -= 1
+            break
+        if key in seen:
+            reason = "cycled"
+            iterations -= 1
+            break
+        seen.add(key)
+        system.set_policy(next_actions)
+        new_weights = system.solve(ridge)
+        change = float(np.linalg.norm(new_weights - weights) / max(np.linalg.norm(new_weights), 1e-12))
+        weights = new_weights
+        if change < tol:
+            reason = "weights"
+            break
+    return weights, PolicyIterationInfo(iterations=iterations, stop_reason=reason, weight_change=change)

@@ -1,0 +1,92 @@
+"""The online API estimate used during adaptive sample collection (section III-B-1).
+
+Samples arrive a few at a time; re-solving must not rebuild everything. New samples are featurised
+once and added to the fixed blocks of the normal equations; the policy-dependent blocks are
+updated only for samples whose greedy next action changed; each solve is warm-started from the
+previous weights. An ALD dictionary grows with the data: when it gains centres, the features are
+recomputed (this happens a few dozen times per run, mostly while the buffer is small).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sb3_hapi.api import AldKernelSpec, ApiSolver, QFunction, SampleBatch
+from sb3_hapi.features import AldDictionary, FeatureMap, ald_dictionary
+from sb3_hapi.lstdq import LSTDQSystem, PolicyIterationInfo, policy_iteration
+
+__all__ = ["OnlineApi"]
+
+
+@dataclass
+class OnlineApi:
+    """Incremental LSPI/KLSPI over a growing sample set."""
+
+    solver: ApiSolver
+    rng: np.random.Generator
+    batch: SampleBatch | None = None
+    dictionary: AldDictionary | None = None
+    feature_map: FeatureMap | None = None
+    system: LSTDQSystem | None = None
+    weights: np.ndarray | None = None
+    info: PolicyIterationInfo | None = None
+    n_rebuilds: int = 0
+    _pending: list[SampleBatch] = field(default_factory=list)
+
+    def add(self, batch: SampleBatch) -> None:
+        """Queue new samples; they are featurised at the next :meth:`solve`."""
+        if len(batch):
+            self._pending.append(batch)
+
+    def _concat(self, batches: list[SampleBatch]) -> SampleBatch:
+        return SampleBatch(
+            *(np.concatenate([getattr(b, name) for b in batches]) for name in ("obs", "actions", "rewards", "next_obs", "terminated"))
+        )
+
+    def _features(self, batch: SampleBatch) -> tuple[np.ndarray, np.ndarray]:
+        assert self.feature_map is not None
+        features = self.feature_map(batch.obs)
+        next_features = self.feature_map(batch.next_obs)
+        next_features[batch.terminated] = 0.0
+        return features, next_features
+
+    def solve(self) -> QFunction | None:
+        """Re-solve on all samples so far (warm-started); ``None`` while there are no samples."""
+        if self._pending:
+            new = self._concat(self._pending)
+            self._pending.clear()
+            old_size = 0 if self.batch is None else len(self.batch)
+            self.batch = new if self.batch is None else self._concat([self.batch, new])
+            spec = self.solver.feature_spec
+            rebuild = self.system is None
+            if isinstance(spec, AldKernelSpec):
+                widths = np.asarray(spec.widths, dtype=np.float64)
+                grown = ald_dictionary(new.obs, widths, spec.threshold, spec.max_size, initial=self.dictionary,
+                                       index_offset=old_size)
+                if self.dictionary is None or grown.size != self.dictionary.size:
+                    self.dictionary, self.feature_map, rebuild = grown, grown.features(), True
+            elif self.feature_map is None:
+                self.feature_map = spec.build(new)
+            if rebuild:
+                features, next_features = self._features(self.batch)
+                self.system = LSTDQSystem(features, self.batch.actions, self.batch.rewards, next_features,
+                                          self.solver.n_actions, self.solver.gamma)
+                self.n_rebuilds += 1
+            else:
+                assert self.system is not None
+                features, next_features = self._features(new)
+                self.system.add_samples(features, new.actions, new.rewards, next_features)
+        if self.system is None or self.feature_map is None:
+            return None
+        shape = (self.solver.n_actions, self.feature_map.n_features)
+        if self.weights is None:
+            self.weights = self.rng.standard_normal(shape)
+        elif self.weights.shape != shape:
+            # ALD only appends centres: keep the old weights, new centres start at zero.
+            self.weights = np.pad(self.weights, ((0, 0), (0, shape[1] - self.weights.shape[1])))
+        self.weights, self.info = policy_iteration(
+            self.system, self.weights, self.solver.max_iterations, self.solver.tol, self.solver.ridge
+        )
+        return QFunction(self.feature_map, self.weights)

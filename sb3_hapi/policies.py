@@ -1,0 +1,42 @@
+"""A thin SB3 policy that acts with a HAPI decomposition tree (Algorithm 2)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+
+from sb3_hapi.tree import DecompositionTree
+
+__all__ = ["HAPIPolicy"]
+
+
+class HAPIPolicy(BasePolicy):
+    """Greedy policy of a :class:`~sb3_hapi.tree.DecompositionTree` (a single node for flat LSPI/KLSPI).
+
+    It has no torch parameters: the tree (weights, thresholds, dictionaries) is numpy data owned by
+    the algorithm and saved with it. ``predict`` is deterministic and vectorised over a batch.
+    """
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, lr_schedule: Any = None, **kwargs: Any):
+        super().__init__(observation_space, action_space, **kwargs)
+        self.tree: DecompositionTree | None = None
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        obs = observation.detach().cpu().numpy().astype(np.float64).reshape(observation.shape[0], -1)
+        return th.as_tensor(self.predict_numpy(obs), device=observation.device)
+
+    def predict_numpy(self, obs: np.ndarray) -> np.ndarray:
+        """Actions ``(m,)`` for states ``(m, d)``; uniform action 0 before any fit."""
+        if self.tree is None or len(self.tree) == 0:
+            return np.zeros(len(obs), dtype=np.int64)
+        return self.tree.predict(obs)
+
+    def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return dict(observation_space=self.observation_space, action_space=self.action_space)

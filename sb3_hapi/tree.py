@@ -1,0 +1,198 @@
+"""HAPI: binary-tree decomposition of the samples (Algorithm 1) and policy combination (Algorithm 2).
+
+Decisions on the paper's open points (documented in the README too):
+
+* **No positive value** (``max V_i <= 0`` on ``D_i``): every sample would fall below ``mu_i`` and
+  nothing splits, so node ``i`` becomes the last node and acts everywhere it is reached.
+* **Empty split** (no sample below ``mu_i``): node ``i`` is the last node.
+* **The last sub-MDP** ``M_2n`` (at most ``n_min`` samples left, or ``max_depth`` reached) gets its
+  own API fit on ``D_{n+1}``, as in the paper; it has no threshold (``-inf``).
+* **Dictionaries**: each node builds its own features from its own samples (``FeatureSpec.build``),
+  as KLSPI run on the sub-MDP would; pass ``shared_features=True`` to reuse the root's.
+* **Terminal reward r_T** of the boundary relabel (eq. 16): by default the largest reward seen on a
+  terminated sample of the root data (100 on the paper's tasks); any float may be given.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sb3_hapi.api import ApiSolver, QFunction, SampleBatch
+from sb3_hapi.features import as_states
+from sb3_hapi.lstdq import PolicyIterationInfo
+
+__all__ = [
+    "DecompositionTree",
+    "TreeNode",
+    "combine_policies",
+    "decompose",
+    "split_samples",
+    "resolve_terminal_reward",
+]
+
+
+@dataclass
+class TreeNode:
+    """One sub-MDP of the binary tree: its local Q-function and the threshold ``mu_i`` (eq. 19) of its region."""
+
+    index: int
+    depth: int
+    threshold: float  # mu_i; -inf for the last node, which acts wherever no earlier node does
+    n_samples: int
+    n_boundary: int  # samples of D_i relabelled terminal by node i-1's threshold (eq. 22)
+    max_value: float  # max_x V_i(x) over D_i
+    q_function: QFunction
+    info: PolicyIterationInfo
+
+    @property
+    def is_last(self) -> bool:
+        return bool(np.isneginf(self.threshold))
+
+    def value(self, obs: np.ndarray) -> np.ndarray:
+        """``V_i(x) = max_a Q_i(x, a)`` (eq. 20)."""
+        return self.q_function.value(obs)
+
+    def policy(self, obs: np.ndarray) -> np.ndarray:
+        """The local greedy policy ``pi_i(x)``."""
+        return self.q_function.greedy(obs)
+
+
+def combine_policies(q_per_node: list[np.ndarray], thresholds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Algorithm 2, vectorised: the region (first node with ``V_i(x) >= mu_i``, else the last) and its action.
+
+    :param q_per_node: per node, Q-values ``(m, n_actions)``.
+    :param thresholds: ``(n_nodes,)``; the last entry is ignored (the last node always acts).
+    :return: ``(region, actions)``, both ``(m,)`` int.
+    """
+    q = np.stack(q_per_node)  # (n_nodes, m, n_actions)
+    values = q.max(axis=2)
+    reaches = values >= np.asarray(thresholds, dtype=np.float64)[:, None]
+    reaches[-1] = True
+    region = np.argmax(reaches, axis=0)
+    actions = np.argmax(q[region, np.arange(q.shape[1])], axis=1)
+    return region, actions
+
+
+@dataclass
+class DecompositionTree:
+    """The HAPI binary tree: nodes ``1..n`` with thresholds, and the last sub-MDP's node ``n+1``."""
+
+    nodes: list[TreeNode] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.nodes)
+
+    @property
+    def thresholds(self) -> np.ndarray:
+        return np.array([node.threshold for node in self.nodes])
+
+    def _q(self, obs: np.ndarray) -> list[np.ndarray]:
+        if not self.nodes:
+            raise RuntimeError("the decomposition tree is empty: fit the model first")
+        obs = as_states(obs)
+        return [node.q_function(obs) for node in self.nodes]
+
+    def region(self, obs: np.ndarray) -> np.ndarray:
+        """Index of the node whose local policy acts in each state ``(m,)`` (Algorithm 2)."""
+        return combine_policies(self._q(obs), self.thresholds)[0]
+
+    def predict(self, obs: np.ndarray) -> np.ndarray:
+        """Actions of the combined policy (eq. 18, Algorithm 2), ``(m,)``."""
+        return combine_policies(self._q(obs), self.thresholds)[1]
+
+    def local_policies(self, obs: np.ndarray) -> np.ndarray:
+        """Every node's greedy action in each state, ``(n_nodes, m)``."""
+        return np.stack([np.argmax(q, axis=1) for q in self._q(obs)])
+
+    def __str__(self) -> str:
+        lines = [f"DecompositionTree with {len(self.nodes)} nodes"]
+        for node in self.nodes:
+            mu = "   (last: acts elsewhere)" if node.is_last else f"mu={node.threshold:9.3f}"
+            lines.append(
+                f"  {'  ' * min(node.depth, 10)}node {node.index}: depth={node.depth} {mu} "
+                f"samples={node.n_samples} boundary={node.n_boundary} maxV={node.max_value:.3f} "
+                f"features={node.q_function.features.n_features} iterations={node.info.iterations} ({node.info.stop_reason})"
+            )
+        return "\n".join(lines)
+
+
+def resolve_terminal_reward(batch: SampleBatch, terminal_reward: float | str) -> float:
+    """The reward ``r_T`` given to boundary samples (eq. 16)."""
+    if not isinstance(terminal_reward, str):
+        return float(terminal_reward)
+    if terminal_reward != "auto":
+        raise ValueError(f"terminal_reward must be a float or 'auto', got {terminal_reward!r}")
+    if not batch.terminated.any():
+        raise ValueError(
+            "HAPI needs terminal transitions to decompose, but the samples contain none: collect more episodes "
+            "(increase total_timesteps) so that the goal is reached at least once, or pass terminal_reward explicitly"
+        )
+    return float(batch.rewards[batch.terminated].max())
+
+
+def split_samples(
+    batch: SampleBatch, q_function: QFunction, beta: float, terminal_reward: float
+) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """Eqs. (19)-(23): threshold ``mu_i``, ``max V_i``, the mask of ``D_{i+1}`` and its boundary mask.
+
+    :return: ``(mu, max_value, below, boundary)`` where ``below`` selects ``D_{i+1}`` in ``batch`` and
+        ``boundary`` (over ``D_{i+1}``) marks the samples whose successor reaches ``mu`` (eq. 22).
+    """
+    values = q_function.value(batch.obs)
+    max_value = float(values.max())
+    mu = beta * max_value
+    below = values < mu
+    if not below.any():
+        return mu, max_value, below, np.zeros(0, dtype=bool)
+    boundary = (q_function.value(batch.next_obs[below]) >= mu) & ~batch.terminated[below]
+    return mu, max_value, below, boundary
+
+
+def decompose(
+    batch: SampleBatch,
+    solver: ApiSolver,
+    rng: np.random.Generator,
+    beta: float = 0.3,
+    n_min: int = 100,
+    max_depth: int = 50,
+    terminal_reward: float | str = "auto",
+    shared_features: bool = False,
+    on_node: Callable[[TreeNode], None] | None = None,
+) -> DecompositionTree:
+    """Algorithm 1: fit API on ``D_i``, split at ``mu_i = beta * max V_i``, relabel boundaries, recurse on ``D_{i+1}``.
+
+    ``batch`` is never modified: every relabel is made on a copy.
+
+    :param on_node: called with each node as soon as it is fitted (callbacks' ``on_decomposition``).
+    """
+    r_t = resolve_terminal_reward(batch, terminal_reward)
+    root_features = solver.feature_spec.build(batch) if shared_features else None
+    tree = DecompositionTree()
+    data, n_boundary, depth = batch, 0, 0
+    while True:
+        q_function, info = solver.solve(data, rng, feature_map=root_features)
+        node = TreeNode(len(tree.nodes), depth, -np.inf, len(data), n_boundary, float("nan"), q_function, info)
+        tree.nodes.append(node)
+        mu, max_value, below, boundary = split_samples(data, q_function, beta, r_t)
+        node.max_value = max_value
+        is_last = depth + 1 >= max_depth or max_value <= 0.0 or not below.any()
+        if not is_last:
+            node.threshold = mu
+        if on_node is not None:
+            on_node(node)
+        if is_last:
+            break
+        data = data.subset(below).relabel_terminal(boundary, r_t)
+        n_boundary, depth = int(boundary.sum()), depth + 1
+        if len(data) <= n_min:
+            q_function, info = solver.solve(data, rng, feature_map=root_features)
+            last = TreeNode(len(tree.nodes), depth, -np.inf, len(data), n_boundary, float(q_function.value(data.obs).max()),
+                            q_function, info)
+            tree.nodes.append(last)
+            if on_node is not None:
+                on_node(last)
+            break
+    return tree
