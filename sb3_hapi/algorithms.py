@@ -14,7 +14,9 @@ from sb3_hapi.features import KernelFeatures, PolynomialFeatures
 __all__ = ["HKLSPI", "HLSPI", "KLSPI", "LSPI"]
 
 
-def _hierarchy(beta: float, n_min: int, max_depth: int, terminal_reward: float | str, shared_features: bool) -> HierarchyConfig:
+def _hierarchy(
+    beta: float, n_min: int, max_depth: int, terminal_reward: float | str, shared_features: bool
+) -> HierarchyConfig:
     if not (0.0 < beta < 1.0):
         raise ValueError(f"beta must be in (0, 1) (eq. 19; the paper uses 0.3), got {beta!r}")
     for name, value in (("n_min", n_min), ("max_depth", max_depth)):
@@ -110,6 +112,8 @@ _COMMON_DOC = """
     :param train_freq: the online API is re-solved on the buffer every ``train_freq`` steps.
     :param learning_starts: steps of uniformly random actions before the first online solve.
     :param buffer_size: replay buffer capacity.
+    :param blas_threads: BLAS threads while fitting (default 1: fastest for these small systems on a
+        shared machine; ``None`` leaves the BLAS default, better for 10^6-sample fits on many cores).
     :param seed: seeds exploration, the random initial policies and the environment.
 """
 

@@ -55,7 +55,9 @@ def _walk(callback: BaseCallback | None) -> list[HAPICallback]:
     return found
 
 
-def dispatch_tree_event(callback: BaseCallback | None, node: TreeNode | None = None, tree: DecompositionTree | None = None) -> None:
+def dispatch_tree_event(
+    callback: BaseCallback | None, node: TreeNode | None = None, tree: DecompositionTree | None = None
+) -> None:
     """Call ``on_decomposition(node)`` / ``on_tree(tree)`` on every HAPI callback inside ``callback``."""
     for target in _walk(callback):
         if node is not None:

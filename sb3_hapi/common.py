@@ -14,7 +14,8 @@ import os
 import pathlib
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
 
@@ -29,15 +30,16 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, TrainFreq
 from stable_baselines3.common.utils import should_collect_more_steps
 from stable_baselines3.common.vec_env import VecEnv
+from threadpoolctl import threadpool_limits
 
 import hapi_envs  # noqa: F401  (registers the paper's environments)
-from sb3_hapi.api import ApiSolver, FeatureSpec, QFunction, SampleBatch
+from sb3_hapi.api import ApiSolver, FeatureSpec, SampleBatch
 from sb3_hapi.callbacks import dispatch_tree_event
 from sb3_hapi.online import OnlineApi
-from sb3_hapi.tree import DecompositionTree, TreeNode, decompose
 from sb3_hapi.policies import HAPIPolicy
+from sb3_hapi.tree import DecompositionTree, TreeNode, decompose
 
-__all__ = ["ApiAlgorithm", "HierarchyConfig", "batch_from_buffer"]
+__all__ = ["ApiAlgorithm", "HierarchyConfig", "batch_from_buffer", "replay_buffer_from_arrays"]
 
 SelfApiAlgorithm = TypeVar("SelfApiAlgorithm", bound="ApiAlgorithm")
 
@@ -79,6 +81,30 @@ def batch_from_buffer(replay_buffer: ReplayBuffer) -> SampleBatch:
     )
 
 
+def replay_buffer_from_arrays(
+    obs: np.ndarray,
+    actions: np.ndarray,
+    rewards: np.ndarray,
+    next_obs: np.ndarray,
+    terminated: np.ndarray,
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
+) -> ReplayBuffer:
+    """An SB3 :class:`ReplayBuffer` holding the given transitions (for :meth:`ApiAlgorithm.fit`)."""
+    m = len(obs)
+    buffer = ReplayBuffer(max(m, 1), observation_space, action_space, device="cpu", handle_timeout_termination=True)
+    obs_shape = buffer.observations.shape[2:]
+    buffer.observations[:m, 0] = np.asarray(obs).reshape(m, *obs_shape)
+    buffer.next_observations[:m, 0] = np.asarray(next_obs).reshape(m, *obs_shape)
+    buffer.actions[:m, 0] = np.asarray(actions).reshape(m, -1)
+    buffer.rewards[:m, 0] = np.asarray(rewards).reshape(m)
+    buffer.dones[:m, 0] = np.asarray(terminated, dtype=np.float32).reshape(m)
+    buffer.timeouts[:m, 0] = 0.0
+    buffer.pos = m % buffer.buffer_size
+    buffer.full = m == buffer.buffer_size
+    return buffer
+
+
 def _check_range(name: str, value: float, low: float, high: float, *, closed_low: bool = False) -> None:
     ok = (low <= value if closed_low else low < value) and value < high
     if not ok or not np.isfinite(value):
@@ -117,6 +143,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         train_freq: int | tuple[int, str] = 50,
         learning_starts: int = 0,
         buffer_size: int = 1_000_000,
+        blas_threads: int | None = 1,
         hierarchy: HierarchyConfig | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
@@ -169,6 +196,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self.collection_policy = collection_policy
         self.tree_refit_freq = int(tree_refit_freq)
         self.hierarchy = hierarchy
+        if blas_threads is not None and (int(blas_threads) != blas_threads or blas_threads < 1):
+            raise ValueError(f"blas_threads must be a positive integer or None, got {blas_threads!r}")
+        self.blas_threads = blas_threads
         self.tree: DecompositionTree | None = None
         self.fit_time = 0.0
         self.collection_time = 0.0
@@ -200,7 +230,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     @property
     def obs_dim(self) -> int:
         space = self.observation_space
-        return 1 if isinstance(space, spaces.Discrete) else int(np.prod(space.shape))
+        return 1 if isinstance(space, spaces.Discrete) else int(np.prod(space.shape or (1,)))
 
     def _obs_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Finite lower/upper bounds of the observation space (used for default feature scales)."""
@@ -239,17 +269,24 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy"], []
 
+    def _blas_limit(self) -> AbstractContextManager[Any]:
+        """Cap BLAS threads while fitting: the systems are small and extra threads only contend for cores."""
+        if getattr(self, "blas_threads", None) is None:
+            return nullcontext()
+        return threadpool_limits(limits=self.blas_threads, user_api="blas")
+
     def _set_tree(self, tree: DecompositionTree) -> None:
         self.tree = tree
         self.policy.tree = tree
 
     # ------------------------------------------------------------ collection
     def _greedy(self, obs: np.ndarray) -> np.ndarray | None:
-        if self._collect_tree is not None:
-            return self._collect_tree.predict(obs)
-        if self.tree is not None and len(self.tree):
-            return self.tree.predict(obs)
-        return None
+        tree = self._collect_tree if self._collect_tree is not None else self.tree
+        if tree is None or len(tree) == 0:
+            return None
+        if len(tree) == 1:  # the online flat estimate: skip Algorithm 2's bookkeeping on this per-step path
+            return tree.nodes[0].q_function.greedy(obs)
+        return tree.predict(obs)
 
     def _exploration_actions(self, obs: np.ndarray) -> np.ndarray:
         """Epsilon-greedy actions (eta = ``exploration_rate``); a random action is held ``sticky_steps`` steps."""
@@ -401,7 +438,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
 
     def fit(self: SelfApiAlgorithm, replay_buffer: ReplayBuffer, callback: BaseCallback | None = None) -> SelfApiAlgorithm:
         """Fit from an existing SB3 replay buffer without collecting (the paper's fixed-sample protocol)."""
-        self.fit_batch(batch_from_buffer(replay_buffer), callback)
+        with self._blas_limit():
+            self.fit_batch(batch_from_buffer(replay_buffer), callback)
         return self
 
     def _log_tree(self, tree: DecompositionTree, n_samples: int) -> None:
@@ -456,26 +494,26 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         if reset_num_timesteps:
             self._online = None
             self._collect_tree = None
-        self._hapi_callback: BaseCallback | None = None
         total, cb = self._setup_learn(int(total_timesteps), callback, reset_num_timesteps, tb_log_name, progress_bar)
-        self._hapi_callback = cb
         cb.on_training_start(locals(), globals())
         assert isinstance(self.train_freq, TrainFreq)
-        while self.num_timesteps < total:
-            rollout = self.collect_rollouts(self.env, train_freq=self.train_freq, callback=cb, learning_starts=self.learning_starts,
-                                            replay_buffer=self.replay_buffer, log_interval=log_interval)  # type: ignore[arg-type]
-            if not rollout.continue_training:
-                break
-            if self.num_timesteps > self.learning_starts:
-                self.train(gradient_steps=1, batch_size=1)
-        assert self.replay_buffer is not None
-        self.fit_batch(batch_from_buffer(self.replay_buffer), cb)
+        with self._blas_limit():
+            while self.num_timesteps < total:
+                rollout = self.collect_rollouts(self.env, train_freq=self.train_freq, callback=cb,  # type: ignore[arg-type]
+                                                learning_starts=self.learning_starts, replay_buffer=self.replay_buffer,
+                                                log_interval=log_interval)
+                if not rollout.continue_training:
+                    break
+                if self.num_timesteps > self.learning_starts:
+                    self.train(gradient_steps=1, batch_size=1)
+            assert self.replay_buffer is not None
+            self.fit_batch(batch_from_buffer(self.replay_buffer), cb)
         cb.on_training_end()
         return self
 
     # ------------------------------------------------------------- save/load
-    def save(self, path: str | pathlib.Path | io.BufferedIOBase, exclude: Sequence[str] | None = None,
-             include: Sequence[str] | None = None) -> None:
+    def save(self, path: str | pathlib.Path | io.BufferedIOBase, exclude: Iterable[str] | None = None,
+             include: Iterable[str] | None = None) -> None:
         """Save atomically: write a temporary file beside ``path``, then rename it over ``path``."""
         if isinstance(path, io.BufferedIOBase):
             super().save(path, exclude, include)

@@ -26,6 +26,7 @@ __all__ = [
 ]
 
 FloatArray = np.ndarray
+_KERNEL_CUTOFF = 50.0  # squared scaled distance beyond which the Gaussian kernel is exactly zero
 
 
 def as_states(states: FloatArray) -> FloatArray:
@@ -88,7 +89,11 @@ def gaussian_kernel(x: FloatArray, y: FloatArray, widths: FloatArray) -> FloatAr
     ys = np.asarray(y, dtype=np.float64) / widths
     # |x - y|^2 = |x|^2 + |y|^2 - 2 x.y: one matrix product instead of an (m, n, d) tensor.
     sq = (xs * xs).sum(1)[:, None] + (ys * ys).sum(1)[None, :] - 2.0 * (xs @ ys.T)
-    return np.exp(-np.maximum(sq, 0.0))
+    k = np.exp(-np.maximum(sq, 0.0))
+    # Values below e^-50 are zeroed: left in, their products are subnormal numbers, which make every
+    # later matrix product of the features two orders of magnitude slower (measured: 0.2 s vs 1 ms).
+    k[sq > _KERNEL_CUTOFF] = 0.0
+    return k
 
 
 @dataclass(frozen=True)

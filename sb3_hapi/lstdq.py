@@ -237,7 +237,7 @@ def policy_iteration(
         seen.add(key)
         system.set_policy(next_actions)
         new_weights = system.solve(ridge)
-        change = float(np.linalg.norm(new_weights - weights) / max(np.linalg.norm(new_weights), 1e-12))
+        change = float(np.linalg.norm(new_weights - weights)) / max(float(np.linalg.norm(new_weights)), 1e-12)
         weights = new_weights
         if change < tol:
             reason = "weights"

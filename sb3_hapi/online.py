@@ -41,9 +41,8 @@ class OnlineApi:
             self._pending.append(batch)
 
     def _concat(self, batches: list[SampleBatch]) -> SampleBatch:
-        return SampleBatch(
-            *(np.concatenate([getattr(b, name) for b in batches]) for name in ("obs", "actions", "rewards", "next_obs", "terminated"))
-        )
+        fields = ("obs", "actions", "rewards", "next_obs", "terminated")
+        return SampleBatch(*(np.concatenate([getattr(b, name) for b in batches]) for name in fields))
 
     def _features(self, batch: SampleBatch) -> tuple[np.ndarray, np.ndarray]:
         assert self.feature_map is not None

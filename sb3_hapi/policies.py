@@ -25,7 +25,8 @@ class HAPIPolicy(BasePolicy):
         super().__init__(observation_space, action_space, **kwargs)
         self.tree: DecompositionTree | None = None
 
-    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+    def _predict(self, observation: th.Tensor | dict[str, th.Tensor], deterministic: bool = True) -> th.Tensor:
+        assert isinstance(observation, th.Tensor), "HAPIPolicy needs flat observations"
         obs = observation.detach().cpu().numpy().astype(np.float64).reshape(observation.shape[0], -1)
         return th.as_tensor(self.predict_numpy(obs), device=observation.device)
 

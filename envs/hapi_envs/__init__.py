@@ -1,0 +1,57 @@
+"""Environments of Xu et al., "Hierarchical approximate policy iteration with binary-tree state space decomposition".
+
+Importing the package registers the gymnasium ids listed in ``ENV_IDS``.
+"""
+
+from hapi_envs.chain import (
+    ChainEnv,
+    ChainParams,
+    chain_next_states,
+    chain_optimal_actions,
+    chain_rewards,
+    chain_states,
+    chain_terminal,
+    chain_transitions,
+    chain_uniform_samples,
+)
+from hapi_envs.core import TemplateEnv, Transitions
+from hapi_envs.mountain_car import (
+    MOUNTAIN_CAR_NOISE,
+    MountainCarEnv,
+    MountainCarParams,
+    mountain_car_reward,
+    mountain_car_step,
+    mountain_car_terminal,
+    mountain_car_transition,
+)
+from hapi_envs.p3at import P3ATParams, P3ATTrackerEnv, pd_turn_rate, unicycle_step
+from hapi_envs.registration import ENV_IDS, register_envs
+
+register_envs()
+
+__all__ = [
+    "ENV_IDS",
+    "MOUNTAIN_CAR_NOISE",
+    "ChainEnv",
+    "ChainParams",
+    "MountainCarEnv",
+    "MountainCarParams",
+    "P3ATParams",
+    "P3ATTrackerEnv",
+    "TemplateEnv",
+    "Transitions",
+    "chain_next_states",
+    "chain_optimal_actions",
+    "chain_rewards",
+    "chain_states",
+    "chain_terminal",
+    "chain_transitions",
+    "chain_uniform_samples",
+    "mountain_car_reward",
+    "mountain_car_step",
+    "mountain_car_terminal",
+    "mountain_car_transition",
+    "pd_turn_rate",
+    "register_envs",
+    "unicycle_step",
+]

@@ -1,0 +1,42 @@
+"""Train one algorithm on one environment and print the greedy policy's result.
+
+    python -m sb3_hapi                       # HKLSPI on MountainCar-HAPI-v0, 10 collection episodes
+    python -m sb3_hapi --algo klspi --seed 3 --episodes 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI
+from sb3_hapi.evaluation import goal_rollout
+
+ALGOS = {"lspi": LSPI, "klspi": KLSPI, "hlspi": HLSPI, "hklspi": HKLSPI}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", choices=sorted(ALGOS), default="hklspi")
+    parser.add_argument("--env", default="MountainCar-HAPI-v0")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--episodes", type=int, default=10, help="collection episodes (the paper's N)")
+    parser.add_argument("--save", default=None, help="save the trained model to this path")
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    model = ALGOS[args.algo](args.env, seed=args.seed, collection_episodes=args.episodes).learn()
+    wall = time.perf_counter() - start
+    result = goal_rollout(model, args.env, seed=args.seed)
+    print(model.tree)
+    print(
+        f"{args.algo.upper()} on {args.env} (seed {args.seed}, {args.episodes} collection episodes, "
+        f"{model.num_timesteps} samples): success={result.success} steps_to_goal={result.steps if result.success else 'n/a'} "
+        f"time={wall:.2f}s (collection {model.collection_time:.2f}s, fitting {model.fit_time:.2f}s)"
+    )
+    if args.save:
+        model.save(args.save)
+        print(f"saved to {args.save}")
+
+
+if __name__ == "__main__":
+    main()

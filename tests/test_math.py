@@ -1,0 +1,237 @@
+"""Pure-math unit tests: kernels, ALD, LSTDQ against exact Q^pi, policy iteration, Algorithm 2."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sb3_hapi.api import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
+from sb3_hapi.features import (
+    KernelFeatures,
+    PolynomialFeatures,
+    ald_dictionary,
+    ald_residuals,
+    gaussian_kernel,
+)
+from sb3_hapi.lstdq import LSTDQSystem, lstdq, policy_iteration
+from sb3_hapi.tree import combine_policies, decompose, split_samples
+
+
+class OneHot:
+    """Tabular features: the state index one-hot."""
+
+    def __init__(self, n_states: int):
+        self.n_features = n_states
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        return np.eye(self.n_features)[np.asarray(states, dtype=np.int64).reshape(-1)]
+
+
+def random_absorbing_mdp(rng: np.random.Generator, n_states: int = 6, n_actions: int = 2):
+    """Deterministic transitions ``next[s, a]``; state 0 is absorbing (entering it terminates)."""
+    nxt = rng.integers(0, n_states, size=(n_states, n_actions))
+    reward = np.where(nxt == 0, 10.0, rng.uniform(-2, 0, size=(n_states, n_actions)))
+    return nxt, reward
+
+
+def exact_q(nxt: np.ndarray, reward: np.ndarray, policy: np.ndarray, gamma: float) -> np.ndarray:
+    """Q^pi of the absorbing MDP by one linear solve of the Bellman equation over (s, a) pairs."""
+    n_s, n_a = nxt.shape
+    a_mat = np.eye(n_s * n_a)
+    for s in range(n_s):
+        for a in range(n_a):
+            s2 = nxt[s, a]
+            if s2 != 0:
+                a_mat[s * n_a + a, s2 * n_a + policy[s2]] -= gamma
+    return np.linalg.solve(a_mat, reward.reshape(-1)).reshape(n_s, n_a)
+
+
+def tabular_batch(nxt: np.ndarray, reward: np.ndarray) -> SampleBatch:
+    n_s, n_a = nxt.shape
+    s = np.repeat(np.arange(1, n_s), n_a)
+    a = np.tile(np.arange(n_a), n_s - 1)
+    s2 = nxt[s, a]
+    return SampleBatch.from_arrays(s[:, None], a, reward[s, a], s2[:, None], s2 == 0)
+
+
+def test_gaussian_kernel_matches_definition() -> None:
+    x = np.array([[0.0, 0.0], [1.0, 0.1]])
+    y = np.array([[0.5, 0.05]])
+    widths = np.array([0.5, 0.05])
+    expected = np.exp(-(((x - y) / widths) ** 2).sum(1))[:, None]
+    np.testing.assert_allclose(gaussian_kernel(x, y, widths), expected, rtol=1e-12)
+
+
+def test_polynomial_features_are_eq46_with_five_entries() -> None:
+    feats = PolynomialFeatures(degree=4, scale=10 / 201)
+    x = np.array([[20.0]])
+    s = 10 * 20 / 201
+    np.testing.assert_allclose(feats(x), [[1, s, s**2, s**3, s**4]])
+    assert feats.n_features == 5
+
+
+@pytest.mark.parametrize("threshold", [0.3, 0.1, 0.01])
+def test_ald_residuals_bounded_and_cholesky_exact(threshold: float) -> None:
+    rng = np.random.default_rng(0)
+    states = np.column_stack([rng.uniform(-1.5, 0.5, 3000), rng.uniform(-0.07, 0.07, 3000)])
+    widths = np.array([0.5, 0.05])
+    dic = ald_dictionary(states, widths, threshold, chunk_size=512)
+    assert 3 < dic.size < 300
+    assert np.all(ald_residuals(states, dic) <= threshold + 1e-9)
+    kdd = gaussian_kernel(dic.centres, dic.centres, widths)
+    np.testing.assert_allclose(dic.cholesky @ dic.cholesky.T, kdd, atol=1e-8)
+    # Equivalent to the textbook sequential test, and incremental use gives the same dictionary.
+    half = ald_dictionary(states[:1500], widths, threshold)
+    both = ald_dictionary(states[1500:], widths, threshold, initial=half, index_offset=1500)
+    np.testing.assert_array_equal(both.indices, dic.indices)
+
+
+def test_ald_sequential_definition() -> None:
+    rng = np.random.default_rng(1)
+    states = rng.uniform(-1, 1, size=(200, 1))
+    widths = np.array([0.3])
+    threshold = 0.05
+    chosen: list[int] = []
+    for i, x in enumerate(states):
+        if not chosen:
+            chosen.append(i)
+            continue
+        c = states[chosen]
+        k_dd = gaussian_kernel(c, c, widths)
+        k_dx = gaussian_kernel(c, x[None], widths)[:, 0]
+        if 1.0 - k_dx @ np.linalg.solve(k_dd, k_dx) > threshold:
+            chosen.append(i)
+    assert ald_dictionary(states, widths, threshold).indices.tolist() == chosen
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_lstdq_equals_exact_q_on_tabular_absorbing_mdp(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    nxt, reward = random_absorbing_mdp(rng)
+    policy = rng.integers(0, 2, size=len(nxt))
+    batch = tabular_batch(nxt, reward)
+    feats = OneHot(len(nxt))
+    f, f2 = feats(batch.obs), feats(batch.next_obs)
+    f2[batch.terminated] = 0.0
+    w = lstdq(f, batch.actions, batch.rewards, f2, policy[batch.next_obs[:, 0].astype(int)], 2, 0.9)
+    q = exact_q(nxt, reward, policy, 0.9)
+    np.testing.assert_allclose(w.T[1:], q[1:], rtol=1e-9, atol=1e-9)
+
+
+def test_lstdq_ignores_next_features_of_terminal_samples() -> None:
+    """A terminal sample's successor must not bootstrap (mushroom-rl's bug)."""
+    rng = np.random.default_rng(3)
+    nxt, reward = random_absorbing_mdp(rng)
+    batch = tabular_batch(nxt, reward)
+    # Overlapping features, so that the absorbing state's features touch the other states' weights.
+    feats = KernelFeatures(np.arange(6, dtype=float)[:, None], np.array([1.5]))
+    f, f2 = feats(batch.obs), feats(batch.next_obs)
+    f2_bug = f2.copy()
+    f2[batch.terminated] = 0.0
+    policy = np.zeros(len(batch), dtype=int)
+    right = lstdq(f, batch.actions, batch.rewards, f2, policy, 2, 0.9)
+    wrong = lstdq(f, batch.actions, batch.rewards, f2_bug, policy, 2, 0.9, ridge=1e-9)
+    assert batch.terminated.any()
+    assert not np.allclose(right, wrong)
+
+
+def test_incremental_policy_update_equals_fresh_system() -> None:
+    rng = np.random.default_rng(4)
+    f, f2 = rng.normal(size=(500, 7)), rng.normal(size=(500, 7))
+    a, r = rng.integers(0, 3, 500), rng.normal(size=500)
+    sys_a = LSTDQSystem(f, a, r, f2, 3, 0.9)
+    sys_a.set_policy(rng.integers(0, 3, 500))
+    pol = rng.integers(0, 3, 500)
+    sys_a.set_policy(pol)
+    sys_b = LSTDQSystem(f, a, r, f2, 3, 0.9)
+    sys_b.set_policy(pol)
+    np.testing.assert_allclose(sys_a.matrix(), sys_b.matrix(), atol=1e-10)
+    # add_samples on top of a system equals a system built on all rows
+    sys_c = LSTDQSystem(f[:300], a[:300], r[:300], f2[:300], 3, 0.9)
+    sys_c.add_samples(f[300:], a[300:], r[300:], f2[300:])
+    sys_c.set_policy(pol)
+    np.testing.assert_allclose(sys_c.matrix(), sys_b.matrix(), atol=1e-10)
+    np.testing.assert_allclose(sys_c.rhs, sys_b.rhs, atol=1e-10)
+
+
+def value_iteration(nxt: np.ndarray, reward: np.ndarray, gamma: float) -> np.ndarray:
+    v = np.zeros(len(nxt))
+    for _ in range(2000):
+        q = reward + gamma * np.where(nxt == 0, 0.0, v[nxt])
+        v = q.max(1)
+    return q
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_policy_iteration_finds_optimal_tabular_policy(seed: int) -> None:
+    rng = np.random.default_rng(seed + 10)
+    nxt, reward = random_absorbing_mdp(rng, n_states=8)
+    batch = tabular_batch(nxt, reward)
+    solver = ApiSolver(FixedFeatureSpec(OneHot(8)), 2, 0.9, ridge=0.0)
+    q_fn, info = solver.solve(batch, np.random.default_rng(seed))
+    q_star = value_iteration(nxt, reward, 0.9)
+    states = np.arange(1, 8)[:, None]
+    np.testing.assert_allclose(q_fn(states), q_star[1:], atol=1e-6)
+    assert info.stop_reason in {"converged", "weights"}
+    assert info.iterations <= 30
+
+
+def test_policy_iteration_is_bounded_and_reports() -> None:
+    rng = np.random.default_rng(0)
+    f, f2 = rng.normal(size=(200, 4)), rng.normal(size=(200, 4))
+    system = LSTDQSystem(f, rng.integers(0, 2, 200), rng.normal(size=200), f2, 2, 0.99)
+    _, info = policy_iteration(system, rng.normal(size=(2, 4)), max_iterations=3)
+    assert info.iterations <= 3
+    assert info.stop_reason in {"converged", "weights", "cycled", "max_iterations"}
+
+
+def test_combine_policies_first_node_reaching_threshold_acts() -> None:
+    q0 = np.array([[5.0, 1.0], [0.0, 0.5], [2.0, 3.0]])
+    q1 = np.array([[0.0, 9.0], [9.0, 0.0], [0.0, 1.0]])
+    q2 = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]])
+    region, actions = combine_policies([q0, q1, q2], np.array([3.0, 5.0, -np.inf]))
+    assert region.tolist() == [0, 1, 0]
+    assert actions.tolist() == [0, 0, 1]
+    region, actions = combine_policies([q0, q1, q2], np.array([10.0, 50.0, -np.inf]))
+    assert region.tolist() == [2, 2, 2]
+    assert actions.tolist() == [0, 1, 0]
+
+
+def test_split_marks_boundary_and_never_edits_input() -> None:
+    rng = np.random.default_rng(0)
+    states = np.array([s for s in range(-100, 101) if s != 0], dtype=float)
+    acts = rng.integers(0, 2, len(states))
+    nxt = states + np.where(acts == 1, 1, -1)
+    batch = SampleBatch.from_arrays(states, acts, np.where(nxt == 0, 100.0, -1.0), nxt, nxt == 0)
+    before = batch.rewards.copy()
+    q = QFunction(KernelFeatures(np.arange(-9, 10)[:, None] * 10.0, np.array([10.0])), rng.normal(size=(2, 19)))
+    mu, vmax, below, boundary = split_samples(batch, q, 0.3, 100.0)
+    assert mu == pytest.approx(0.3 * vmax)
+    np.testing.assert_array_equal(below, q.value(batch.obs) < mu)
+    sub = batch.subset(below).relabel_terminal(boundary, 100.0)
+    assert np.all(sub.rewards[boundary] == 100.0) and np.all(sub.terminated[boundary])
+    np.testing.assert_array_equal(batch.rewards, before)
+
+
+def test_decompose_stops_when_no_value_is_positive() -> None:
+    """A value function with max V <= 0 cannot split: the root is the only (last) node."""
+    states = np.arange(1, 50, dtype=float)
+    batch = SampleBatch.from_arrays(states, np.zeros(49), -np.ones(49), states + 1, states == 49)
+    solver = ApiSolver(FixedFeatureSpec(PolynomialFeatures(2, 0.02)), 2, 0.9)
+    tree = decompose(batch, solver, np.random.default_rng(0), terminal_reward=-1.0)
+    assert len(tree) == 1 and tree.nodes[0].is_last
+
+
+def test_decompose_without_terminal_samples_is_a_clear_error() -> None:
+    states = np.arange(1, 20, dtype=float)
+    batch = SampleBatch.from_arrays(states, np.zeros(19), -np.ones(19), states + 1, np.zeros(19, bool))
+    solver = ApiSolver(FixedFeatureSpec(PolynomialFeatures(2, 0.02)), 2, 0.9)
+    with pytest.raises(ValueError, match="needs terminal transitions"):
+        decompose(batch, solver, np.random.default_rng(0))
+
+
+def test_non_finite_samples_are_rejected_with_the_row() -> None:
+    obs = np.zeros((5, 2))
+    obs[3, 1] = np.nan
+    with pytest.raises(ValueError, match="sample 3"):
+        SampleBatch.from_arrays(obs, np.zeros(5), np.zeros(5), np.zeros((5, 2)), np.zeros(5, bool))
