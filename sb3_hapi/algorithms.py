@@ -13,6 +13,11 @@ from sb3_hapi.features import KernelFeatures, PolynomialFeatures
 
 __all__ = ["HKLSPI", "HLSPI", "KLSPI", "LSPI"]
 
+# Default Gaussian width per state dimension, as a fraction of the observation range: (0.2, 0.014) on
+# mountain car. The paper's (0.5, 0.05) is a quarter of the range; narrower kernels measured better
+# (docs/results: success 0.40 -> 1.00 at N = 10 with sticky exploration). The `paper` configs restore it.
+DEFAULT_WIDTH_FRACTION = 0.1
+
 
 def _hierarchy(
     beta: float, n_min: int, max_depth: int, terminal_reward: float | str, shared_features: bool
@@ -88,7 +93,7 @@ class _KernelMixin(ApiAlgorithm):
         if self.kernel_widths is not None:
             return tuple(self.kernel_widths)
         low, high = self._obs_bounds()
-        return tuple(float(w) for w in np.maximum((high - low) / 4.0, 1e-12))
+        return tuple(float(w) for w in np.maximum(DEFAULT_WIDTH_FRACTION * (high - low), 1e-12))
 
     def _feature_spec(self) -> FeatureSpec:
         widths = self._widths()
@@ -105,7 +110,8 @@ _COMMON_DOC = """
     :param max_iterations: cap on policy iterations per API solve.
     :param tol: relative weight-change tolerance that stops policy iteration.
     :param exploration_rate: eta of the epsilon-greedy collection (paper: 0.1).
-    :param sticky_steps: a random exploratory action is held this many steps (1: the paper's epsilon-greedy).
+    :param sticky_steps: a random exploratory action is held this many steps (default 10; 1: the paper's plain
+        epsilon-greedy). Held actions explore the swing-up much further (success at N = 10: 0.40 -> 0.75).
     :param collection_episodes: episodes collected by ``learn()`` without ``total_timesteps`` (paper: 10).
     :param collection_policy: ``"online"`` (the paper: online flat API) or ``"tree"`` (hierarchical algorithms:
         collect with the combined policy once a goal was reached, refitted every ``tree_refit_freq`` steps).
@@ -142,7 +148,7 @@ class KLSPI(_KernelMixin):
     :param policy: ``"HAPIPolicy"``, or an environment id when it is the only positional argument.
     :param env: the environment (an instance or a registered id).
     :param kernel_widths: one Gaussian width per state dimension (eq. 50; paper, mountain car: (0.5, 0.05));
-        ``None``: a quarter of each dimension's range.
+        ``None``: a tenth of each dimension's range ((0.2, 0.014) on mountain car).
     :param dictionary: a fixed dictionary of states ``(n, d)`` (eq. 47) instead of ALD sparsification.
     :param ald_threshold: ALD threshold delta (paper, robot: 0.01).
     :param max_dictionary_size: cap on the ALD dictionary.
@@ -167,7 +173,8 @@ _HIER_DOC = """
     :param n_min: the decomposition stops when at most ``n_min`` samples remain (paper: 100; chain: 20).
     :param max_depth: cap on the number of nodes.
     :param terminal_reward: ``r_T`` given to boundary samples (eq. 16); ``"auto"``: the largest terminal reward seen.
-    :param shared_features: reuse the root's features (dictionary) in every node instead of one per node.
+    :param shared_features: every node uses the root's features (dictionary); ``False``: each node builds its own
+        ALD dictionary from its samples, as KLSPI run on the sub-MDP would (measured: no loss in success, fewer steps).
 """
 
 
@@ -178,7 +185,7 @@ class HLSPI(LSPI):
     hierarchical = True
 
     def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, beta: float = 0.3, n_min: int = 100,
-                 max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = False, **kwargs: Any):
+                 max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = True, **kwargs: Any):
         super().__init__(policy, env, hierarchy=_hierarchy(beta, n_min, max_depth, terminal_reward, shared_features), **kwargs)
 
 
@@ -189,5 +196,5 @@ class HKLSPI(KLSPI):
     hierarchical = True
 
     def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, beta: float = 0.3, n_min: int = 100,
-                 max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = False, **kwargs: Any):
+                 max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = True, **kwargs: Any):
         super().__init__(policy, env, hierarchy=_hierarchy(beta, n_min, max_depth, terminal_reward, shared_features), **kwargs)

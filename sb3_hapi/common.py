@@ -54,7 +54,7 @@ class HierarchyConfig:
     n_min: int = 100
     max_depth: int = 50
     terminal_reward: float | str = "auto"
-    shared_features: bool = False
+    shared_features: bool = True
 
 
 def batch_from_buffer(replay_buffer: ReplayBuffer) -> SampleBatch:
@@ -136,7 +136,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         max_iterations: int = 30,
         tol: float = 1e-6,
         exploration_rate: float = 0.1,
-        sticky_steps: int = 1,
+        sticky_steps: int = 10,
         collection_episodes: int = 10,
         collection_policy: str = "online",
         tree_refit_freq: int = 250,

@@ -32,7 +32,9 @@ _KERNEL_CUTOFF = 50.0  # squared scaled distance beyond which the Gaussian kerne
 def as_states(states: FloatArray) -> FloatArray:
     """States as a float64 ``(m, d)`` array; a 1-D input is read as ``m`` one-dimensional states."""
     x = np.asarray(states, dtype=np.float64)
-    return x.reshape(-1, 1) if x.ndim == 1 else x.reshape(x.shape[0], -1)
+    if x.ndim == 1:
+        return x.reshape(-1, 1)
+    return x.reshape(x.shape[0], int(np.prod(x.shape[1:])))
 
 
 @runtime_checkable
@@ -112,7 +114,12 @@ class KernelFeatures:
         return int(len(self.centres))
 
     def __call__(self, states: FloatArray) -> FloatArray:
-        return gaussian_kernel(as_states(states), self.centres, self.widths)
+        states = as_states(states)
+        if len(states) <= 4:  # the per-step path of sample collection: a direct difference beats the GEMM trick
+            diff = (states[:, None, :] - self.centres[None, :, :]) / self.widths
+            sq = (diff * diff).sum(-1)
+            return np.where(sq > _KERNEL_CUTOFF, 0.0, np.exp(-sq))
+        return gaussian_kernel(states, self.centres, self.widths)
 
 
 @dataclass

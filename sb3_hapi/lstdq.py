@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -49,9 +49,46 @@ def greedy_actions(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return np.argmax(q_values(features, weights), axis=1)
 
 
-@dataclass
+class _GrowingRows:
+    """A 2-D array that grows by rows (and columns) with amortised doubling, so appends never copy everything."""
+
+    def __init__(self, data: np.ndarray):
+        self._data = np.array(data, dtype=data.dtype, copy=True, ndmin=data.ndim)
+        self.rows = len(data)
+        self.cols = data.shape[1] if data.ndim == 2 else 0
+
+    @property
+    def view(self) -> np.ndarray:
+        return self._data[: self.rows, : self.cols] if self._data.ndim == 2 else self._data[: self.rows]
+
+    def append(self, block: np.ndarray) -> None:
+        need = self.rows + len(block)
+        if need > len(self._data):
+            grown = np.zeros((max(need, 2 * len(self._data)), *self._data.shape[1:]), dtype=self._data.dtype)
+            grown[: self.rows] = self._data[: self.rows]
+            self._data = grown
+        if block.ndim == 2:
+            self._data[self.rows : need, : self.cols] = block
+        else:
+            self._data[self.rows : need] = block
+        self.rows = need
+
+    def append_columns(self, block: np.ndarray) -> None:
+        need = self.cols + block.shape[1]
+        if need > self._data.shape[1]:
+            grown = np.zeros((len(self._data), max(need, 2 * self._data.shape[1])), dtype=self._data.dtype)
+            grown[: self.rows, : self.cols] = self._data[: self.rows, : self.cols]
+            self._data = grown
+        self._data[: self.rows, self.cols : need] = block
+        self.cols = need
+
+
 class LSTDQSystem:
     """The normal equations ``A W = b`` of eq. (8), kept in per-action blocks.
+
+    Samples can be appended (:meth:`add_samples`) and features appended (:meth:`add_features`, an
+    ALD dictionary that gained centres) without rebuilding: only the new rows or columns are
+    multiplied into the blocks.
 
     :param features: state features of the samples, ``(m, k)``.
     :param actions: actions ``(m,)`` in ``0..n_actions-1``.
@@ -61,55 +98,106 @@ class LSTDQSystem:
     :param gamma: discount factor.
     """
 
-    features: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    next_features: np.ndarray
-    n_actions: int
-    gamma: float
-    gram: np.ndarray = field(init=False)
-    rhs: np.ndarray = field(init=False)
-    cross: np.ndarray = field(init=False)
-    next_actions: np.ndarray = field(init=False)
-    action_counts: np.ndarray = field(init=False)
+    def __init__(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_features: np.ndarray,
+                 n_actions: int, gamma: float):
+        features = np.asarray(features, dtype=np.float64)
+        m, k = features.shape
+        self.n_actions, self.gamma = int(n_actions), float(gamma)
+        self._features = _GrowingRows(features)
+        self._next_features = _GrowingRows(np.asarray(next_features, dtype=np.float64))
+        self._actions = _GrowingRows(np.asarray(actions, dtype=np.int64).reshape(-1))
+        self._rewards = _GrowingRows(np.asarray(rewards, dtype=np.float64).reshape(-1))
+        self._next_actions = _GrowingRows(np.full(m, -1, dtype=np.int64))
+        # Terminated samples have zero next features: they never enter the cross blocks.
+        self._absorbing = _GrowingRows(~np.any(self.next_features != 0.0, axis=1))
+        self.gram = np.zeros((self.n_actions, k, k))
+        self.rhs = np.zeros((self.n_actions, k))
+        self.cross = np.zeros((self.n_actions, self.n_actions, k, k))
+        self._add_fixed_blocks(self.features, self.actions, self.rewards)
 
-    def __post_init__(self) -> None:
-        m, k = self.features.shape
-        n_a = self.n_actions
-        self.actions = np.asarray(self.actions, dtype=np.int64)
-        self.gram = np.zeros((n_a, k, k))
-        self.rhs = np.zeros((n_a, k))
-        self.action_counts = np.bincount(self.actions, minlength=n_a)
-        for a in range(n_a):
-            rows = np.flatnonzero(self.actions == a)
-            for lo in range(0, len(rows), _CHUNK):
-                f_a = self.features[rows[lo : lo + _CHUNK]]
-                self.gram[a] += f_a.T @ f_a
-                self.rhs[a] += f_a.T @ self.rewards[rows[lo : lo + _CHUNK]]
-        self.cross = np.zeros((n_a, n_a, k, k))
-        self.next_actions = np.full(m, -1, dtype=np.int64)
+    @property
+    def features(self) -> np.ndarray:
+        return self._features.view
+
+    @property
+    def next_features(self) -> np.ndarray:
+        return self._next_features.view
+
+    @property
+    def actions(self) -> np.ndarray:
+        return self._actions.view
+
+    @property
+    def rewards(self) -> np.ndarray:
+        return self._rewards.view
+
+    @property
+    def next_actions(self) -> np.ndarray:
+        """The policy's next actions the cross blocks currently hold (-1: not yet counted)."""
+        return self._next_actions.view
 
     @property
     def n_features(self) -> int:
-        return int(self.features.shape[1])
+        return int(self._features.cols)
 
-    def add_samples(
-        self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_features: np.ndarray
-    ) -> None:
-        """Append samples: only their rows are featurised into the fixed blocks; the cross blocks pick them
-        up at the next :meth:`set_policy` (their next action is unset)."""
-        actions = np.asarray(actions, dtype=np.int64)
+    @property
+    def action_counts(self) -> np.ndarray:
+        return np.bincount(self.actions, minlength=self.n_actions)
+
+    def _add_fixed_blocks(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray) -> None:
         for a in range(self.n_actions):
             rows = np.flatnonzero(actions == a)
-            f_a = features[rows]
-            self.gram[a] += f_a.T @ f_a
-            self.rhs[a] += f_a.T @ rewards[rows]
-        self.action_counts += np.bincount(actions, minlength=self.n_actions)
-        self.features = np.concatenate([self.features, features])
-        self.next_features = np.concatenate([self.next_features, next_features])
-        self.actions = np.concatenate([self.actions, actions])
-        self.rewards = np.concatenate([self.rewards, rewards])
-        self.next_actions = np.concatenate([self.next_actions, np.full(len(actions), -1, dtype=np.int64)])
+            for lo in range(0, len(rows), _CHUNK):
+                f_a = features[rows[lo : lo + _CHUNK]]
+                self.gram[a] += f_a.T @ f_a
+                self.rhs[a] += f_a.T @ rewards[rows[lo : lo + _CHUNK]]
+
+    def add_samples(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_features: np.ndarray) -> None:
+        """Append samples: only their rows enter the fixed blocks; the cross blocks pick them up at the
+        next :meth:`set_policy` (their next action is unset)."""
+        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+        rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
+        self._add_fixed_blocks(features, actions, rewards)
+        self._features.append(features)
+        self._next_features.append(next_features)
+        self._actions.append(actions)
+        self._rewards.append(rewards)
+        self._next_actions.append(np.full(len(actions), -1, dtype=np.int64))
+        self._absorbing.append(~np.any(next_features != 0.0, axis=1))
+
+    def add_features(self, new_features: np.ndarray, new_next_features: np.ndarray) -> None:
+        """Append feature columns ``(m, dk)`` for every stored sample (e.g. new ALD centres).
+
+        Costs ``O(m k dk)``: the old ``k x k`` blocks are kept and bordered with the new rows/columns.
+        """
+        k, dk = self.n_features, new_features.shape[1]
+        n_a = self.n_actions
+        f, f2, acts, nxt = self.features, self.next_features, self.actions, self.next_actions
+        gram = np.zeros((n_a, k + dk, k + dk))
+        gram[:, :k, :k] = self.gram
+        rhs = np.zeros((n_a, k + dk))
+        rhs[:, :k] = self.rhs
+        cross = np.zeros((n_a, n_a, k + dk, k + dk))
+        cross[:, :, :k, :k] = self.cross
+        for a in range(n_a):
+            rows = np.flatnonzero(acts == a)
+            g_new = new_features[rows]
+            border = f[rows].T @ g_new
+            gram[a, :k, k:] = border
+            gram[a, k:, :k] = border.T
+            gram[a, k:, k:] = g_new.T @ g_new
+            rhs[a, k:] = g_new.T @ self.rewards[rows]
+            for b in range(n_a):
+                sel = rows[nxt[rows] == b]
+                if sel.size == 0:
+                    continue
+                g, g2 = new_features[sel], new_next_features[sel]
+                cross[a, b, :k, k:] = f[sel].T @ g2
+                cross[a, b, k:, :k] = g.T @ f2[sel]
+                cross[a, b, k:, k:] = g.T @ g2
+        self.gram, self.rhs, self.cross = gram, rhs, cross
+        self._features.append_columns(new_features)
+        self._next_features.append_columns(new_next_features)
 
     def _accumulate(self, rows: np.ndarray, next_actions: np.ndarray, sign: float) -> None:
         """Add ``sign * f(x_i) f(x'_i)^T`` to block ``(a_i, next_actions_i)`` for the given rows."""
@@ -128,7 +216,7 @@ class LSTDQSystem:
     def set_policy(self, next_actions: np.ndarray) -> int:
         """Point the cross blocks at a new policy's next actions; returns how many samples changed."""
         next_actions = np.asarray(next_actions, dtype=np.int64)
-        changed = np.flatnonzero(next_actions != self.next_actions)
+        changed = np.flatnonzero((next_actions != self.next_actions) & ~self._absorbing.view)
         if changed.size == 0:
             return 0
         old = self.next_actions[changed]
@@ -136,7 +224,7 @@ class LSTDQSystem:
         if had.any():
             self._accumulate(changed[had], old[had], -1.0)
         self._accumulate(changed, next_actions[changed], +1.0)
-        self.next_actions = next_actions.copy()
+        self.next_actions[:] = next_actions
         return int(changed.size)
 
     def matrix(self) -> np.ndarray:

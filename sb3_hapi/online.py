@@ -3,8 +3,8 @@
 Samples arrive a few at a time; re-solving must not rebuild everything. New samples are featurised
 once and added to the fixed blocks of the normal equations; the policy-dependent blocks are
 updated only for samples whose greedy next action changed; each solve is warm-started from the
-previous weights. An ALD dictionary grows with the data: when it gains centres, the features are
-recomputed (this happens a few dozen times per run, mostly while the buffer is small).
+previous weights. An ALD dictionary grows with the data: when it gains centres, only the new
+feature columns of the stored samples are computed and bordered onto the blocks.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sb3_hapi.api import AldKernelSpec, ApiSolver, QFunction, SampleBatch
-from sb3_hapi.features import AldDictionary, FeatureMap, ald_dictionary
+from sb3_hapi.features import AldDictionary, FeatureMap, KernelFeatures, ald_dictionary
 from sb3_hapi.lstdq import LSTDQSystem, PolicyIterationInfo, policy_iteration
 
 __all__ = ["OnlineApi"]
@@ -32,7 +32,7 @@ class OnlineApi:
     system: LSTDQSystem | None = None
     weights: np.ndarray | None = None
     info: PolicyIterationInfo | None = None
-    n_rebuilds: int = 0
+    n_feature_updates: int = 0
     _pending: list[SampleBatch] = field(default_factory=list)
 
     def add(self, batch: SampleBatch) -> None:
@@ -59,23 +59,26 @@ class OnlineApi:
             old_size = 0 if self.batch is None else len(self.batch)
             self.batch = new if self.batch is None else self._concat([self.batch, new])
             spec = self.solver.feature_spec
-            rebuild = self.system is None
             if isinstance(spec, AldKernelSpec):
                 widths = np.asarray(spec.widths, dtype=np.float64)
                 grown = ald_dictionary(new.obs, widths, spec.threshold, spec.max_size, initial=self.dictionary,
                                        index_offset=old_size)
-                if self.dictionary is None or grown.size != self.dictionary.size:
-                    self.dictionary, self.feature_map, rebuild = grown, grown.features(), True
+                if self.system is not None and self.dictionary is not None and grown.size > self.dictionary.size:
+                    # New centres: border the blocks with the new feature columns of the old samples.
+                    centres = KernelFeatures(grown.centres[self.dictionary.size :], widths)
+                    old = self.batch.subset(slice(0, old_size))
+                    extra, extra_next = centres(old.obs), centres(old.next_obs)
+                    extra_next[old.terminated] = 0.0
+                    self.system.add_features(extra, extra_next)
+                    self.n_feature_updates += 1
+                self.dictionary, self.feature_map = grown, grown.features()
             elif self.feature_map is None:
                 self.feature_map = spec.build(new)
-            if rebuild:
-                features, next_features = self._features(self.batch)
-                self.system = LSTDQSystem(features, self.batch.actions, self.batch.rewards, next_features,
+            features, next_features = self._features(new)
+            if self.system is None:
+                self.system = LSTDQSystem(features, new.actions, new.rewards, next_features,
                                           self.solver.n_actions, self.solver.gamma)
-                self.n_rebuilds += 1
             else:
-                assert self.system is not None
-                features, next_features = self._features(new)
                 self.system.add_samples(features, new.actions, new.rewards, next_features)
         if self.system is None or self.feature_map is None:
             return None

@@ -235,3 +235,30 @@ def test_non_finite_samples_are_rejected_with_the_row() -> None:
     obs[3, 1] = np.nan
     with pytest.raises(ValueError, match="sample 3"):
         SampleBatch.from_arrays(obs, np.zeros(5), np.zeros(5), np.zeros((5, 2)), np.zeros(5, bool))
+
+
+def test_online_api_incremental_blocks_equal_a_fresh_build() -> None:
+    """Appending samples and ALD centres must give the same normal equations as building from scratch."""
+    from sb3_hapi.api import AldKernelSpec
+    from sb3_hapi.online import OnlineApi
+
+    rng = np.random.default_rng(7)
+    obs = np.column_stack([rng.uniform(-1.5, 0.5, 3000), rng.uniform(-0.07, 0.07, 3000)])
+    nxt = obs + rng.normal(0, 0.01, obs.shape)
+    acts = rng.integers(0, 2, 3000)
+    term = rng.random(3000) < 0.01
+    rewards = np.where(term, 100.0, -1.0)
+    solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
+    online = OnlineApi(solver, np.random.default_rng(0))
+    for lo in range(0, 3000, 250):
+        online.add(SampleBatch.from_arrays(obs[lo : lo + 250], acts[lo : lo + 250], rewards[lo : lo + 250],
+                                           nxt[lo : lo + 250], term[lo : lo + 250]))
+        online.solve()
+    assert online.n_feature_updates > 0 and online.system is not None and online.feature_map is not None
+    fmap = online.feature_map
+    f, f2 = fmap(obs), fmap(nxt)
+    f2[term] = 0.0
+    fresh = LSTDQSystem(f, acts, rewards, f2, 2, 0.9)
+    fresh.set_policy(online.system.next_actions)
+    np.testing.assert_allclose(online.system.matrix(), fresh.matrix(), atol=1e-9)
+    np.testing.assert_allclose(online.system.rhs, fresh.rhs, atol=1e-9)
