@@ -71,7 +71,7 @@ class SampleBatch:
     def __len__(self) -> int:
         return len(self.obs)
 
-    def subset(self, mask: np.ndarray) -> SampleBatch:
+    def subset(self, mask: np.ndarray | slice) -> SampleBatch:
         """The samples selected by a boolean mask or index array (copies)."""
         return SampleBatch(self.obs[mask], self.actions[mask], self.rewards[mask], self.next_obs[mask], self.terminated[mask])
 
