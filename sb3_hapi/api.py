@@ -162,12 +162,26 @@ class ApiSolver:
     ) -> tuple[QFunction, PolicyIterationInfo]:
         """Fit a Q-function on ``batch`` from a random initial policy (seeded by ``rng``) or ``initial_weights``."""
         fmap = self.feature_spec.build(batch) if feature_map is None else feature_map
-        features = fmap(batch.obs)
-        next_features = fmap(batch.next_obs)
+        return self.solve_system(self.build_system(batch, fmap), fmap, rng, initial_weights)
+
+    def build_system(self, batch: SampleBatch, feature_map: FeatureMap) -> LSTDQSystem:
+        """The LSTDQ normal equations of ``batch`` under ``feature_map`` (next features zeroed where terminated)."""
+        features = feature_map(batch.obs)
+        next_features = feature_map(batch.next_obs)
         next_features[batch.terminated] = 0.0
-        system = LSTDQSystem(features, batch.actions, batch.rewards, next_features, self.n_actions, self.gamma)
-        if initial_weights is None or initial_weights.shape != (self.n_actions, fmap.n_features):
-            initial_weights = rng.standard_normal((self.n_actions, fmap.n_features))
+        return LSTDQSystem(features, batch.actions, batch.rewards, next_features, self.n_actions, self.gamma)
+
+    def solve_system(
+        self,
+        system: LSTDQSystem,
+        feature_map: FeatureMap,
+        rng: np.random.Generator,
+        initial_weights: np.ndarray | None = None,
+    ) -> tuple[QFunction, PolicyIterationInfo]:
+        """Policy iteration on a built system, from ``initial_weights`` or a random policy drawn from ``rng``."""
+        shape = (self.n_actions, feature_map.n_features)
+        if initial_weights is None or initial_weights.shape != shape:
+            initial_weights = rng.standard_normal(shape)
         weights, info = policy_iteration(system, initial_weights, self.max_iterations, self.tol, self.ridge)
-        return QFunction(fmap, weights), info
+        return QFunction(feature_map, weights), info
 

@@ -137,6 +137,11 @@ class LSTDQSystem:
         return self._next_actions.view
 
     @property
+    def absorbing(self) -> np.ndarray:
+        """Rows whose next-state features are zero (terminated or relabelled boundary samples)."""
+        return self._absorbing.view
+
+    @property
     def n_features(self) -> int:
         return int(self._features.cols)
 
@@ -144,13 +149,14 @@ class LSTDQSystem:
     def action_counts(self) -> np.ndarray:
         return np.bincount(self.actions, minlength=self.n_actions)
 
-    def _add_fixed_blocks(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray) -> None:
+    def _add_fixed_blocks(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, sign: float = 1.0) -> None:
+        """Add (``sign=-1``: remove) rows' contributions to the fixed blocks ``G_a`` and ``b_a``."""
         for a in range(self.n_actions):
             rows = np.flatnonzero(actions == a)
             for lo in range(0, len(rows), _CHUNK):
                 f_a = features[rows[lo : lo + _CHUNK]]
-                self.gram[a] += f_a.T @ f_a
-                self.rhs[a] += f_a.T @ rewards[rows[lo : lo + _CHUNK]]
+                self.gram[a] += sign * (f_a.T @ f_a)
+                self.rhs[a] += sign * (f_a.T @ rewards[rows[lo : lo + _CHUNK]])
 
     def add_samples(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_features: np.ndarray) -> None:
         """Append samples: only their rows enter the fixed blocks; the cross blocks pick them up at the
@@ -199,9 +205,53 @@ class LSTDQSystem:
         self._features.append_columns(new_features)
         self._next_features.append_columns(new_next_features)
 
+    def restrict(self, keep: np.ndarray, boundary: np.ndarray, boundary_reward: float) -> LSTDQSystem:
+        """The system of a HAPI sub-MDP (eqs. 16, 21-22) derived from this one, which is left unchanged.
+
+        ``keep`` (over this system's rows) selects ``D_{i+1}``; ``boundary`` (over the kept rows) marks the
+        samples relabelled terminal with reward ``boundary_reward``. Only the removed and relabelled rows
+        are multiplied out of the blocks, so a child costs ``O((removed + boundary) k^2)`` plus a copy; it
+        inherits this system's next actions (the parent's policy), which warm-starts its policy iteration.
+        """
+        keep_idx = np.flatnonzero(keep)
+        drop_idx = np.flatnonzero(~np.asarray(keep, dtype=bool))
+        relabel_idx = keep_idx[np.asarray(boundary, dtype=bool)]
+        child = object.__new__(LSTDQSystem)
+        child.n_actions, child.gamma = self.n_actions, self.gamma
+        child.gram, child.rhs, child.cross = self.gram.copy(), self.rhs.copy(), self.cross.copy()
+        child._add_fixed_blocks(self.features[drop_idx], self.actions[drop_idx], self.rewards[drop_idx], -1.0)
+        live = ~self._absorbing.view & (self.next_actions >= 0)
+        for rows in (drop_idx, relabel_idx):  # their successor features leave the cross blocks
+            rows = rows[live[rows]]
+            if rows.size:
+                child._accumulate_from(self, rows, self.next_actions[rows], -1.0)
+        rewards = self.rewards[keep_idx].copy()
+        relabel_local = np.flatnonzero(boundary)
+        delta = np.zeros(len(keep_idx))
+        delta[relabel_local] = boundary_reward - rewards[relabel_local]
+        for a in range(self.n_actions):
+            rows = relabel_local[self.actions[keep_idx][relabel_local] == a]
+            if rows.size:
+                child.rhs[a] += self.features[keep_idx[rows]].T @ delta[rows]
+        rewards[relabel_local] = boundary_reward
+        next_features = self.next_features[keep_idx].copy()
+        next_features[relabel_local] = 0.0
+        absorbing = self._absorbing.view[keep_idx].copy()
+        absorbing[relabel_local] = True
+        child._features = _GrowingRows(self.features[keep_idx])
+        child._next_features = _GrowingRows(next_features)
+        child._actions = _GrowingRows(self.actions[keep_idx])
+        child._rewards = _GrowingRows(rewards)
+        child._next_actions = _GrowingRows(self.next_actions[keep_idx])
+        child._absorbing = _GrowingRows(absorbing)
+        return child
+
     def _accumulate(self, rows: np.ndarray, next_actions: np.ndarray, sign: float) -> None:
-        """Add ``sign * f(x_i) f(x'_i)^T`` to block ``(a_i, next_actions_i)`` for the given rows."""
-        code = self.actions[rows] * self.n_actions + next_actions
+        self._accumulate_from(self, rows, next_actions, sign)
+
+    def _accumulate_from(self, source: LSTDQSystem, rows: np.ndarray, next_actions: np.ndarray, sign: float) -> None:
+        """Add ``sign * f(x_i) f(x'_i)^T`` (rows of ``source``) to block ``(a_i, next_actions_i)``."""
+        code = source.actions[rows] * self.n_actions + next_actions
         order = np.argsort(code, kind="stable")
         rows, code = rows[order], code[order]
         bounds = np.flatnonzero(np.diff(code)) + 1
@@ -211,7 +261,7 @@ class LSTDQSystem:
             a, b = divmod(int(code[group[0]]), self.n_actions)
             for lo in range(0, group.size, _CHUNK):
                 sel = rows[group[lo : lo + _CHUNK]]
-                self.cross[a, b] += sign * (self.features[sel].T @ self.next_features[sel])
+                self.cross[a, b] += sign * (source.features[sel].T @ source.next_features[sel])
 
     def set_policy(self, next_actions: np.ndarray) -> int:
         """Point the cross blocks at a new policy's next actions; returns how many samples changed."""

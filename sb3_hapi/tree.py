@@ -7,8 +7,11 @@ Decisions on the paper's open points (documented in the README too):
 * **Empty split** (no sample below ``mu_i``): node ``i`` is the last node.
 * **The last sub-MDP** ``M_2n`` (at most ``n_min`` samples left, or ``max_depth`` reached) gets its
   own API fit on ``D_{n+1}``, as in the paper; it has no threshold (``-inf``).
-* **Dictionaries**: each node builds its own features from its own samples (``FeatureSpec.build``),
-  as KLSPI run on the sub-MDP would; pass ``shared_features=True`` to reuse the root's.
+* **Dictionaries**: with ``shared_features`` (the algorithms' default) every node uses the root's
+  features (ALD dictionary); otherwise each node builds its own from its samples, as KLSPI run on the
+  sub-MDP would. Measured on mountain car: no loss in success from sharing, and far less work.
+* **Initial policy of a node**: the parent's final policy (a warm start); ``node_init="random"``
+  draws a fresh random policy per node.
 * **Terminal reward r_T** of the boundary relabel (eq. 16): by default the largest reward seen on a
   terminated sample of the root data (100 on the paper's tasks); any float may be given.
 """
@@ -22,7 +25,7 @@ import numpy as np
 
 from sb3_hapi.api import ApiSolver, QFunction, SampleBatch
 from sb3_hapi.features import as_states
-from sb3_hapi.lstdq import PolicyIterationInfo
+from sb3_hapi.lstdq import PolicyIterationInfo, q_values
 
 __all__ = [
     "DecompositionTree",
@@ -160,39 +163,73 @@ def decompose(
     max_depth: int = 50,
     terminal_reward: float | str = "auto",
     shared_features: bool = False,
+    node_init: str = "parent",
     on_node: Callable[[TreeNode], None] | None = None,
 ) -> DecompositionTree:
     """Algorithm 1: fit API on ``D_i``, split at ``mu_i = beta * max V_i``, relabel boundaries, recurse on ``D_{i+1}``.
 
     ``batch`` is never modified: every relabel is made on a copy.
 
+    With ``shared_features`` every node uses the root's feature map, and each node's normal equations are
+    derived from its parent's by removing the rows that left and relabelling the boundary rows
+    (:meth:`LSTDQSystem.restrict`), so the whole tree costs about one full system build. Otherwise each
+    node builds its own features (e.g. its own ALD dictionary) from its samples.
+
+    :param node_init: initial policy of each node's policy iteration: ``"parent"`` (the parent's final
+        policy, a warm start) or ``"random"`` (a fresh random policy, as the paper's root).
     :param on_node: called with each node as soon as it is fitted (callbacks' ``on_decomposition``).
     """
+    if node_init not in ("parent", "random"):
+        raise ValueError(f"node_init must be 'parent' or 'random', got {node_init!r}")
     r_t = resolve_terminal_reward(batch, terminal_reward)
-    root_features = solver.feature_spec.build(batch) if shared_features else None
     tree = DecompositionTree()
+    shared_map = solver.feature_spec.build(batch) if shared_features else None
+    system = solver.build_system(batch, shared_map) if shared_map is not None else None
     data, n_boundary, depth = batch, 0, 0
-    while True:
-        q_function, info = solver.solve(data, rng, feature_map=root_features)
-        node = TreeNode(len(tree.nodes), depth, -np.inf, len(data), n_boundary, float("nan"), q_function, info)
+    weights: np.ndarray | None = None
+
+    def add(node: TreeNode) -> None:
         tree.nodes.append(node)
-        mu, max_value, below, boundary = split_samples(data, q_function, beta, r_t)
-        node.max_value = max_value
-        is_last = depth + 1 >= max_depth or max_value <= 0.0 or not below.any()
-        if not is_last:
-            node.threshold = mu
         if on_node is not None:
             on_node(node)
+
+    while True:
+        init = weights if node_init == "parent" else None
+        if system is not None and shared_map is not None:
+            q_function, info = solver.solve_system(system, shared_map, rng, init)
+            values = q_values(system.features, q_function.weights).max(axis=1)
+        else:
+            fmap = solver.feature_spec.build(data)
+            q_function, info = solver.solve(data, rng, feature_map=fmap, initial_weights=None)
+            values = q_function.value(data.obs)
+        weights = q_function.weights
+        node = TreeNode(len(tree.nodes), depth, -np.inf, len(values), n_boundary, float(values.max()), q_function, info)
+        mu = beta * node.max_value
+        below = values < mu
+        is_last = depth + 1 >= max_depth or node.max_value <= 0.0 or not below.any()
+        if not is_last:
+            node.threshold = mu
+        add(node)
         if is_last:
             break
-        data = data.subset(below).relabel_terminal(boundary, r_t)
+        # Eq. (22): samples of D_{i+1} whose successor reaches mu_i become terminal with reward r_T (eq. 16).
+        if system is not None:
+            live = ~system.absorbing[below]
+            boundary = (q_values(system.next_features[below], weights).max(axis=1) >= mu) & live
+            system = system.restrict(below, boundary, r_t)
+        else:
+            boundary = (q_function.value(data.next_obs[below]) >= mu) & ~data.terminated[below]
+            data = data.subset(below).relabel_terminal(boundary, r_t)
         n_boundary, depth = int(boundary.sum()), depth + 1
-        if len(data) <= n_min:
-            q_function, info = solver.solve(data, rng, feature_map=root_features)
-            last = TreeNode(len(tree.nodes), depth, -np.inf, len(data), n_boundary, float(q_function.value(data.obs).max()),
-                            q_function, info)
-            tree.nodes.append(last)
-            if on_node is not None:
-                on_node(last)
+        if int(below.sum()) <= n_min:
+            # The last sub-MDP M_2n (at most n_min samples) gets its own API fit and acts wherever no node does.
+            if system is not None and shared_map is not None:
+                q_function, info = solver.solve_system(system, shared_map, rng, weights if node_init == "parent" else None)
+                last_values = q_values(system.features, q_function.weights).max(axis=1)
+            else:
+                q_function, info = solver.solve(data, rng)
+                last_values = q_function.value(data.obs)
+            add(TreeNode(len(tree.nodes), depth, -np.inf, len(last_values), n_boundary, float(last_values.max()),
+                         q_function, info))
             break
     return tree

@@ -262,3 +262,29 @@ def test_online_api_incremental_blocks_equal_a_fresh_build() -> None:
     fresh.set_policy(online.system.next_actions)
     np.testing.assert_allclose(online.system.matrix(), fresh.matrix(), atol=1e-9)
     np.testing.assert_allclose(online.system.rhs, fresh.rhs, atol=1e-9)
+
+
+def test_restricted_system_equals_a_fresh_build_of_the_relabelled_subset() -> None:
+    """A HAPI child system derived by removing and relabelling rows equals one built from scratch."""
+    rng = np.random.default_rng(8)
+    m, k = 800, 9
+    f, f2 = rng.normal(size=(m, k)), rng.normal(size=(m, k))
+    term = rng.random(m) < 0.05
+    f2[term] = 0.0
+    acts, rewards = rng.integers(0, 2, m), rng.normal(size=m)
+    parent = LSTDQSystem(f, acts, rewards, f2, 2, 0.9)
+    parent.set_policy(rng.integers(0, 2, m))
+    keep = rng.random(m) < 0.8
+    boundary = (rng.random(int(keep.sum())) < 0.1) & ~term[keep]
+    child = parent.restrict(keep, boundary, 100.0)
+    r_child = rewards[keep].copy()
+    r_child[boundary] = 100.0
+    f2_child = f2[keep].copy()
+    f2_child[boundary] = 0.0
+    fresh = LSTDQSystem(f[keep], acts[keep], r_child, f2_child, 2, 0.9)
+    fresh.set_policy(parent.next_actions[keep])
+    np.testing.assert_allclose(child.matrix(), fresh.matrix(), atol=1e-9)
+    np.testing.assert_allclose(child.rhs, fresh.rhs, atol=1e-9)
+    np.testing.assert_array_equal(child.absorbing, term[keep] | boundary)
+    # the parent is untouched
+    np.testing.assert_array_equal(parent.rewards, rewards)
