@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sb3_hapi.api import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
 from sb3_hapi.features import (
@@ -288,3 +290,49 @@ def test_restricted_system_equals_a_fresh_build_of_the_relabelled_subset() -> No
     np.testing.assert_array_equal(child.absorbing, term[keep] | boundary)
     # the parent is untouched
     np.testing.assert_array_equal(parent.rewards, rewards)
+
+
+# ---------------------------------------------------------------------------- property tests (hypothesis)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n_states=st.integers(3, 9), n_actions=st.integers(2, 3),
+       gamma=st.floats(0.5, 0.95))
+def test_property_lstdq_equals_exact_q(seed: int, n_states: int, n_actions: int, gamma: float) -> None:
+    rng = np.random.default_rng(seed)
+    nxt, reward = random_absorbing_mdp(rng, n_states, n_actions)
+    policy = rng.integers(0, n_actions, size=n_states)
+    batch = tabular_batch(nxt, reward)
+    feats = OneHot(n_states)
+    f, f2 = feats(batch.obs), feats(batch.next_obs)
+    f2[batch.terminated] = 0.0
+    w = lstdq(f, batch.actions, batch.rewards, f2, policy[batch.next_obs[:, 0].astype(int)], n_actions, gamma)
+    q = exact_q(nxt, reward, policy, gamma)
+    np.testing.assert_allclose(w.T[1:], q[1:], rtol=1e-7, atol=1e-7)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n_states=st.integers(3, 9), n_actions=st.integers(2, 3))
+def test_property_policy_iteration_is_optimal_on_tabular_mdps(seed: int, n_states: int, n_actions: int) -> None:
+    rng = np.random.default_rng(seed)
+    nxt, reward = random_absorbing_mdp(rng, n_states, n_actions)
+    batch = tabular_batch(nxt, reward)
+    solver = ApiSolver(FixedFeatureSpec(OneHot(n_states)), n_actions, 0.9, ridge=0.0, max_iterations=50)
+    q_fn, info = solver.solve(batch, rng)
+    q_star = value_iteration(nxt, reward, 0.9)
+    states = np.arange(1, n_states)[:, None]
+    # Optimal values are reached; the greedy action is optimal (up to ties).
+    np.testing.assert_allclose(q_fn(states).max(1), q_star[1:].max(1), atol=1e-6)
+    chosen = q_star[1:][np.arange(n_states - 1), q_fn.greedy(states)]
+    np.testing.assert_allclose(chosen, q_star[1:].max(1), atol=1e-6)
+    assert info.stop_reason != "max_iterations"
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), threshold=st.floats(0.005, 0.5), m=st.integers(1, 400))
+def test_property_ald_residuals_at_most_threshold(seed: int, threshold: float, m: int) -> None:
+    rng = np.random.default_rng(seed)
+    states = rng.uniform(-1, 1, size=(m, 2))
+    widths = np.array([0.4, 0.3])
+    dic = ald_dictionary(states, widths, threshold, chunk_size=64)
+    assert np.all(ald_residuals(states, dic) <= threshold + 1e-9)
