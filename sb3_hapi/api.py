@@ -144,6 +144,8 @@ class ApiSolver:
     :param ridge: relative ridge of the LSTDQ solve.
     :param max_iterations: cap on policy iterations.
     :param tol: relative weight-change tolerance.
+    :param backend: ``"numpy"`` (default) or ``"torch"`` (:mod:`sb3_hapi.backends`, on ``device``) for batch fits.
+    :param device: torch device of the torch backend (``"cuda"`` or ``"cpu"``).
     """
 
     feature_spec: FeatureSpec
@@ -152,6 +154,8 @@ class ApiSolver:
     ridge: float = 1e-3
     max_iterations: int = 30
     tol: float = 1e-6
+    backend: str = "numpy"
+    device: str = "cpu"
 
     def solve(
         self,
@@ -162,6 +166,18 @@ class ApiSolver:
     ) -> tuple[QFunction, PolicyIterationInfo]:
         """Fit a Q-function on ``batch`` from a random initial policy (seeded by ``rng``) or ``initial_weights``."""
         fmap = self.feature_spec.build(batch) if feature_map is None else feature_map
+        if self.backend == "torch":
+            from sb3_hapi.backends import torch_policy_iteration
+
+            features, next_features = fmap(batch.obs), fmap(batch.next_obs)
+            next_features[batch.terminated] = 0.0
+            shape = (self.n_actions, fmap.n_features)
+            if initial_weights is None or initial_weights.shape != shape:
+                initial_weights = rng.standard_normal(shape)
+            weights, info = torch_policy_iteration(features, batch.actions, batch.rewards, next_features, self.n_actions,
+                                                   self.gamma, initial_weights, self.max_iterations, self.tol, self.ridge,
+                                                   self.device)
+            return QFunction(fmap, weights), info
         return self.solve_system(self.build_system(batch, fmap), fmap, rng, initial_weights)
 
     def build_system(self, batch: SampleBatch, feature_map: FeatureMap) -> LSTDQSystem:

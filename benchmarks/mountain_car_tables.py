@@ -1,0 +1,190 @@
+"""Tables I and II (and Figs. 7, 8): KLSPI vs HKLSPI on mountain car, Models 1-5, from the same samples.
+
+Each run collects ``N`` episodes adaptively with HKLSPI's ``learn()`` (the online estimate is flat
+KLSPI, so the samples do not depend on the final fit), then fits KLSPI on the very same replay
+buffer; both greedy policies are rolled out once from (-0.5, 0). Runs are resumable records
+(``sb3_hapi.sweep``): a killed sweep resumes where it stopped.
+
+    python benchmarks/mountain_car_tables.py --config paper --runs 100          # Tables I/II, paper settings
+    python benchmarks/mountain_car_tables.py --config default --runs 100 --episodes 10
+    python benchmarks/mountain_car_tables.py --config paper --figures --runs 100  # + N = 1..30 curves
+
+Writes ``docs/results/mountain_car_tables_<config>.md`` (and ``.png`` with ``--figures``); the records
+are kept in ``benchmarks/records/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+MODELS = {
+    1: "MountainCar-HAPI-v0",
+    2: "MountainCarGravityUniform-HAPI-v0",
+    3: "MountainCarGravityGaussian-HAPI-v0",
+    4: "MountainCarActionUniform-HAPI-v0",
+    5: "MountainCarActionGaussian-HAPI-v0",
+}
+
+# The paper's settings (section IV-B): widths (0.5, 0.05), gamma 0.9, beta 0.3, N_min 100, eta 0.1,
+# plain epsilon-greedy, a KLSPI (own ALD dictionary, random initial policy) per sub-MDP. The online
+# re-solve every 50 steps stands for the paper's "every time step" (REFERENCE: 50-250 steps are equivalent).
+CONFIGS: dict[str, dict[str, Any]] = {
+    "paper": dict(kernel_widths=(0.5, 0.05), gamma=0.9, beta=0.3, n_min=100, exploration_rate=0.1, sticky_steps=1,
+                  train_freq=50, shared_features=False, node_init="random"),
+    "default": {},
+}
+HIERARCHY_KEYS = {"beta", "n_min", "max_depth", "terminal_reward", "shared_features", "node_init"}
+
+PAPER_SR = {1: (0.10, 0.71, 0.10, 0.76, 0.12, 0.89), 2: (0.11, 0.85, 0.12, 0.84, 0.09, 0.89),
+            3: (0.13, 0.71, 0.20, 0.82, 0.16, 0.86), 4: (0.10, 0.83, 0.12, 0.84, 0.13, 0.86),
+            5: (0.11, 0.70, 0.15, 0.86, 0.16, 0.85)}
+PAPER_AS = {1: (266.50, 154.39, 285.10, 127.62, 253.58, 131.89), 2: (217.00, 150.21, 222.25, 142.75, 235.00, 129.37),
+            3: (237.90, 146.03, 236.00, 143.59, 288.06, 132.37), 4: (260.90, 147.66, 286.33, 147.8, 291.15, 129.27),
+            5: (292.50, 152.73, 270.60, 129.8, 285.38, 125.47)}
+OUT = Path(__file__).resolve().parents[1] / "docs" / "results"
+RECORDS = Path(__file__).resolve().parent / "records"
+
+
+def run_one(task: dict[str, Any]) -> dict[str, Any]:
+    """One paired run: collect N episodes, fit HKLSPI and KLSPI on the same buffer, roll both out."""
+    import torch
+
+    from sb3_hapi import HKLSPI, KLSPI
+    from sb3_hapi.evaluation import goal_rollout
+
+    torch.set_num_threads(1)
+    warnings.filterwarnings("ignore")
+    config = dict(CONFIGS[task["config"]])
+    env_id, seed = MODELS[task["model"]], task["seed"]
+    start = time.perf_counter()
+    hapi = HKLSPI(env_id, seed=seed, collection_episodes=task["episodes"], **config).learn()
+    collect_and_fit = time.perf_counter() - start
+    hapi_fit = hapi.fit_time
+    flat_config = {k: v for k, v in config.items() if k not in HIERARCHY_KEYS}
+    start = time.perf_counter()
+    flat = KLSPI(env_id, seed=seed, **flat_config).fit(hapi.replay_buffer)  # type: ignore[arg-type]
+    flat_fit = time.perf_counter() - start
+    record: dict[str, Any] = {"samples": int(hapi.num_timesteps), "tree_nodes": len(hapi.tree or []),
+                              "collection_s": hapi.collection_time, "learn_s": collect_and_fit,
+                              "klspi_fit_s": flat_fit, "hklspi_fit_s": hapi_fit}
+    buffer = hapi.replay_buffer
+    assert buffer is not None
+    record["goals_collected"] = int((buffer.dones[: buffer.pos] * (1 - buffer.timeouts[: buffer.pos])).sum())
+    for name, model in (("hklspi", hapi), ("klspi", flat)):
+        # Models 2-5 are noisy: the evaluation rollout is seeded per run, as the collection is.
+        result = goal_rollout(model, env_id, seed=seed)
+        record[f"{name}_success"] = bool(result.success)
+        record[f"{name}_steps"] = int(result.steps) if result.success else None
+    return record
+
+
+def tasks_for(config: str, models: list[int], episodes: list[int], runs: int) -> list[dict[str, Any]]:
+    return [{"config": config, "model": m, "episodes": n, "seed": s} for m in models for n in episodes for s in range(runs)]
+
+
+def write_tables(records: list[dict[str, Any]], config: str, episodes: list[int], path: Path, wall: float) -> None:
+    from sb3_hapi.sweep import format_interval, markdown_table, summarise
+
+    rows = summarise(records, by=["model", "episodes"],
+                     metrics=["klspi_success", "hklspi_success", "klspi_steps", "hklspi_steps", "samples", "tree_nodes",
+                              "learn_s", "klspi_fit_s"])
+    by_cell = {(r["model"], r["episodes"]): r for r in rows}
+    lines = [f"# Mountain car, Tables I and II: KLSPI vs HKLSPI from the same samples (`{config}` settings)", "",
+             f"Settings: `{CONFIGS[config] or 'the library defaults'}`.", "",
+             "Each cell: mean [95% interval] over the runs (Wilson for success rates, t for steps; steps average the "
+             "successful runs only, as the paper's). Paper values in parentheses where the paper has the cell.", ""]
+    for title, metric, paper in (("Table I: success rate", "success", PAPER_SR), ("Table II: average steps to goal",
+                                                                                 "steps", PAPER_AS)):
+        header = ["model"] + [f"{alg} N={n}" for n in episodes for alg in ("KLSPI", "HKLSPI")]
+        table = [f"## {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for model in sorted({r["model"] for r in rows}):
+            cells = [f"Model {model}"]
+            for n in episodes:
+                row = by_cell.get((model, n))
+                for j, alg in enumerate(("klspi", "hklspi")):
+                    if row is None or row.get(f"{alg}_{metric}_n", 0) == 0:
+                        cells.append("n/a")
+                        continue
+                    text = format_interval(row, f"{alg}_{metric}", ".2f" if metric == "success" else ".1f")
+                    if n in (10, 20, 30):
+                        text += f" ({paper[model][2 * (n // 10 - 1) + j]:g})"
+                    cells.append(text)
+            table.append("| " + " | ".join(cells) + " |")
+        lines += table + [""]
+    lines += ["## Per cell: samples, tree size, time", "",
+              markdown_table(rows, {"model": "model", "N": "episodes", "runs": "runs", "failed": "failed",
+                                    "samples": lambda r: f"{r['samples_mean']:.0f}",
+                                    "tree nodes": lambda r: f"{r['tree_nodes_mean']:.1f}",
+                                    "learn (collect + HKLSPI fit) s": lambda r: f"{r['learn_s_mean']:.2f}",
+                                    "KLSPI fit s": lambda r: f"{r['klspi_fit_s_mean']:.3f}"}), "",
+              f"Sweep wall time for the runs not yet recorded at start: {wall:.0f} s on this machine (2 workers).", ""]
+    path.write_text("\n".join(lines))
+
+
+def plot_curves(records: list[dict[str, Any]], config: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sb3_hapi.sweep import summarise
+
+    rows = [r for r in summarise(records, by=["model", "episodes"], metrics=["klspi_success", "hklspi_success",
+                                                                           "klspi_steps", "hklspi_steps"])
+            if r["model"] == 1]
+    rows.sort(key=lambda r: r["episodes"])
+    n = [r["episodes"] for r in rows]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for alg, colour in (("klspi", "tab:blue"), ("hklspi", "tab:red")):
+        for ax, metric in zip(axes, ("success", "steps"), strict=True):
+            mean = [r[f"{alg}_{metric}_mean"] for r in rows]
+            lo = [r[f"{alg}_{metric}_lo"] for r in rows]
+            hi = [r[f"{alg}_{metric}_hi"] for r in rows]
+            ax.plot(n, mean, "o-", color=colour, label=alg.upper())
+            ax.fill_between(n, lo, hi, color=colour, alpha=0.2)
+    axes[0].set(xlabel="sampling episodes N", ylabel="success rate", title="Fig. 7: success rate (Model 1)", ylim=(0, 1.05))
+    axes[1].set(xlabel="sampling episodes N", ylabel="steps to goal", title="Fig. 8: average steps to goal (Model 1)")
+    axes[1].axhline(86, color="grey", ls="--", lw=1, label="optimum (86)")
+    for ax in axes:
+        ax.legend()
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{config} settings, 95% intervals")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", choices=sorted(CONFIGS), default="paper")
+    parser.add_argument("--runs", type=int, default=100)
+    parser.add_argument("--models", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    parser.add_argument("--episodes", type=int, nargs="+", default=[10, 20, 30])
+    parser.add_argument("--figures", action="store_true", help="also N = 1, 2, 5, 15, 25 on Model 1 for Figs. 7-8")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--backend", choices=["process", "ray"], default="process")
+    args = parser.parse_args()
+    from sb3_hapi.sweep import run_sweep
+
+    tasks = tasks_for(args.config, args.models, args.episodes, args.runs)
+    curve_episodes = sorted(set(args.episodes) | {1, 2, 5, 15, 25}) if args.figures else []
+    if args.figures:
+        tasks += [t for t in tasks_for(args.config, [1], curve_episodes, args.runs) if t["episodes"] not in args.episodes]
+    RECORDS.mkdir(parents=True, exist_ok=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    records = run_sweep(tasks, run_one, RECORDS / f"mountain_car_{args.config}.jsonl", workers=args.workers,
+                        backend=args.backend)
+    wall = time.perf_counter() - start
+    write_tables([r for r in records if r["episodes"] in args.episodes], args.config, args.episodes,
+                 OUT / f"mountain_car_tables_{args.config}.md", wall)
+    if args.figures:
+        plot_curves(records, args.config, OUT / f"mountain_car_curves_{args.config}.png")
+    print(f"wrote {OUT / f'mountain_car_tables_{args.config}.md'} ({len(records)} runs, {wall:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
