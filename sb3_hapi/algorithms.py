@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import difflib
+import inspect
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from sb3_hapi.api import AldKernelSpec, FeatureSpec, FixedFeatureSpec
-from sb3_hapi.common import ApiAlgorithm, HierarchyConfig
+from sb3_hapi.common import ApiAlgorithm, HierarchyConfig, check_integer, check_real
 from sb3_hapi.features import KernelFeatures, PolynomialFeatures
 
 __all__ = ["HKLSPI", "HLSPI", "KLSPI", "LSPI"]
@@ -22,42 +24,77 @@ DEFAULT_WIDTH_FRACTION = 0.1
 def _hierarchy(
     beta: float, n_min: int, max_depth: int, terminal_reward: float | str, shared_features: bool
 ) -> HierarchyConfig:
-    if not (0.0 < beta < 1.0):
-        raise ValueError(f"beta must be in (0, 1) (eq. 19; the paper uses 0.3), got {beta!r}")
-    for name, value in (("n_min", n_min), ("max_depth", max_depth)):
-        if int(value) != value or value < 1:
-            raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if isinstance(terminal_reward, str) and terminal_reward != "auto":
-        raise ValueError(f"terminal_reward must be a float or 'auto', got {terminal_reward!r}")
-    return HierarchyConfig(float(beta), int(n_min), int(max_depth), terminal_reward, bool(shared_features))
+    beta = check_real("beta", beta, 0.0, 1.0, hint="pass the threshold factor of eq. (19), e.g. the paper's beta=0.3")
+    n_min = check_integer("n_min", n_min, hint="pass N_min of Algorithm 1, e.g. the paper's n_min=100 (20 on the chain)")
+    max_depth = check_integer("max_depth", max_depth, hint="pass a cap on the number of tree nodes, e.g. max_depth=50")
+    if isinstance(terminal_reward, str):
+        if terminal_reward != "auto":
+            raise ValueError(f"terminal_reward must be a float or 'auto', got {terminal_reward!r}; pass e.g. the goal reward "
+                             "terminal_reward=100.0, or 'auto' (the largest terminal reward seen)")
+    else:
+        terminal_reward = check_real("terminal_reward", terminal_reward, -np.inf,
+                                     hint="pass the goal reward, e.g. terminal_reward=100.0, or 'auto'")
+    return HierarchyConfig(beta, n_min, max_depth, terminal_reward, bool(shared_features))
+
+
+_HIERARCHY_ARGUMENTS = ("beta", "n_min", "max_depth", "terminal_reward", "shared_features")
+
+
+def _check_keywords(algo: type[ApiAlgorithm], kwargs: dict[str, Any]) -> None:
+    """A TypeError naming an unknown keyword argument, with the closest valid one (rl-zoo3 YAML typos)."""
+    known: set[str] = set()
+    for cls in algo.__mro__:
+        if "__init__" in cls.__dict__ and issubclass(cls, ApiAlgorithm):
+            known |= {name for name, p in inspect.signature(cls.__dict__["__init__"]).parameters.items()
+                      if p.kind is p.KEYWORD_ONLY}
+    for name in kwargs:
+        if name in known:
+            continue
+        if name in _HIERARCHY_ARGUMENTS:
+            raise TypeError(f"{algo.__name__} got {name}=, a hierarchy argument, but {algo.__name__} is flat: use "
+                            f"H{algo.__name__} for the HAPI decomposition, or drop {name}")
+        close = difflib.get_close_matches(name, sorted(known), n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise TypeError(f"{algo.__name__} got an unknown keyword argument {name!r}{hint}; "
+                        f"see help({algo.__name__}) for its hyperparameters")
 
 
 class _PolynomialMixin(ApiAlgorithm):
     """Linear features: the polynomial basis of eq. (46) per state dimension."""
 
+    _saved_attributes = (*ApiAlgorithm._saved_attributes, "degree", "feature_scale")
     degree: int
     feature_scale: float | Sequence[float] | None
 
     def _init_polynomial(self, degree: int, feature_scale: float | Sequence[float] | None) -> None:
-        if int(degree) != degree or degree < 1:
-            raise ValueError(f"degree must be a positive integer, got {degree!r}")
-        if feature_scale is not None and not np.all(np.asarray(feature_scale, dtype=float) > 0):
-            raise ValueError(f"feature_scale must be positive, got {feature_scale!r}")
-        self.degree = int(degree)
+        self.degree = check_integer("degree", degree, hint="pass the polynomial degree of eq. (46), e.g. the paper's degree=4")
+        if feature_scale is not None:
+            scale = np.atleast_1d(np.asarray(feature_scale, dtype=float))
+            if scale.ndim != 1 or not np.all(np.isfinite(scale)) or not np.all(scale > 0):
+                raise ValueError(f"feature_scale must be a positive finite number or one per observation dimension, got "
+                                 f"{feature_scale!r}; pass e.g. feature_scale=10/201 (the paper's chain) or None")
         self.feature_scale = feature_scale
 
     def _feature_spec(self) -> FeatureSpec:
         if self.feature_scale is None:
             low, high = self._obs_bounds()
             scale: Any = tuple(1.0 / np.maximum(np.maximum(np.abs(low), np.abs(high)), 1e-12))
+        elif np.ndim(self.feature_scale) == 0:
+            scale = self.feature_scale
         else:
-            scale = self.feature_scale if np.ndim(self.feature_scale) == 0 else tuple(self.feature_scale)  # type: ignore[arg-type]
+            scale = tuple(float(x) for x in self.feature_scale)  # type: ignore[union-attr]
+            if len(scale) not in (1, self.obs_dim):
+                raise ValueError(
+                    f"feature_scale has {len(scale)} entries but observations have {self.obs_dim} dimensions; "
+                    "give one scale per observation dimension, or a single number"
+                )
         return FixedFeatureSpec(PolynomialFeatures(self.degree, scale, self.obs_dim))
 
 
 class _KernelMixin(ApiAlgorithm):
     """Gaussian kernel features (eqs. 47, 50) over an ALD-sparsified or a fixed dictionary."""
 
+    _saved_attributes = (*ApiAlgorithm._saved_attributes, "kernel_widths", "dictionary", "ald_threshold")
     kernel_widths: Sequence[float] | None
     dictionary: np.ndarray | None
     ald_threshold: float
@@ -65,29 +102,36 @@ class _KernelMixin(ApiAlgorithm):
 
     def _init_kernel(self, kernel_widths: Sequence[float] | float | None, dictionary: Any, ald_threshold: float,
                      max_dictionary_size: int) -> None:
-        if not (0.0 < ald_threshold < 1.0):
-            raise ValueError(f"ald_threshold must be in (0, 1), got {ald_threshold!r}")
-        if int(max_dictionary_size) != max_dictionary_size or max_dictionary_size < 1:
-            raise ValueError(f"max_dictionary_size must be a positive integer, got {max_dictionary_size!r}")
+        self.ald_threshold = check_real("ald_threshold", ald_threshold, 0.0, 1.0,
+                                        hint="pass the ALD threshold delta, e.g. ald_threshold=0.05 (the paper's robot: 0.01)")
+        self.max_dictionary_size = check_integer("max_dictionary_size", max_dictionary_size,
+                                                 hint="pass a cap on the ALD dictionary, e.g. max_dictionary_size=500")
+        obs_dim = self.obs_dim if getattr(self, "observation_space", None) is not None else None
         if kernel_widths is not None:
-            widths = np.atleast_1d(np.asarray(kernel_widths, dtype=float))
-            if not np.all(widths > 0) or not np.all(np.isfinite(widths)):
-                raise ValueError(f"kernel_widths must be positive and finite, got {kernel_widths!r}")
-            if self.observation_space is not None and len(widths) != self.obs_dim:
+            widths = np.asarray(kernel_widths, dtype=float)
+            if widths.ndim == 0 and obs_dim is not None:
+                widths = np.full(obs_dim, float(widths))  # one width for every dimension (the paper's robot: 4)
+            widths = np.atleast_1d(widths)
+            if widths.ndim != 1 or not np.all(np.isfinite(widths)) or not np.all(widths > 0):
+                raise ValueError(f"kernel_widths must be positive and finite, got {kernel_widths!r}; give one Gaussian width "
+                                 "per observation dimension, e.g. kernel_widths=(0.5, 0.05) on mountain car")
+            if obs_dim is not None and len(widths) != obs_dim:
                 raise ValueError(
-                    f"kernel_widths has {len(widths)} entries but observations have {self.obs_dim} dimensions; "
-                    "give one width per observation dimension"
+                    f"kernel_widths has {len(widths)} entries but observations have {obs_dim} dimensions; "
+                    "give one width per observation dimension (or a single number for all)"
                 )
             kernel_widths = tuple(float(w) for w in widths)
         if dictionary is not None:
             dictionary = np.asarray(dictionary, dtype=np.float64)
             dictionary = dictionary.reshape(-1, 1) if dictionary.ndim == 1 else dictionary
-            if self.observation_space is not None and dictionary.shape[1] != self.obs_dim:
-                raise ValueError(f"dictionary has states of dimension {dictionary.shape[1]}, observations have {self.obs_dim}")
+            if dictionary.ndim != 2 or len(dictionary) == 0 or not np.all(np.isfinite(dictionary)):
+                raise ValueError(f"dictionary must be a non-empty finite array of states (n, d), got shape "
+                                 f"{dictionary.shape}; pass the centres of eq. (47), or None for an ALD dictionary")
+            if obs_dim is not None and dictionary.shape[1] != obs_dim:
+                raise ValueError(f"dictionary has states of dimension {dictionary.shape[1]}, observations have {obs_dim}; "
+                                 "pass centres of shape (n, observation dimension)")
         self.kernel_widths = kernel_widths  # type: ignore[assignment]
         self.dictionary = dictionary
-        self.ald_threshold = float(ald_threshold)
-        self.max_dictionary_size = int(max_dictionary_size)
 
     def _widths(self) -> tuple[float, ...]:
         if self.kernel_widths is not None:
@@ -138,6 +182,7 @@ class LSPI(_PolynomialMixin):
 
     def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, degree: int = 4,
                  feature_scale: float | Sequence[float] | None = None, **kwargs: Any):
+        _check_keywords(type(self), kwargs)
         self._init_polynomial(degree, feature_scale)
         super().__init__(policy, env, **kwargs)
 
@@ -159,6 +204,7 @@ class KLSPI(_KernelMixin):
     def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, kernel_widths: Sequence[float] | float | None = None,
                  dictionary: Any = None, ald_threshold: float = 0.05, max_dictionary_size: int = 500, **kwargs: Any):
         init_setup_model = kwargs.pop("_init_setup_model", True)
+        _check_keywords(type(self), kwargs)
         # The widths are checked against the observation space, known only once SB3 has the env.
         super().__init__(policy, env, _init_setup_model=False, **kwargs)
         self._init_kernel(kernel_widths, dictionary, ald_threshold, max_dictionary_size)

@@ -14,7 +14,9 @@ class HAPICallback(BaseCallback):
 
     Override :meth:`on_decomposition` (called once per fitted node, in order, as Algorithm 1 runs)
     and :meth:`on_tree` (called with the finished tree at the end of every fit). The hooks reach
-    callbacks nested in :class:`CallbackList` and :class:`EventCallback` (rl-zoo3 passes lists).
+    callbacks nested in :class:`CallbackList` and :class:`EventCallback` (rl-zoo3 passes lists),
+    ``EvalCallback``'s ``callback_on_new_best`` and ``callback_after_eval`` included; each callback
+    is called once per event even if it is nested twice.
     """
 
     def on_decomposition(self, node: TreeNode) -> None:
@@ -42,16 +44,21 @@ class TreeRecorder(HAPICallback):
         self.trees.append(tree)
 
 
-def _walk(callback: BaseCallback | None) -> list[HAPICallback]:
-    if callback is None:
+def _walk(callback: BaseCallback | None, seen: set[int] | None = None) -> list[HAPICallback]:
+    """Every HAPI callback inside ``callback``, once each, in order (lists, event callbacks, EvalCallback's hooks)."""
+    seen = set() if seen is None else seen
+    if callback is None or id(callback) in seen:
         return []
+    seen.add(id(callback))
     found: list[HAPICallback] = [callback] if isinstance(callback, HAPICallback) else []
+    children: list[BaseCallback | None] = []
     if isinstance(callback, CallbackList):
-        for child in callback.callbacks:
-            found += _walk(child)
+        children += callback.callbacks
     if isinstance(callback, EventCallback):
-        found += _walk(callback.callback)
-        found += _walk(getattr(callback, "callback_after_eval", None))  # EvalCallback
+        # EvalCallback keeps callback_after_eval in .callback and callback_on_new_best beside it.
+        children += [callback.callback, getattr(callback, "callback_on_new_best", None)]
+    for child in children:
+        found += _walk(child, seen)
     return found
 
 

@@ -31,7 +31,14 @@ class HAPIPolicy(BasePolicy):
         return th.as_tensor(self.predict_numpy(obs), device=observation.device)
 
     def predict_numpy(self, obs: np.ndarray) -> np.ndarray:
-        """Actions ``(m,)`` for states ``(m, d)``; uniform action 0 before any fit."""
+        """Actions ``(m,)`` for states ``(m, d)``; action 0 everywhere before any fit."""
+        finite = np.isfinite(obs).reshape(len(obs), -1).all(axis=1)
+        if not finite.all():
+            # A NaN makes every Q-value NaN and argmax silently returns action 0.
+            raise ValueError(
+                f"predict got a non-finite observation (row {int(np.flatnonzero(~finite)[0])}): "
+                "pass finite observations from the model's observation space"
+            )
         if self.tree is None or len(self.tree) == 0:
             return np.zeros(len(obs), dtype=np.int64)
         return self.tree.predict(obs)
