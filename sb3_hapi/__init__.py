@@ -6,7 +6,7 @@
 import hapi_envs  # noqa: F401  (registers Chain-HAPI-v0, MountainCar-HAPI-v0, P3ATTracker-HAPI-v0, ...)
 from sb3_hapi.algorithms import HKLSPI, HLSPI, KLSPI, LSPI
 from sb3_hapi.callbacks import HAPICallback, TreeRecorder
-from sb3_hapi.common import batch_from_buffer, replay_buffer_from_arrays
+from sb3_hapi.common import HAPIWarning, batch_from_buffer, replay_buffer_from_arrays
 from sb3_hapi.policies import HAPIPolicy
 from sb3_hapi.tree import DecompositionTree, TreeNode
 
@@ -20,6 +20,7 @@ __all__ = [
     "DecompositionTree",
     "HAPICallback",
     "HAPIPolicy",
+    "HAPIWarning",
     "TreeNode",
     "TreeRecorder",
     "batch_from_buffer",

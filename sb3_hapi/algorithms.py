@@ -22,7 +22,7 @@ DEFAULT_WIDTH_FRACTION = 0.1
 
 
 def _hierarchy(
-    beta: float, n_min: int, max_depth: int, terminal_reward: float | str, shared_features: bool
+    beta: float, n_min: int, max_depth: int, terminal_reward: float | str, shared_features: bool, node_init: str
 ) -> HierarchyConfig:
     beta = check_real("beta", beta, 0.0, 1.0, hint="pass the threshold factor of eq. (19), e.g. the paper's beta=0.3")
     n_min = check_integer("n_min", n_min, hint="pass N_min of Algorithm 1, e.g. the paper's n_min=100 (20 on the chain)")
@@ -34,10 +34,13 @@ def _hierarchy(
     else:
         terminal_reward = check_real("terminal_reward", terminal_reward, -np.inf,
                                      hint="pass the goal reward, e.g. terminal_reward=100.0, or 'auto'")
-    return HierarchyConfig(beta, n_min, max_depth, terminal_reward, bool(shared_features))
+    if node_init not in ("parent", "random"):
+        raise ValueError(f"node_init must be 'parent' or 'random', got {node_init!r}; pass 'parent' (warm start from the "
+                         "parent node's policy, the default) or 'random' (a fresh random policy per node)")
+    return HierarchyConfig(beta, n_min, max_depth, terminal_reward, bool(shared_features), node_init)
 
 
-_HIERARCHY_ARGUMENTS = ("beta", "n_min", "max_depth", "terminal_reward", "shared_features")
+_HIERARCHY_ARGUMENTS = ("beta", "n_min", "max_depth", "terminal_reward", "shared_features", "node_init")
 
 
 def _check_keywords(algo: type[ApiAlgorithm], kwargs: dict[str, Any]) -> None:
@@ -221,6 +224,8 @@ _HIER_DOC = """
     :param terminal_reward: ``r_T`` given to boundary samples (eq. 16); ``"auto"``: the largest terminal reward seen.
     :param shared_features: every node uses the root's features (dictionary); ``False``: each node builds its own
         ALD dictionary from its samples, as KLSPI run on the sub-MDP would (measured: no loss in success, fewer steps).
+    :param node_init: initial policy of each node's policy iteration: ``"parent"`` (the parent's final policy, a warm
+        start; default) or ``"random"`` (a fresh seeded random policy, as the root's).
 """
 
 
@@ -231,8 +236,10 @@ class HLSPI(LSPI):
     hierarchical = True
 
     def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, beta: float = 0.3, n_min: int = 100,
-                 max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = True, **kwargs: Any):
-        super().__init__(policy, env, hierarchy=_hierarchy(beta, n_min, max_depth, terminal_reward, shared_features), **kwargs)
+                 max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = True,
+                 node_init: str = "parent", **kwargs: Any):
+        hierarchy = _hierarchy(beta, n_min, max_depth, terminal_reward, shared_features, node_init)
+        super().__init__(policy, env, hierarchy=hierarchy, **kwargs)
 
 
 class HKLSPI(KLSPI):
@@ -242,5 +249,7 @@ class HKLSPI(KLSPI):
     hierarchical = True
 
     def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, beta: float = 0.3, n_min: int = 100,
-                 max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = True, **kwargs: Any):
-        super().__init__(policy, env, hierarchy=_hierarchy(beta, n_min, max_depth, terminal_reward, shared_features), **kwargs)
+                 max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = True,
+                 node_init: str = "parent", **kwargs: Any):
+        hierarchy = _hierarchy(beta, n_min, max_depth, terminal_reward, shared_features, node_init)
+        super().__init__(policy, env, hierarchy=hierarchy, **kwargs)

@@ -62,6 +62,7 @@ class HierarchyConfig:
     max_depth: int = 50
     terminal_reward: float | str = "auto"
     shared_features: bool = True
+    node_init: str = "parent"
 
 
 def batch_from_buffer(replay_buffer: ReplayBuffer) -> SampleBatch:
@@ -522,7 +523,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             dispatch_tree_event(callback, node=node)
 
         return decompose(batch, self.solver, self._fit_rng, beta=config.beta, n_min=config.n_min, max_depth=config.max_depth,
-                         terminal_reward=config.terminal_reward, shared_features=config.shared_features, on_node=on_node)
+                         terminal_reward=config.terminal_reward, shared_features=config.shared_features,
+                         node_init=getattr(config, "node_init", "parent"), on_node=on_node)
 
     def fit_batch(self, batch: SampleBatch, callback: BaseCallback | None = None) -> DecompositionTree:
         """Fit the final policy on ``batch``: the decomposition (HLSPI/HKLSPI) or one flat API (LSPI/KLSPI).

@@ -96,7 +96,14 @@ class DecompositionTree:
         if not self.nodes:
             raise RuntimeError("the decomposition tree is empty: fit the model first")
         obs = as_states(obs)
-        return [node.q_function(obs) for node in self.nodes]
+        features: dict[int, np.ndarray] = {}  # nodes sharing one feature map (shared_features) featurise once
+        q = []
+        for node in self.nodes:
+            fmap = node.q_function.features
+            if id(fmap) not in features:
+                features[id(fmap)] = fmap(obs)
+            q.append(q_values(features[id(fmap)], node.q_function.weights))
+        return q
 
     def region(self, obs: np.ndarray) -> np.ndarray:
         """Index of the node whose local policy acts in each state ``(m,)`` (Algorithm 2)."""
