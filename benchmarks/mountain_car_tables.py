@@ -30,11 +30,12 @@ MODELS = {
 }
 
 # The paper's settings (section IV-B): widths (0.5, 0.05), gamma 0.9, beta 0.3, N_min 100, eta 0.1,
-# plain epsilon-greedy, a KLSPI (own ALD dictionary, random initial policy) per sub-MDP. The online
-# re-solve every 50 steps stands for the paper's "every time step" (REFERENCE: 50-250 steps are equivalent).
+# plain epsilon-greedy, a KLSPI (own ALD dictionary, random initial policy) per sub-MDP, an (almost) unregularised
+# LSTDQ (the paper has no ridge; measured on 12 seeds, N = 10: success 0.58 at the library's ridge 1e-3, 0.67 at 1e-6).
+# The online re-solve every 50 steps stands for the paper's "every time step" (REFERENCE: 50-250 steps are equivalent).
 CONFIGS: dict[str, dict[str, Any]] = {
     "paper": dict(kernel_widths=(0.5, 0.05), gamma=0.9, beta=0.3, n_min=100, exploration_rate=0.1, sticky_steps=1,
-                  train_freq=50, shared_features=False, node_init="random"),
+                  train_freq=50, shared_features=False, node_init="random", ridge=1e-6),
     "default": {},
 }
 HIERARCHY_KEYS = {"beta", "n_min", "max_depth", "terminal_reward", "shared_features", "node_init"}
@@ -83,7 +84,8 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
 
 
 def tasks_for(config: str, models: list[int], episodes: list[int], runs: int) -> list[dict[str, Any]]:
-    return [{"config": config, "model": m, "episodes": n, "seed": s} for m in models for n in episodes for s in range(runs)]
+    # Seed-major order: an interrupted sweep has filled every cell evenly.
+    return [{"config": config, "model": m, "episodes": n, "seed": s} for s in range(runs) for m in models for n in episodes]
 
 
 def write_tables(records: list[dict[str, Any]], config: str, episodes: list[int], path: Path, wall: float) -> None:
