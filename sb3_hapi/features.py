@@ -27,6 +27,7 @@ __all__ = [
 
 FloatArray = np.ndarray
 _KERNEL_CUTOFF = 50.0  # squared scaled distance beyond which the Gaussian kernel is exactly zero
+_KERNEL_ROWS = 4096  # rows of x per block of gaussian_kernel
 
 
 def as_states(states: FloatArray) -> FloatArray:
@@ -87,14 +88,22 @@ def gaussian_kernel(x: FloatArray, y: FloatArray, widths: FloatArray) -> FloatAr
     :param widths: kernel widths ``sigma`` ``(d,)``, one per state dimension.
     :return: kernel matrix ``(m, n)``.
     """
-    xs = np.asarray(x, dtype=np.float64) / widths
+    x = np.asarray(x, dtype=np.float64)
     ys = np.asarray(y, dtype=np.float64) / widths
-    # |x - y|^2 = |x|^2 + |y|^2 - 2 x.y: one matrix product instead of an (m, n, d) tensor.
-    sq = (xs * xs).sum(1)[:, None] + (ys * ys).sum(1)[None, :] - 2.0 * (xs @ ys.T)
-    k = np.exp(-np.maximum(sq, 0.0))
-    # Values below e^-50 are zeroed: left in, their products are subnormal numbers, which make every
-    # later matrix product of the features two orders of magnitude slower (measured: 0.2 s vs 1 ms).
-    k[sq > _KERNEL_CUTOFF] = 0.0
+    y_sq = (ys * ys).sum(1)
+    k = np.empty((len(x), len(ys)))
+    # Row blocks keep the temporaries at a few MiB: full-size ones (m x n each) page-fault on every allocation.
+    for lo in range(0, len(x), _KERNEL_ROWS):
+        xs = x[lo : lo + _KERNEL_ROWS] / widths
+        # |x - y|^2 = |x|^2 + |y|^2 - 2 x.y: one matrix product instead of an (m, n, d) tensor.
+        sq = (xs * xs).sum(1)[:, None] + y_sq[None, :] - 2.0 * (xs @ ys.T)
+        np.maximum(sq, 0.0, out=sq)
+        block = k[lo : lo + _KERNEL_ROWS]
+        np.negative(sq, out=block)
+        np.exp(block, out=block)
+        # Values below e^-50 are zeroed: left in, their products are subnormal numbers, which make every
+        # later matrix product of the features two orders of magnitude slower (measured: 0.2 s vs 1 ms).
+        block[sq > _KERNEL_CUTOFF] = 0.0
     return k
 
 

@@ -32,7 +32,11 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_CHUNK = 65536  # samples per block update: bounds temporaries to _CHUNK x n_features
+_CHUNK_BYTES = 4 << 20  # gathered rows per block product: a few MiB stay in cache and below malloc's mmap threshold
+
+
+def _chunk_rows(n_features: int) -> int:
+    return max(1024, _CHUNK_BYTES // (8 * max(n_features, 1)))
 
 
 class NumericalError(ArithmeticError):
@@ -53,7 +57,8 @@ class _GrowingRows:
     """A 2-D array that grows by rows (and columns) with amortised doubling, so appends never copy everything."""
 
     def __init__(self, data: np.ndarray):
-        self._data = np.array(data, dtype=data.dtype, copy=True, ndmin=data.ndim)
+        # No copy: the system owns the arrays it is given (appends reallocate before they write).
+        self._data = np.asarray(data)
         self.rows = len(data)
         self.cols = data.shape[1] if data.ndim == 2 else 0
 
@@ -151,12 +156,13 @@ class LSTDQSystem:
 
     def _add_fixed_blocks(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, sign: float = 1.0) -> None:
         """Add (``sign=-1``: remove) rows' contributions to the fixed blocks ``G_a`` and ``b_a``."""
+        chunk = _chunk_rows(features.shape[1])
         for a in range(self.n_actions):
             rows = np.flatnonzero(actions == a)
-            for lo in range(0, len(rows), _CHUNK):
-                f_a = features[rows[lo : lo + _CHUNK]]
+            for lo in range(0, len(rows), chunk):
+                f_a = features[rows[lo : lo + chunk]]
                 self.gram[a] += sign * (f_a.T @ f_a)
-                self.rhs[a] += sign * (f_a.T @ rewards[rows[lo : lo + _CHUNK]])
+                self.rhs[a] += sign * (f_a.T @ rewards[rows[lo : lo + chunk]])
 
     def add_samples(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_features: np.ndarray) -> None:
         """Append samples: only their rows enter the fixed blocks; the cross blocks pick them up at the
@@ -225,7 +231,7 @@ class LSTDQSystem:
             rows = rows[live[rows]]
             if rows.size:
                 child._accumulate_from(self, rows, self.next_actions[rows], -1.0)
-        rewards = self.rewards[keep_idx].copy()
+        rewards = self.rewards[keep_idx]
         relabel_local = np.flatnonzero(boundary)
         delta = np.zeros(len(keep_idx))
         delta[relabel_local] = boundary_reward - rewards[relabel_local]
@@ -234,9 +240,9 @@ class LSTDQSystem:
             if rows.size:
                 child.rhs[a] += self.features[keep_idx[rows]].T @ delta[rows]
         rewards[relabel_local] = boundary_reward
-        next_features = self.next_features[keep_idx].copy()
+        next_features = self.next_features[keep_idx]  # fancy indexing copies already
         next_features[relabel_local] = 0.0
-        absorbing = self._absorbing.view[keep_idx].copy()
+        absorbing = self._absorbing.view[keep_idx]
         absorbing[relabel_local] = True
         child._features = _GrowingRows(self.features[keep_idx])
         child._next_features = _GrowingRows(next_features)
@@ -245,9 +251,6 @@ class LSTDQSystem:
         child._next_actions = _GrowingRows(self.next_actions[keep_idx])
         child._absorbing = _GrowingRows(absorbing)
         return child
-
-    def _accumulate(self, rows: np.ndarray, next_actions: np.ndarray, sign: float) -> None:
-        self._accumulate_from(self, rows, next_actions, sign)
 
     def _accumulate_from(self, source: LSTDQSystem, rows: np.ndarray, next_actions: np.ndarray, sign: float) -> None:
         """Add ``sign * f(x_i) f(x'_i)^T`` (rows of ``source``) to block ``(a_i, next_actions_i)``."""
@@ -259,9 +262,31 @@ class LSTDQSystem:
             if group.size == 0:
                 continue
             a, b = divmod(int(code[group[0]]), self.n_actions)
-            for lo in range(0, group.size, _CHUNK):
-                sel = rows[group[lo : lo + _CHUNK]]
+            chunk = _chunk_rows(source.n_features)
+            for lo in range(0, group.size, chunk):
+                sel = rows[group[lo : lo + chunk]]
                 self.cross[a, b] += sign * (source.features[sel].T @ source.next_features[sel])
+
+    def _move(self, rows: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
+        """Move ``f(x_i) f(x'_i)^T`` from block ``(a_i, old_i)`` (``-1``: not counted) to ``(a_i, new_i)``: one product
+        per sample, applied to both blocks."""
+        n_a = self.n_actions
+        code = (self.actions[rows] * (n_a + 1) + old + 1) * n_a + new
+        order = np.argsort(code, kind="stable")
+        rows, code = rows[order], code[order]
+        bounds = np.flatnonzero(np.diff(code)) + 1
+        chunk = _chunk_rows(self.n_features)
+        for group in np.split(np.arange(len(rows)), bounds):
+            if group.size == 0:
+                continue
+            rest, b_new = divmod(int(code[group[0]]), n_a)
+            a, b_old = divmod(rest, n_a + 1)
+            for lo in range(0, group.size, chunk):
+                sel = rows[group[lo : lo + chunk]]
+                product = self.features[sel].T @ self.next_features[sel]
+                self.cross[a, b_new] += product
+                if b_old > 0:
+                    self.cross[a, b_old - 1] -= product
 
     def set_policy(self, next_actions: np.ndarray) -> int:
         """Point the cross blocks at a new policy's next actions; returns how many samples changed."""
@@ -269,11 +294,7 @@ class LSTDQSystem:
         changed = np.flatnonzero((next_actions != self.next_actions) & ~self._absorbing.view)
         if changed.size == 0:
             return 0
-        old = self.next_actions[changed]
-        had = old >= 0
-        if had.any():
-            self._accumulate(changed[had], old[had], -1.0)
-        self._accumulate(changed, next_actions[changed], +1.0)
+        self._move(changed, self.next_actions[changed], next_actions[changed])
         self.next_actions[:] = next_actions
         return int(changed.size)
 

@@ -1,0 +1,1089 @@
+"""Speed benchmark (issue 5): ratios measured side by side in one run, so that they hold on a noisy machine.
+
+Run from the repository root::
+
+    python benchmarks/speed.py            # everything, about 10 minutes on 2 shared cores
+    python benchmarks/speed.py --quick    # smoke run (about 1 minute), written to benchmarks/records/speed_quick/
+    python benchmarks/speed.py --parts 1,5
+
+Writes ``docs/results/speed.md`` (tables), ``speed_lstdq.png``, ``speed_collection.png``, ``speed_scale.png``
+and ``speed_end_to_end.png``; the raw numbers go to ``benchmarks/records/speed.json``.
+
+1. **LSTDQ efficiency**: one full policy evaluation (block build, cross blocks of a policy, solve) against a plain
+   numpy product ``F^T F'`` of the same shapes timed in alternation; the ratio is of throughputs (FLOP/s).
+2. **mushroom-rl 1.10.2**: its LSPI, run in ``benchmarks/.venv-mushroom`` (created here on first use; it pins
+   numpy 1.24.4 / torch 2.5.1 and never enters the project's environment), against ours on the same samples and
+   features; weights are compared with a dense, textbook LSTDQ reference, with and without terminal samples.
+3. **Adaptive collection**: the cost of every online re-solve of ``learn()`` against the samples collected so far.
+4. **End to end**: ``HKLSPI("MountainCar-HAPI-v0").learn()`` at N = 10 and 30 episodes, split into collection,
+   online re-solves and the final fit, against SB3's DQN at its rl-zoo budget (``zoo_configs/dqn.yml``).
+5. **Scale**: ``HKLSPI.fit`` on 10^3 to 10^6 uniform random one-step transitions, each point in its own
+   subprocess (its peak resident memory, ``VmHWM``), against m and the dictionary size.
+
+Every BLAS and torch computation runs on one thread (``threadpoolctl``, ``torch.set_num_threads(1)``, and the
+``*_NUM_THREADS`` variables of the subprocesses): on two shared cores, spinning thread pools slow each other
+down by an order of magnitude, and one thread is what ``ApiAlgorithm(blas_threads=1)`` uses by default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import cProfile
+import functools
+import io
+import json
+import os
+import platform
+import pstats
+import subprocess
+import sys
+import tempfile
+import textwrap
+import threading
+import time
+import warnings
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "envs")]
+
+import numpy as np  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
+
+ONE_THREAD = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+MUSHROOM_VENV = ROOT / "benchmarks" / ".venv-mushroom"
+MUSHROOM_VERSION = "1.10.2"
+GAMMA = 0.9
+GIB = 2.0**30
+
+
+# --------------------------------------------------------------------------------------------- helpers
+def now() -> float:
+    return time.perf_counter()
+
+
+def timed(fn: Callable[[], Any]) -> tuple[float, Any]:
+    start = now()
+    result = fn()
+    return now() - start, result
+
+
+def interleaved(fns: dict[str, Callable[[], Any]], repeats: int) -> dict[str, list[float]]:
+    """Wall times of each function, called in turn ``repeats`` times (A B A B ...), so load swings hit all alike."""
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            times[name].append(timed(fn)[0])
+    return times
+
+
+def median(values: list[float]) -> float:
+    return float(np.median(values)) if values else float("nan")
+
+
+def load_average() -> str:
+    return " / ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+class StageTimer:
+    """Wall time accumulated per stage by wrapping functions in place (nested stages count in each)."""
+
+    def __init__(self, on_enter: Callable[[str], None] | None = None):
+        self.seconds: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+        self._patches: list[tuple[Any, str, Any]] = []
+        self._on_enter = on_enter
+
+    def wrap(self, owner: Any, attr: str, stage: str) -> None:
+        original = owner.__dict__[attr] if isinstance(owner, type) else getattr(owner, attr)
+
+        @functools.wraps(original)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            if self._on_enter is not None:
+                self._on_enter(stage)
+            start = now()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                self.seconds[stage] += now() - start
+                self.calls[stage] += 1
+
+        setattr(owner, attr, wrapper)
+        self._patches.append((owner, attr, original))
+
+    def reset(self) -> None:
+        self.seconds.clear()
+        self.calls.clear()
+
+    def restore(self) -> None:
+        for owner, attr, original in reversed(self._patches):
+            setattr(owner, attr, original)
+        self._patches.clear()
+
+
+def fit_stages(timer: StageTimer) -> None:
+    """Wrap the stages of a fit / an online re-solve (the library is not edited: module attributes are patched)."""
+    import sb3_hapi.api as api
+    import sb3_hapi.common as common
+    import sb3_hapi.online as online
+    from sb3_hapi.features import KernelFeatures
+    from sb3_hapi.lstdq import LSTDQSystem
+
+    timer.wrap(common, "batch_from_buffer", "replay buffer -> batch")
+    timer.wrap(api, "ald_dictionary", "ALD dictionary")
+    timer.wrap(online, "ald_dictionary", "ALD dictionary")
+    timer.wrap(KernelFeatures, "__call__", "kernel features")
+    timer.wrap(LSTDQSystem, "__init__", "LSTDQ fixed blocks (+copies)")
+    timer.wrap(LSTDQSystem, "add_samples", "LSTDQ add_samples")
+    timer.wrap(LSTDQSystem, "add_features", "LSTDQ add_features")
+    timer.wrap(LSTDQSystem, "restrict", "LSTDQ restrict (children)")
+    timer.wrap(LSTDQSystem, "set_policy", "LSTDQ set_policy")
+    timer.wrap(LSTDQSystem, "solve", "LSTDQ solve")
+    timer.wrap(api, "policy_iteration", "policy iteration")
+    timer.wrap(online, "policy_iteration", "policy iteration")
+    timer.wrap(online.OnlineApi, "_concat", "online batch concat")
+    timer.wrap(common, "decompose", "decompose (Algorithm 1)")
+    timer.wrap(common.ApiAlgorithm, "_diagnose", "diagnostics")
+
+
+def profile_summary(profiler: cProfile.Profile, limit: int = 14) -> list[tuple[str, int, float, float]]:
+    """The ``limit`` functions with the most own time: ``(function, calls, own s, cumulative s)``."""
+    stats = pstats.Stats(profiler, stream=io.StringIO())
+    rows = []
+    for (filename, line, name), (_, ncalls, tottime, cumtime, _) in stats.stats.items():  # type: ignore[attr-defined]
+        path = filename.replace(str(ROOT) + "/", "")
+        path = path.split("site-packages/")[-1]
+        rows.append((f"{path}:{line}({name})", int(ncalls), float(tottime), float(cumtime)))
+    rows.sort(key=lambda row: -row[2])
+    return rows[:limit]
+
+
+def markdown_table(header: list[str], rows: list[list[Any]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def profile_table(rows: list[tuple[str, int, float, float]]) -> str:
+    return markdown_table(["function", "calls", "own s", "cumulative s"],
+                          [[f"`{name}`", calls, f"{own:.3f}", f"{cum:.3f}"] for name, calls, own, cum in rows])
+
+
+def mountain_car_transitions(m: int, seed: int) -> dict[str, np.ndarray]:
+    """Uniform random one-step transitions: p ~ U[-1.5, 0.5], v ~ U[-0.07, 0.07], a ~ U{0, 1} (eq. 48-49)."""
+    from hapi_envs.mountain_car import MountainCarParams, mountain_car_step
+
+    rng = np.random.default_rng(seed)
+    params = MountainCarParams()
+    obs = rng.uniform(params.low, params.high, size=(m, 2))
+    actions = rng.integers(0, 2, m)
+    next_p, next_v, rewards, terminated = mountain_car_step(obs[:, 0], obs[:, 1], actions, params)
+    return {"obs": obs, "actions": actions, "rewards": rewards, "next_obs": np.stack([next_p, next_v], axis=1),
+            "terminated": terminated}
+
+
+# ------------------------------------------------------------------------------------ 1. LSTDQ efficiency
+def part_lstdq(quick: bool) -> dict[str, Any]:
+    """Throughput of one LSTDQ policy evaluation against a plain ``F^T F'`` of the same shapes."""
+    from sb3_hapi.lstdq import LSTDQSystem, greedy_actions
+
+    if quick:
+        grid = [(10_000, 20), (10_000, 100), (30_000, 100)]
+        repeats = 2
+    else:
+        grid = [(m, k) for m in (10_000, 100_000, 1_000_000) for k in (20, 100, 300, 1000)]
+        repeats = 3
+    max_elements = 100_000_000  # m * k: F and F' (and LSTDQSystem's copies of them) need 4 * 8 * m * k bytes
+    n_actions = 2
+    rows: list[dict[str, Any]] = []
+    for m, k in grid:
+        if m * k > max_elements:
+            rows.append({"m": m, "k": k, "skipped": f"F and F' plus LSTDQSystem's copies of both: {32 * m * k / GIB:.0f} GiB"})
+            continue
+        rng = np.random.default_rng(m + k)
+        features = rng.random((m, k))
+        next_features = rng.random((m, k))
+        actions = rng.integers(0, n_actions, m)
+        rewards = rng.random(m)
+        weights = rng.standard_normal((n_actions, k))
+        nudged = weights + 0.05 * rng.standard_normal((n_actions, k))  # a next policy that differs on some samples
+        holder: dict[str, Any] = {}
+
+        def reference(features: np.ndarray = features, next_features: np.ndarray = next_features) -> None:
+            features.T @ next_features
+
+        def evaluation(features: np.ndarray = features, next_features: np.ndarray = next_features,
+                       actions: np.ndarray = actions, rewards: np.ndarray = rewards, weights: np.ndarray = weights,
+                       holder: dict[str, Any] = holder) -> None:
+            system = LSTDQSystem(features, actions, rewards, next_features, n_actions, GAMMA)
+            system.set_policy(greedy_actions(next_features, weights))
+            system.solve()
+            holder["system"] = system
+
+        times: dict[str, list[float]] = {"reference": [], "evaluation": [], "iteration": []}
+        if m * k * k <= 1e9:  # cheap shapes: one untimed pair first (first touch of the copies), then more pairs
+            reference()
+            evaluation()
+        pairs = 3 * repeats if m * k * k <= 1e9 else repeats if m * k * k <= 1e10 else min(repeats, 2)
+        for _ in range(pairs):
+            for name, fn in (("reference", reference), ("evaluation", evaluation)):
+                times[name].append(timed(fn)[0])
+            system = holder["system"]
+            start = now()
+            holder["changed"] = system.set_policy(greedy_actions(next_features, nudged))
+            system.solve()
+            times["iteration"].append(now() - start)
+            system.set_policy(greedy_actions(next_features, weights))
+        del holder["system"]
+        flops_reference = 2.0 * m * k * k
+        # Nominal operations of one evaluation: G_a and C blocks as products (2 m k^2 each), b_a, the greedy actions
+        # Q(x') = F' W^T, and an LU solve of the (n_a k)-square system.
+        flops_evaluation = 4.0 * m * k * k + 2.0 * m * k + 2.0 * m * k * n_actions + (2.0 / 3.0) * (n_actions * k) ** 3
+        t_ref, t_eval, t_iter = median(times["reference"]), median(times["evaluation"]), median(times["iteration"])
+        pair_ratios = [(flops_evaluation / e) / (flops_reference / r) for r, e in zip(times["reference"], times["evaluation"],
+                                                                                      strict=True)]
+        rows.append({
+            "m": m, "k": k, "reference_s": t_ref, "evaluation_s": t_eval, "iteration_s": t_iter,
+            "reference_gflops": flops_reference / t_ref / 1e9, "evaluation_gflops": flops_evaluation / t_eval / 1e9,
+            "ratio": median(pair_ratios), "pairs": pairs,
+            "ratio_min": min(pair_ratios), "ratio_max": max(pair_ratios),
+            "changed_fraction": holder["changed"] / m,
+        })
+        print(f"  [1] m={m:>9,} k={k:>5}: ratio {rows[-1]['ratio']:.2f} (reference {t_ref:.3f} s, evaluation {t_eval:.3f} s)",
+              flush=True)
+        del features, next_features
+    backends = part_backends(quick)
+    return {"rows": rows, "repeats": repeats, "backends": backends}
+
+
+def part_backends(quick: bool) -> dict[str, Any]:
+    """numpy and torch (CPU) policy iteration on the same problem: same weights, time ratio."""
+    import torch
+
+    from sb3_hapi.backends import torch_policy_iteration
+    from sb3_hapi.lstdq import LSTDQSystem, policy_iteration
+
+    m, k = (20_000, 50) if quick else (200_000, 100)
+    rng = np.random.default_rng(0)
+    features, next_features = rng.random((m, k)), rng.random((m, k))
+    actions, rewards = rng.integers(0, 2, m), rng.standard_normal(m)
+    initial = rng.standard_normal((2, k))
+    out: dict[str, Any] = {}
+
+    def numpy_run() -> None:
+        system = LSTDQSystem(features, actions, rewards, next_features, 2, GAMMA)
+        out["numpy"] = policy_iteration(system, initial)
+
+    def torch_run() -> None:
+        out["torch"] = torch_policy_iteration(features, actions, rewards, next_features, 2, GAMMA, initial, device="cpu")
+
+    times = interleaved({"numpy": numpy_run, "torch": torch_run}, 2 if quick else 3)
+    w_np, info_np = out["numpy"]
+    w_t, info_t = out["torch"]
+    return {
+        "m": m, "k": k, "numpy_s": median(times["numpy"]), "torch_s": median(times["torch"]),
+        "iterations": info_np.iterations, "stop_reason": info_np.stop_reason, "torch_iterations": info_t.iterations,
+        "relative_difference": float(np.linalg.norm(w_t - w_np) / np.linalg.norm(w_np)),
+        "cuda": bool(torch.cuda.is_available()),
+    }
+
+
+# ------------------------------------------------------------------------------------------- 2. mushroom
+MUSHROOM_RUNNER = textwrap.dedent('''
+    """Run mushroom-rl's LSPI on samples and features from an .npz; write its weights and fit times."""
+    import json, sys, time
+    import numpy as np
+    import mushroom_rl
+    from mushroom_rl.algorithms.value import LSPI
+    from mushroom_rl.core import MDPInfo
+    from mushroom_rl.policy import EpsGreedy
+    from mushroom_rl.utils.parameters import Parameter
+    from mushroom_rl.utils.spaces import Box, Discrete
+
+    data = np.load(sys.argv[1])
+    features, next_features = data["features"], data["next_features"]
+    actions, rewards, absorbing = data["actions"], data["rewards"], data["absorbing"]
+    m, k = features.shape
+    n_actions, repeats = int(data["n_actions"]), int(data["repeats"])
+    # mushroom's dataset format: (state, action, reward, next_state, absorbing, last); the "states" are the features.
+    dataset = [(features[i], np.array([actions[i]]), float(rewards[i]), next_features[i], bool(absorbing[i]), False)
+               for i in range(m)]
+    mdp_info = MDPInfo(Box(-np.inf * np.ones(k), np.inf * np.ones(k)), Discrete(n_actions), float(data["gamma"]), 1000)
+    times, iterations = [], []
+    for _ in range(repeats):
+        agent = LSPI(mdp_info, EpsGreedy(Parameter(0.0)),
+                     approximator_params=dict(input_shape=(k,), output_shape=(n_actions,), n_actions=n_actions),
+                     epsilon=float(data["epsilon"]))
+        calls = [0]
+        set_weights = agent.approximator.set_weights
+        def counting(w, calls=calls, set_weights=set_weights):
+            calls[0] += 1
+            set_weights(w)
+        agent.approximator.set_weights = counting
+        start = time.perf_counter()
+        agent.fit(dataset)
+        times.append(time.perf_counter() - start)
+        iterations.append(calls[0])
+    np.save(sys.argv[2], agent.approximator.get_weights().reshape(n_actions, k))
+    print(json.dumps({"times": times, "iterations": iterations, "version": mushroom_rl.__version__,
+                      "numpy": np.__version__}))
+''')
+
+
+def ensure_mushroom(install: bool) -> tuple[Path | None, str]:
+    """The mushroom venv's python, creating the venv (``python3 -m venv``) and installing mushroom-rl on first use."""
+    python = MUSHROOM_VENV / "bin" / "python"
+    probe = [str(python), "-c", "import mushroom_rl, numpy; print(mushroom_rl.__version__, numpy.__version__)"]
+    if python.exists():
+        result = subprocess.run(probe, capture_output=True, text=True)
+        if result.returncode == 0 and result.stdout.split()[0] == MUSHROOM_VERSION:
+            return python, result.stdout.strip()
+    if not install:
+        return None, f"{MUSHROOM_VENV} has no mushroom-rl {MUSHROOM_VERSION} (run without --quick, or pass --install-mushroom)"
+    print(f"  [2] creating {MUSHROOM_VENV.relative_to(ROOT)} and installing mushroom-rl=={MUSHROOM_VERSION} "
+          "(its pinned numpy 1.24.4, torch 2.5.1, ...; minutes)", flush=True)
+    base = getattr(sys, "_base_executable", None) or "python3"
+    subprocess.run([base, "-m", "venv", str(MUSHROOM_VENV)], check=True)
+    subprocess.run([str(python), "-m", "pip", "install", "--quiet", f"mushroom-rl=={MUSHROOM_VERSION}"], check=True)
+    result = subprocess.run(probe, capture_output=True, text=True, check=True)
+    return python, result.stdout.strip()
+
+
+def dense_lspi(features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_features: np.ndarray,
+               n_actions: int, gamma: float, max_iterations: int = 100) -> tuple[np.ndarray, int]:
+    """Textbook LSPI (Lagoudakis and Parr), dense state-action features, from zero weights, no ridge.
+
+    The correct reference: next-state features must already be zero on terminal samples.
+    """
+    m, k = features.shape
+    phi = np.zeros((m, n_actions * k))
+    for a in range(n_actions):
+        phi[actions == a, a * k : (a + 1) * k] = features[actions == a]
+    weights = np.zeros(n_actions * k)
+    policy = None
+    for iteration in range(1, max_iterations + 1):
+        next_actions = np.argmax(next_features @ weights.reshape(n_actions, k).T, axis=1)
+        if policy is not None and np.array_equal(next_actions, policy):
+            return weights.reshape(n_actions, k), iteration - 1
+        policy = next_actions
+        phi_next = np.zeros((m, n_actions * k))
+        for a in range(n_actions):
+            phi_next[next_actions == a, a * k : (a + 1) * k] = next_features[next_actions == a]
+        weights = np.linalg.solve(phi.T @ (phi - gamma * phi_next), phi.T @ rewards)
+    return weights.reshape(n_actions, k), max_iterations
+
+
+def part_mushroom(quick: bool, install: bool) -> dict[str, Any]:
+    """Our LSPI against mushroom-rl 1.10.2's on identical samples and features."""
+    from sb3_hapi.features import KernelFeatures
+    from sb3_hapi.lstdq import LSTDQSystem, policy_iteration
+
+    python, versions = ensure_mushroom(install)
+    if python is None:
+        return {"skipped": versions}
+    m = 5_000 if quick else 30_000
+    repeats = 1 if quick else 3
+    data = mountain_car_transitions(m, seed=11)
+    # 100 Gaussian features: a 10 x 10 grid over the state box, widths = the grid spacing.
+    grid_p, grid_v = np.meshgrid(np.linspace(-1.5, 0.5, 10), np.linspace(-0.07, 0.07, 10), indexing="ij")
+    centres = np.stack([grid_p.ravel(), grid_v.ravel()], axis=1)
+    fmap = KernelFeatures(centres, np.array([2.0 / 9.0, 0.14 / 9.0]))
+    features, next_features = fmap(data["obs"]), fmap(data["next_obs"])
+    n_actions, k = 2, fmap.n_features
+    result: dict[str, Any] = {"m": m, "k": k, "mushroom_versions": versions.split()[0], "mushroom_numpy": versions.split()[-1],
+                              "variants": {}}
+    for variant in ("no terminal samples", "with terminal samples"):
+        absorbing = data["terminated"] if variant == "with terminal samples" else np.zeros(m, dtype=bool)
+        ours_next = next_features.copy()
+        ours_next[absorbing] = 0.0  # ours: next features zero at terminal samples; mushroom gets the raw ones
+        reference, ref_iterations = dense_lspi(features, data["actions"], data["rewards"], ours_next, n_actions, GAMMA)
+        holder: dict[str, Any] = {}
+
+        def ours(ours_next: np.ndarray = ours_next, holder: dict[str, Any] = holder) -> None:
+            system = LSTDQSystem(features, data["actions"], data["rewards"], ours_next, n_actions, GAMMA)
+            # Same problem as mushroom's: zero initial weights, no ridge, run until the greedy policy repeats.
+            holder["ours"] = policy_iteration(system, np.zeros((n_actions, k)), max_iterations=100, tol=0.0, ridge=0.0)
+
+        ours_times = [timed(ours)[0] for _ in range(repeats)]
+        with tempfile.TemporaryDirectory() as tmp:
+            npz, runner, weights_out = Path(tmp) / "lspi.npz", Path(tmp) / "run_lspi.py", Path(tmp) / "weights.npy"
+            np.savez(npz, features=features, next_features=next_features, actions=data["actions"], rewards=data["rewards"],
+                     absorbing=absorbing.astype(np.float64), gamma=GAMMA, n_actions=n_actions, repeats=repeats,
+                     epsilon=1e-9)  # mushroom stops on |w - w_old| < epsilon: tiny, so that it too runs to a fixed policy
+            runner.write_text(MUSHROOM_RUNNER)
+            env = {**os.environ, **ONE_THREAD}
+            try:
+                completed = subprocess.run([str(python), str(runner), str(npz), str(weights_out)], capture_output=True,
+                                           text=True, env=env, timeout=600, check=True)
+            except subprocess.TimeoutExpired:
+                result["variants"][variant] = {"mushroom": "timed out after 600 s (its unbounded while loop)"}
+                continue
+            report = json.loads(completed.stdout.strip().splitlines()[-1])
+            mushroom_weights = np.load(weights_out)
+        ours_times += [timed(ours)[0] for _ in range(repeats)]  # after as well as before: load drifts hit both
+        weights, info = holder["ours"]
+        scale = float(np.linalg.norm(reference))
+        result["variants"][variant] = {
+            "terminal_samples": int(absorbing.sum()),
+            "ours_s": median(ours_times), "mushroom_s": median(report["times"]),
+            "ratio": median(report["times"]) / median(ours_times),
+            "ours_iterations": info.iterations, "ours_stop": info.stop_reason,
+            "mushroom_iterations": int(np.median(report["iterations"])), "reference_iterations": ref_iterations,
+            "ours_vs_reference": float(np.linalg.norm(weights - reference)) / scale,
+            "mushroom_vs_reference": float(np.linalg.norm(mushroom_weights - reference)) / scale,
+            "ours_vs_mushroom": float(np.linalg.norm(weights - mushroom_weights)) / float(np.linalg.norm(mushroom_weights)),
+        }
+        row = result["variants"][variant]
+        print(f"  [2] {variant}: mushroom {row['mushroom_s']:.2f} s, ours {row['ours_s']:.3f} s, ratio {row['ratio']:.0f}; "
+              f"ours vs reference {row['ours_vs_reference']:.1e}, mushroom vs reference {row['mushroom_vs_reference']:.1e}",
+              flush=True)
+    return result
+
+
+# ---------------------------------------------------------------------------------- 3. adaptive collection
+def instrumented_learn(model: Any, stages: StageTimer | None = None, **learn_kwargs: Any) -> dict[str, Any]:
+    """``model.learn()`` with every online re-solve (``train``) and the final fit timed; returns the records."""
+    resolves: list[dict[str, Any]] = []
+    final: dict[str, float] = {}
+    train, fit = model.train, model._fit
+
+    def timed_train(*args: Any, **kwargs: Any) -> None:
+        if stages is not None:
+            stages.reset()
+        start = now()
+        train(*args, **kwargs)
+        online = model._online
+        record = {"samples": len(online.batch) if online is not None and online.batch is not None else 0,
+                  "seconds": now() - start,
+                  "features": 0 if online is None or online.feature_map is None else online.feature_map.n_features,
+                  "iterations": 0 if online is None or online.info is None else online.info.iterations}
+        if stages is not None:
+            record["stages"] = dict(stages.seconds)
+        resolves.append(record)
+
+    def timed_fit(*args: Any, **kwargs: Any) -> Any:
+        start = now()
+        try:
+            return fit(*args, **kwargs)
+        finally:
+            final["seconds"] = now() - start
+
+    model.train, model._fit = timed_train, timed_fit  # instance attributes shadow the methods learn() calls
+    start = now()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.learn(**learn_kwargs)
+    total = now() - start
+    online_s = sum(r["seconds"] for r in resolves)
+    return {"total_s": total, "collection_s": model.collection_time, "online_s": online_s,
+            "final_fit_s": final.get("seconds", float("nan")), "samples": int(model.replay_buffer.pos),
+            "episodes": int(model._episode_num), "nodes": len(model.tree) if model.tree is not None else 0,
+            "resolves": resolves}
+
+
+def part_collection(quick: bool) -> dict[str, Any]:
+    """Cost of the online re-solves against the number of samples collected."""
+    from sb3_hapi import HKLSPI
+
+    episodes = 5 if quick else 30
+    configs: dict[str, dict[str, Any]] = {"defaults (collection_policy='online', train_freq=100)": {},
+               "zoo config (collection_policy='tree', train_freq=50, refit every 250 steps)":
+                   {"collection_policy": "tree", "train_freq": 50, "tree_refit_freq": 250}}
+    out: dict[str, Any] = {}
+    for name, kwargs in configs.items():
+        stages = StageTimer()
+        fit_stages(stages)
+        try:
+            model = HKLSPI("MountainCar-HAPI-v0", seed=3, collection_episodes=episodes, **kwargs)
+            run = instrumented_learn(model, stages)
+        finally:
+            stages.restore()
+        resolves = run["resolves"]
+        samples = np.array([r["samples"] for r in resolves], dtype=float)
+        seconds = np.array([r["seconds"] for r in resolves])
+        features = np.array([r["features"] for r in resolves], dtype=float)
+        # Growth of one re-solve's cost over the second half of the run, t ~ m^e (the dictionary has mostly stopped
+        # growing by then): e = 0 keeps the total linear in the samples, e = 1 makes it quadratic.
+        half = slice(len(samples) // 2, None)
+        ok = (samples[half] > 0) & (seconds[half] > 0)
+        exponent = (float(np.polyfit(np.log(samples[half][ok]), np.log(seconds[half][ok]), 1)[0])
+                    if ok.sum() > 3 and np.ptp(samples[half][ok]) > 0 else float("nan"))
+        quarter = max(len(resolves) // 4, 1)
+        cumulative = np.cumsum(seconds)
+        stage_totals: dict[str, float] = defaultdict(float)
+        for record in resolves:
+            for stage, value in record.get("stages", {}).items():
+                stage_totals[stage] += value
+        out[name] = {
+            **{key: run[key] for key in ("total_s", "collection_s", "online_s", "final_fit_s", "samples", "episodes")},
+            "n_resolves": len(resolves), "exponent": exponent,
+            "early": {"samples": median(samples[:quarter].tolist()), "seconds": median(seconds[:quarter].tolist()),
+                      "features": median(features[:quarter].tolist())},
+            "late": {"samples": median(samples[-quarter:].tolist()), "seconds": median(seconds[-quarter:].tolist()),
+                     "features": median(features[-quarter:].tolist())},
+            "features_curve": features.tolist(),
+            "samples_curve": samples.tolist(), "seconds_curve": seconds.tolist(),
+            "per_sample_curve": (cumulative / np.maximum(samples, 1)).tolist(),
+            "stage_totals": dict(stage_totals),
+        }
+        print(f"  [3] {name}: {len(resolves)} re-solves up to {int(samples[-1]) if len(samples) else 0} samples, "
+              f"{run['online_s']:.1f} s; one re-solve ~ m^{exponent:.2f} over the second half", flush=True)
+    return out
+
+
+# ---------------------------------------------------------------------------------------- 4. end to end
+def dqn_zoo_kwargs() -> tuple[int, dict[str, Any]]:
+    """rl-zoo's DQN hyperparameters for MountainCar from ``zoo_configs/dqn.yml`` (budget, constructor kwargs)."""
+    import yaml
+
+    entry = dict(yaml.safe_load((ROOT / "zoo_configs" / "dqn.yml").read_text())["MountainCar-HAPI-v0"])
+    budget = int(float(entry.pop("n_timesteps")))
+    policy_kwargs = entry.pop("policy_kwargs", None)
+    if isinstance(policy_kwargs, str):  # rl-zoo writes "dict(net_arch=[256, 256])"
+        call = ast.parse(policy_kwargs, mode="eval").body
+        assert isinstance(call, ast.Call)
+        policy_kwargs = {kw.arg: ast.literal_eval(kw.value) for kw in call.keywords}
+    entry["policy_kwargs"] = policy_kwargs
+    return budget, entry
+
+
+def part_end_to_end(quick: bool, dqn_steps: int | None) -> dict[str, Any]:
+    """HKLSPI.learn() at N = 10 and 30 against DQN at its zoo budget."""
+    import torch
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from sb3_hapi import HKLSPI
+
+    torch.set_num_threads(1)
+    seeds = [0] if quick else [0, 1, 2]
+    episodes = [3] if quick else [10, 30]
+    instrumented_learn(HKLSPI("MountainCar-HAPI-v0", seed=99, collection_episodes=1))  # warm-up: imports, caches
+    runs: dict[int, list[dict[str, Any]]] = {n: [] for n in episodes}
+    for seed in seeds:  # N = 10 and 30 in alternation, so that load swings hit both
+        for n in episodes:
+            run = instrumented_learn(HKLSPI("MountainCar-HAPI-v0", seed=seed, collection_episodes=n))
+            run.pop("resolves")
+            runs[n].append(run)
+            print(f"  [4] HKLSPI N={n} seed={seed}: {run['total_s']:.2f} s (collection {run['collection_s']:.2f}, online "
+                  f"{run['online_s']:.2f}, final fit {run['final_fit_s']:.2f}; {run['samples']} samples)", flush=True)
+    # A cProfile of one N = 10 learn(): where the time goes.
+    profiler = cProfile.Profile()
+    model = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=episodes[0])
+    profiler.enable()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.learn()
+    profiler.disable()
+    profile = profile_summary(profiler, 16)
+
+    budget, kwargs = dqn_zoo_kwargs()
+    steps = budget if dqn_steps is None else min(dqn_steps, budget)
+    marks: list[tuple[int, float]] = []
+
+    class Clock(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % 1000 == 0:
+                marks.append((self.num_timesteps, now()))
+            return True
+
+    dqn = DQN(env="MountainCar-HAPI-v0", seed=0, device="cpu", verbose=0, **kwargs)
+    start = now()
+    marks.append((0, start))
+    dqn.learn(steps, callback=Clock())
+    measured = now() - start
+    if steps < budget:
+        # Linear extrapolation at the steady rate of the second half of the run (after learning_starts).
+        half = [mark for mark in marks if mark[0] >= steps // 2]
+        rate = (half[-1][1] - half[0][1]) / max(half[-1][0] - half[0][0], 1)
+        dqn_total = measured + rate * (budget - steps)
+    else:
+        rate, dqn_total = measured / steps, measured
+    print(f"  [4] DQN: {steps} steps in {measured:.1f} s -> {budget} steps {'~' if steps < budget else ''}{dqn_total:.0f} s",
+          flush=True)
+    return {"runs": {str(n): r for n, r in runs.items()}, "profile": profile, "profile_episodes": episodes[0],
+            "dqn": {"budget": budget, "steps_timed": steps, "measured_s": measured, "seconds_per_step": rate,
+                    "budget_s": dqn_total, "extrapolated": steps < budget, "kwargs": kwargs}}
+
+
+# ---------------------------------------------------------------------------------------------- 5. scale
+def peak_rss_gib() -> float:
+    """This process's peak resident set (``VmHWM``).
+
+    Not ``getrusage(RUSAGE_SELF).ru_maxrss``: Linux carries the parent's peak into a child through fork and exec, so a
+    child of a big parent would report the parent's peak.
+    """
+    status = Path("/proc/self/status").read_text()
+    return next(int(line.split()[1]) for line in status.splitlines() if line.startswith("VmHWM:")) / 2**20
+
+
+def scale_point(m: int, max_dictionary_size: int | None, profile_path: str | None) -> None:
+    """Child process: fit HKLSPI on m uniform random transitions; print one JSON line (time, stages, memory)."""
+    import gymnasium as gym
+
+    import sb3_hapi  # noqa: F401  (registers the environments)
+    from sb3_hapi import HKLSPI, replay_buffer_from_arrays
+
+    def on_enter(stage: str) -> None:
+        print(f"stage: {stage}", file=sys.stderr, flush=True)
+
+    env = gym.make("MountainCar-HAPI-v0")
+    data = mountain_car_transitions(m, seed=5)
+    buffer = replay_buffer_from_arrays(data["obs"], data["actions"], data["rewards"], data["next_obs"], data["terminated"],
+                                       env.observation_space, env.action_space)
+    del data
+    baseline_gib = peak_rss_gib()
+    kwargs: dict[str, Any] = {} if max_dictionary_size is None else {"max_dictionary_size": max_dictionary_size}
+    model = HKLSPI("HAPIPolicy", env, seed=0, **kwargs)
+    stages = StageTimer(on_enter)
+    fit_stages(stages)
+    profiler = cProfile.Profile() if profile_path else None
+    start = now()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if profiler is not None:
+            profiler.enable()
+        model.fit(buffer)
+        if profiler is not None:
+            profiler.disable()
+    seconds = now() - start
+    stages.restore()
+    tree = model.tree
+    assert tree is not None
+    if profiler is not None and profile_path:
+        Path(profile_path).write_text(json.dumps(profile_summary(profiler, 16)))
+    print(json.dumps({
+        "m": m, "max_dictionary_size": max_dictionary_size, "seconds": seconds,
+        "peak_rss_gib": peak_rss_gib(), "baseline_rss_gib": baseline_gib,
+        "dictionary": int(tree.nodes[0].q_function.features.n_features), "nodes": len(tree),
+        "stages": dict(stages.seconds),
+    }))
+
+
+def run_scale_point(m: int, max_dictionary_size: int | None, memory_limit_gib: float, timeout_s: float,
+                    profile: bool = False) -> dict[str, Any]:
+    """One scale point in a subprocess, killed past ``memory_limit_gib`` resident or ``timeout_s``."""
+    profile_file = tempfile.NamedTemporaryFile(suffix=".json", delete=False) if profile else None
+    command = [sys.executable, str(Path(__file__).resolve()), "--scale-point", str(m),
+               "--dictionary", str(max_dictionary_size or 0)]
+    if profile_file is not None:
+        command += ["--profile-to", profile_file.name]
+    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env={**os.environ, **ONE_THREAD})
+    stderr_lines: list[str] = []
+    reader = threading.Thread(target=lambda: stderr_lines.extend(iter(child.stderr.readline, "")), daemon=True)  # type: ignore[union-attr]
+    reader.start()
+    peak, killed, start = 0.0, "", now()
+    while child.poll() is None:
+        try:
+            status = Path(f"/proc/{child.pid}/status").read_text()
+            rss = next(int(line.split()[1]) for line in status.splitlines() if line.startswith("VmRSS:")) / 2**20
+            peak = max(peak, rss)
+        except (OSError, StopIteration):
+            rss = 0.0
+        if rss > memory_limit_gib:
+            killed = f"killed at {rss:.1f} GiB resident (limit {memory_limit_gib:g} GiB)"
+        elif now() - start > timeout_s:
+            killed = f"killed after {timeout_s:.0f} s"
+        if killed:
+            child.kill()
+            break
+        time.sleep(0.05)
+    stdout, _ = child.communicate()
+    reader.join(timeout=5)
+    stages_seen = [line.split("stage: ", 1)[1].strip() for line in stderr_lines if line.startswith("stage: ")]
+    base = {"m": m, "max_dictionary_size": max_dictionary_size, "wall_s": now() - start}
+    if killed or child.returncode != 0:
+        errors = [line.strip() for line in stderr_lines if not line.startswith("stage: ") and line.strip()]
+        return {**base, "failed": killed or f"exit {child.returncode}: {errors[-1] if errors else ''}",
+                "last_stage": stages_seen[-1] if stages_seen else "", "peak_rss_gib": peak}
+    result = {**base, **json.loads(stdout.strip().splitlines()[-1])}
+    if profile_file is not None:
+        result["profile"] = json.loads(Path(profile_file.name).read_text())
+        os.unlink(profile_file.name)
+    return result
+
+
+def part_scale(quick: bool, memory_limit_gib: float) -> dict[str, Any]:
+    """HKLSPI.fit on 10^3..10^6 transitions: time and peak memory against m and the dictionary size."""
+    capped = 50
+    if quick:
+        sizes, sweep, sweep_m, timeout = [1_000, 10_000], [25, 100], 10_000, 120.0
+    else:
+        sizes, sweep, sweep_m, timeout = [1_000, 10_000, 100_000, 1_000_000], [25, 50, 100, 200, 400], 100_000, 300.0
+    points: dict[str, list[dict[str, Any]]] = {"default": [], f"max_dictionary_size={capped}": [], "sweep": []}
+    for m in sizes:
+        for name, cap in (("default", None), (f"max_dictionary_size={capped}", capped)):
+            if name == "default" and points["default"] and "failed" in points["default"][-1]:
+                points[name].append({"m": m, "max_dictionary_size": cap, "failed": "not run: a smaller m already failed"})
+                continue
+            point = run_scale_point(m, cap, memory_limit_gib, timeout, profile=(m == sizes[-1]))
+            points[name].append(point)
+            print(f"  [5] m={m:>9,} {name}: " + (point["failed"] + f" in stage {point.get('last_stage')!r}"
+                                                 if "failed" in point else
+                                                 f"{point['seconds']:.1f} s, peak {point['peak_rss_gib']:.2f} GiB, "
+                                                 f"dictionary {point['dictionary']}, {point['nodes']} nodes"), flush=True)
+    for cap in sweep:
+        point = run_scale_point(sweep_m, cap, memory_limit_gib, timeout)
+        points["sweep"].append(point)
+        print(f"  [5] m={sweep_m:,} max_dictionary_size={cap}: "
+              + (point["failed"] if "failed" in point else f"{point['seconds']:.1f} s, peak {point['peak_rss_gib']:.2f} GiB, "
+                 f"dictionary {point['dictionary']}"), flush=True)
+    return {"points": points, "capped": capped, "sweep_m": sweep_m, "memory_limit_gib": memory_limit_gib}
+
+
+# ------------------------------------------------------------------------------------------------ report
+def plot_all(results: dict[str, Any], out_dir: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    if "1" in results:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        rows = [r for r in results["1"]["rows"] if "skipped" not in r]
+        for k in sorted({r["k"] for r in rows}):
+            sel = [r for r in rows if r["k"] == k]
+            ax.plot([r["m"] for r in sel], [r["ratio"] for r in sel], "o-", label=f"k = {k}")
+        ax.axhline(0.5, color="grey", ls="--", label="target 0.5")
+        ax.set(xscale="log", xlabel="samples m", ylabel="LSTDQ evaluation / matrix-product throughput",
+               title="1. LSTDQ efficiency (1 BLAS thread)")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out_dir / "speed_lstdq.png", dpi=110)
+        plt.close(fig)
+        written.append("speed_lstdq.png")
+    if "3" in results:
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+        for name, run in results["3"].items():
+            label = name.split(" (")[0]
+            axes[0].plot(run["samples_curve"], np.array(run["seconds_curve"]) * 1e3, ".", ms=3, label=label)
+            axes[1].plot(run["samples_curve"], np.array(run["per_sample_curve"]) * 1e6, "-", label=label)
+            axes[2].plot(run["samples_curve"], run["features_curve"], "-", label=label)
+        axes[0].set(xlabel="samples collected", ylabel="one re-solve (ms)", yscale="log",
+                    title="3. cost of each online re-solve")
+        axes[1].set(xlabel="samples collected", ylabel="cumulative re-solve time / samples (us)",
+                    title="re-solve cost per collected sample")
+        axes[2].set(xlabel="samples collected", ylabel="ALD dictionary size", title="features of the online estimate")
+        for ax in axes:
+            ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out_dir / "speed_collection.png", dpi=110)
+        plt.close(fig)
+        written.append("speed_collection.png")
+    if "4" in results:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        labels, parts = [], []
+        for n, runs in results["4"]["runs"].items():
+            labels.append(f"HKLSPI N={n}")
+            parts.append([median([r[key] for r in runs]) for key in ("collection_s", "online_s", "final_fit_s")])
+        bottom = np.zeros(len(labels))
+        for j, name in enumerate(("collection", "online re-solves", "final fit")):
+            values = np.array([p[j] for p in parts])
+            ax.bar(labels, values, bottom=bottom, label=name)
+            bottom += values
+        ax.set(ylabel="seconds (median)", title=f"4. learn(); DQN at its zoo budget: {results['4']['dqn']['budget_s']:.0f} s")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out_dir / "speed_end_to_end.png", dpi=110)
+        plt.close(fig)
+        written.append("speed_end_to_end.png")
+    if "5" in results:
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+        for name in ("default", f"max_dictionary_size={results['5']['capped']}"):
+            ok = [p for p in results["5"]["points"][name] if "failed" not in p]
+            axes[0].plot([p["m"] for p in ok], [p["seconds"] for p in ok], "o-", label=name)
+            axes[1].plot([p["m"] for p in ok], [p["peak_rss_gib"] for p in ok], "o-", label=name)
+        axes[0].axhline(60, color="grey", ls="--", label="target at 10^6: 60 s")
+        axes[1].axhline(4, color="grey", ls="--", label="target at 10^6: 4 GiB")
+        axes[0].set(xscale="log", yscale="log", xlabel="transitions m", ylabel="fit time (s)", title="5. HKLSPI.fit time")
+        axes[1].set(xscale="log", xlabel="transitions m", ylabel="peak RSS (GiB)", title="peak memory")
+        sweep = [p for p in results["5"]["points"]["sweep"] if "failed" not in p]
+        axes[2].plot([p["dictionary"] for p in sweep], [p["seconds"] for p in sweep], "o-", label="time (s)")
+        twin = axes[2].twinx()
+        twin.plot([p["dictionary"] for p in sweep], [p["peak_rss_gib"] for p in sweep], "s--", color="C3", label="peak GiB")
+        axes[2].set(xlabel="dictionary size", ylabel="fit time (s)", title=f"m = {results['5']['sweep_m']:,}")
+        twin.set_ylabel("peak RSS (GiB)")
+        for ax in axes[:2]:
+            ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out_dir / "speed_scale.png", dpi=110)
+        plt.close(fig)
+        written.append("speed_scale.png")
+    return written
+
+
+def verdict(ok: bool) -> str:
+    return "**met**" if ok else "**not met**"
+
+
+def write_markdown(results: dict[str, Any], meta: dict[str, Any], plots: list[str], path: Path) -> None:
+    lines = [
+        "# Speed benchmark (issue 5)",
+        "",
+        f"`{meta['command']}`: {meta['date']}, {meta['wall_s']:.0f} s in all. {meta['machine']}. "
+        f"Load average (1/5/15 min) {meta['load_start']} at the start, {meta['load_end']} at the end: the machine is "
+        "shared, so absolute times are noisy; every comparison is a ratio of runs made side by side. numpy "
+        f"{meta['numpy']}, torch {meta['torch']}; one BLAS / torch thread everywhere.",
+        "",
+    ]
+    if "1" in results:
+        part = results["1"]
+        rows = []
+        for r in part["rows"]:
+            if "skipped" in r:
+                rows.append([f"{r['m']:,}", r["k"], "", "", "", "", f"not run: {r['skipped']}"])
+                continue
+            rows.append([f"{r['m']:,}", r["k"], f"{r['reference_gflops']:.1f}", f"{r['evaluation_gflops']:.1f}",
+                         f"**{r['ratio']:.2f}** ({r['ratio_min']:.2f}-{r['ratio_max']:.2f})",
+                         f"{r['evaluation_s']:.3f} / {r['iteration_s']:.3f}", f"{100 * r['changed_fraction']:.0f}%"])
+        large = [r for r in part["rows"] if "skipped" not in r and r["m"] * r["k"] ** 2 >= 1e9]
+        lines += [
+            "## 1. LSTDQ efficiency",
+            "",
+            "One policy evaluation (`LSTDQSystem` build of the blocks `G_a`, `b_a`, `set_policy` of the greedy next actions "
+            "on every sample, `solve`) against `F.T @ F'` of the same `(m, k)` shapes, timed in alternation (after an "
+            f"untimed pair, {3 * part['repeats']} pairs where m k^2 <= 10^9, else {part['repeats']}, 2 where m k^2 > 10^10). "
+            "Ratio = median over the pairs of evaluation FLOP/s / product FLOP/s, counting the evaluation's nominal "
+            "`4 m k^2 + 2 m k (1 + n_a) + (2/3)(n_a k)^3` operations against the product's `2 m k^2` (in brackets: the "
+            "lowest and highest pair; times are medians). Random dense features, 2 actions. Last columns: the evaluation "
+            "and one warm policy-iteration step (greedy actions of new weights, delta update of the samples whose next "
+            "action changed, solve), and the share of samples that changed in that step.",
+            "",
+            markdown_table(["m", "k per action", "product GFLOP/s", "evaluation GFLOP/s", "ratio",
+                            "evaluation / warm step (s)", "changed"], rows),
+            "",
+            "Target: at least 0.5 for the large cases, taken as those with m k^2 >= 10^9 (compute-bound: below that, both "
+            "sides are limited by memory traffic, and the evaluation reads its samples several times where the product "
+            "reads them once): "
+            + (verdict(min(r["ratio"] for r in large) >= 0.5) + f" (lowest {min(r['ratio'] for r in large):.2f})."
+               if large else "no such case in this run."),
+            "",
+        ]
+        b = part["backends"]
+        lines += [
+            f"Backends, same problem (m = {b['m']:,}, k = {b['k']}, random initial policy; {b['iterations']} iterations, "
+            f"{b['stop_reason']}): numpy {b['numpy_s']:.2f} s, torch on the CPU {b['torch_s']:.2f} s "
+            f"(torch / numpy = {b['torch_s'] / b['numpy_s']:.2f}); weights agree to {b['relative_difference']:.1e} relative "
+            f"(torch: {b['torch_iterations']} iterations). CUDA available: {b['cuda']}.",
+            "",
+        ]
+    if "2" in results:
+        part = results["2"]
+        lines += ["## 2. Against mushroom-rl's LSPI", ""]
+        if "skipped" in part:
+            lines += [f"Not run: {part['skipped']}.", ""]
+        else:
+            rows = []
+            for name, v in part["variants"].items():
+                if "mushroom" in v:
+                    rows.append([name, "", "", v["mushroom"], "", "", "", ""])
+                    continue
+                iterations = (f"{v['mushroom_iterations']} / {v['ours_iterations']} ({v['ours_stop']}) / "
+                              f"{v['reference_iterations']}")
+                rows.append([name, v["terminal_samples"], f"{v['mushroom_s']:.2f}", f"{v['ours_s']:.3f}",
+                             f"**{v['ratio']:.0f}**", iterations, f"{v['ours_vs_reference']:.1e}",
+                             f"{v['mushroom_vs_reference']:.1e}"])
+            clean = part["variants"].get("no terminal samples", {})
+            lines += [
+                f"mushroom-rl {part['mushroom_versions']} (numpy {part['mushroom_numpy']}) in `benchmarks/.venv-mushroom`, "
+                f"its `LSPI.fit` unchanged, in a subprocess; ours: `LSTDQSystem` + `policy_iteration`. Same {part['m']:,} "
+                f"uniform random mountain-car transitions, same {part['k']} Gaussian features per action (10 x 10 grid), "
+                f"gamma {GAMMA}, zero initial weights, no ridge, both run until the greedy policy repeats (mushroom: "
+                "`epsilon=1e-9`). Times are of the fit alone (features given), medians of repeated fits. Reference: "
+                "textbook dense LSPI with the next-state features zeroed at terminal samples.",
+                "",
+                markdown_table(["data", "terminal samples", "mushroom s", "ours s", "speed ratio",
+                                "iterations mushroom / ours / reference", "ours vs reference", "mushroom vs reference"], rows),
+                "",
+                f"Target: at least 20 times faster: {verdict(bool(clean) and clean.get('ratio', 0) >= 20)}. Without terminal "
+                f"samples our weights agree with the reference to {clean.get('ours_vs_reference', float('nan')):.1e} and with "
+                f"mushroom's to {clean.get('ours_vs_mushroom', float('nan')):.1e} (relative). With terminal samples mushroom "
+                "leaves the next-state features in `A` (it zeroes only the next Q-value used to pick the next action), so its "
+                "weights solve a different system.",
+                "",
+            ]
+    if "3" in results:
+        rows = []
+        for name, run in results["3"].items():
+            early, late = run["early"], run["late"]
+            rows.append([name, run["episodes"], f"{run['samples']:,}", run["n_resolves"], f"{run['online_s']:.2f}",
+                         f"{early['seconds'] * 1e3:.1f} ms at {early['samples']:,.0f} ({early['features']:.0f} features)",
+                         f"{late['seconds'] * 1e3:.1f} ms at {late['samples']:,.0f} ({late['features']:.0f} features)",
+                         f"**{run['exponent']:.2f}**",
+                         f"{run['per_sample_curve'][0] * 1e6:.0f} -> {run['per_sample_curve'][-1] * 1e6:.0f}"])
+        lines += [
+            "## 3. Adaptive collection",
+            "",
+            "Every online re-solve of `HKLSPI(\"MountainCar-HAPI-v0\").learn()` (`train`, every `train_freq` steps) timed "
+            "against the samples collected so far (medians over the first and last quarter of the re-solves). Exponent e: "
+            "slope of log(re-solve time) against log(samples) over the second half of the run, when the dictionary has "
+            "mostly stopped growing; e = 0 keeps the total cost linear in the samples, e = 1 makes it quadratic. The cost "
+            "per collected sample (cumulative re-solve time / samples) is flat for a linear total.",
+            "",
+            markdown_table(["config", "episodes", "samples", "re-solves", "re-solve total s", "one re-solve, first quarter",
+                            "one re-solve, last quarter", "exponent e", "cost per sample (us), first -> last"], rows),
+            "",
+            "Where the re-solve time went (s, summed over the run; nested stages count in each):",
+            "",
+        ]
+        for name, run in results["3"].items():
+            ranked = sorted(run["stage_totals"].items(), key=lambda x: -x[1])
+            stages = ", ".join(f"{stage} {value:.2f}" for stage, value in ranked)
+            lines += [f"- {name}: {stages}"]
+        lines += [""]
+    if "4" in results:
+        part = results["4"]
+        rows = []
+        for n, runs in part["runs"].items():
+            rows.append([f"HKLSPI N={n}", len(runs), f"{median([r['samples'] for r in runs]):,.0f}",
+                         f"**{median([r['total_s'] for r in runs]):.2f}** ({min(r['total_s'] for r in runs):.2f}-"
+                         f"{max(r['total_s'] for r in runs):.2f})",
+                         f"{median([r['collection_s'] for r in runs]):.2f}", f"{median([r['online_s'] for r in runs]):.2f}",
+                         f"{median([r['final_fit_s'] for r in runs]):.2f}"])
+        dqn = part["dqn"]
+        note = (f"{dqn['steps_timed']:,} steps timed ({dqn['measured_s']:.0f} s), extrapolated linearly to {dqn['budget']:,} "
+                f"at the steady rate of the second half ({dqn['seconds_per_step'] * 1e3:.2f} ms/step)" if dqn["extrapolated"]
+                else f"the full {dqn['budget']:,} steps timed")
+        rows.append(["DQN (zoo)", 1, f"{dqn['budget']:,}", f"**{dqn['budget_s']:.0f}**", "", "", ""])
+        n10 = part["runs"].get("10")
+        n30 = part["runs"].get("30")
+        lines += [
+            "## 4. End to end",
+            "",
+            "`HKLSPI(\"MountainCar-HAPI-v0\", seed=s, collection_episodes=N).learn()` with every other setting at its "
+            "default, seeds 0-2 (N = 10 and 30 in alternation), after a warm-up run. Collection = `collect_rollouts` (env "
+            "steps and action selection); online = the re-solves during collection; final = the fit of the tree on the whole "
+            f"buffer. DQN: SB3's `DQN` with `zoo_configs/dqn.yml` (rl-zoo's MountainCar hyperparameters), "
+            f"`torch.set_num_threads(1)`, {note}.",
+            "",
+            markdown_table(["run", "runs", "samples", "total s (min-max)", "collection s", "online s", "final fit s"], rows),
+            "",
+        ]
+        if n10:
+            t10 = median([r["total_s"] for r in n10])
+            lines += [f"Targets: N = 10 under 1 s: {verdict(t10 < 1)} ({t10:.2f} s)"
+                      + (f"; N = 30 under 3 s: {verdict(median([r['total_s'] for r in n30]) < 3)} "
+                         f"({median([r['total_s'] for r in n30]):.2f} s)" if n30 else "")
+                      + f". DQN at its zoo budget / HKLSPI N = 10: **{dqn['budget_s'] / t10:.0f}**.", ""]
+        lines += [f"cProfile of one N = {part['profile_episodes']} `learn()` (functions with the most own time):", "",
+                  profile_table([tuple(row) for row in part["profile"]]), ""]  # type: ignore[misc]
+    if "5" in results:
+        part = results["5"]
+        rows = []
+        for name in ("default", f"max_dictionary_size={part['capped']}"):
+            for p in part["points"][name]:
+                if "failed" in p:
+                    peak = f"{p['peak_rss_gib']:.2f}" if p.get("peak_rss_gib") else ""
+                    where = f" (in {p['last_stage']})" if p.get("last_stage") else ""
+                    rows.append([f"{p['m']:,}", name, "", "", peak, "", f"failed: {p['failed']}{where}"])
+                    continue
+                top = sorted(p["stages"].items(), key=lambda x: -x[1])[:4]
+                rows.append([f"{p['m']:,}", name, f"{p['seconds']:.2f}", p["dictionary"], f"{p['peak_rss_gib']:.2f}",
+                             p["nodes"], ", ".join(f"{stage} {value:.1f}" for stage, value in top)])
+        sweep_rows = [[p["max_dictionary_size"], p.get("dictionary", ""), f"{p['seconds']:.2f}" if "seconds" in p else "",
+                       f"{p['peak_rss_gib']:.2f}" if "peak_rss_gib" in p else "", p.get("failed", "")]
+                      for p in part["points"]["sweep"]]
+        baselines = [p["baseline_rss_gib"] for points in part["points"].values() for p in points if "baseline_rss_gib" in p]
+        million = [p for name in part["points"] if name != "sweep" for p in part["points"][name]
+                   if p["m"] == 1_000_000 and "failed" not in p]
+        lines += [
+            "## 5. Scale",
+            "",
+            "`HKLSPI(\"HAPIPolicy\", env, seed=0).fit(replay_buffer_from_arrays(...))` on m uniform random one-step "
+            "transitions (p ~ U[-1.5, 0.5], v ~ U[-0.07, 0.07], random actions, `mountain_car_step`), each point in its own "
+            "subprocess; peak = the child's peak resident set (`VmHWM`, including Python, torch and the data: "
+            f"{median(baselines):.2f} GiB before the fit); a child is killed past {part['memory_limit_gib']:g} GiB. Default "
+            f"settings (ALD threshold 0.05, `max_dictionary_size=500`, widths a tenth of the range) and a dictionary capped "
+            f"at {part['capped']}. Stage times (s) from wrapping the library's functions (nested stages count in each).",
+            "",
+            markdown_table(["m", "settings", "fit s", "dictionary", "peak GiB", "nodes", "largest stages (s)"], rows),
+            "",
+            f"Against the dictionary size at m = {part['sweep_m']:,}:",
+            "",
+            markdown_table(["max_dictionary_size", "dictionary", "fit s", "peak GiB", ""], sweep_rows),
+            "",
+            "Target at 10^6 samples (under 60 s and 4 GiB): "
+            + ("; ".join(f"{p['max_dictionary_size'] or 'default'} dictionary: {p['seconds']:.0f} s, "
+                         f"{p['peak_rss_gib']:.1f} GiB {verdict(p['seconds'] < 60 and p['peak_rss_gib'] < 4)}"
+                         for p in million) or "no 10^6 point finished")
+            + ".",
+            "",
+        ]
+        for name in ("default", f"max_dictionary_size={part['capped']}"):
+            for p in part["points"][name]:
+                if "profile" in p:
+                    lines += [f"cProfile of the m = {p['m']:,} fit, {name} (most own time):", "",
+                              profile_table([tuple(row) for row in p["profile"]]), ""]  # type: ignore[misc]
+    lines += ["## Plots", ""] + [f"![{name}]({name})" for name in plots] + [""]
+    path.write_text("\n".join(lines))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke run: small sizes, written to benchmarks/records/speed_quick")
+    parser.add_argument("--parts", default="1,2,3,4,5", help="comma-separated parts to run (1-5)")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default docs/results)")
+    parser.add_argument("--dqn-steps", type=int, default=20_000,
+                        help="DQN steps to time before extrapolating to the zoo budget (0: the whole budget)")
+    parser.add_argument("--memory-limit-gib", type=float, default=8.0, help="kill a scale point past this resident memory")
+    parser.add_argument("--install-mushroom", action="store_true", help="create the mushroom venv even with --quick")
+    parser.add_argument("--scale-point", type=int, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--dictionary", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--profile-to", default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.scale_point is not None:
+        with threadpool_limits(limits=1):
+            scale_point(args.scale_point, args.dictionary or None, args.profile_to)
+        return
+    import torch
+
+    torch.set_num_threads(1)
+    out_dir = args.out or (ROOT / "benchmarks" / "records" / "speed_quick" if args.quick else ROOT / "docs" / "results")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    parts = {p.strip() for p in args.parts.split(",") if p.strip()}
+    meta: dict[str, Any] = {
+        "command": "python benchmarks/speed.py" + (" " + " ".join(sys.argv[1:]) if sys.argv[1:] else ""),
+        "date": time.strftime("%Y-%m-%d %H:%M"), "load_start": load_average(),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
+        "numpy": np.__version__, "torch": torch.__version__,
+    }
+    start = now()
+    results: dict[str, Any] = {}
+    with threadpool_limits(limits=1):
+        if "1" in parts:
+            print("1. LSTDQ efficiency", flush=True)
+            results["1"] = part_lstdq(args.quick)
+        if "2" in parts:
+            print("2. mushroom-rl", flush=True)
+            results["2"] = part_mushroom(args.quick, install=args.install_mushroom or not args.quick)
+        if "3" in parts:
+            print("3. adaptive collection", flush=True)
+            results["3"] = part_collection(args.quick)
+        if "4" in parts:
+            print("4. end to end", flush=True)
+            dqn_steps = 2_000 if args.quick else (args.dqn_steps or None)
+            results["4"] = part_end_to_end(args.quick, dqn_steps)
+        if "5" in parts:
+            print("5. scale", flush=True)
+            results["5"] = part_scale(args.quick, args.memory_limit_gib)
+    meta["wall_s"] = now() - start
+    meta["load_end"] = load_average()
+    plots = plot_all(results, out_dir)
+    write_markdown(results, meta, plots, out_dir / "speed.md")
+    records = ROOT / "benchmarks" / "records"
+    records.mkdir(parents=True, exist_ok=True)
+    (records / ("speed_quick.json" if args.quick else "speed.json")).write_text(json.dumps({"meta": meta, "results": results},
+                                                                                         indent=1, default=str))
+    print(f"wrote {out_dir / 'speed.md'} and {', '.join(plots)} in {meta['wall_s']:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
