@@ -1,0 +1,154 @@
+"""rl-zoo3 integration (sb3_hapi.zoo) and the DQN/PPO comparison (sb3_hapi.compare), on small budgets."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("rl_zoo3")
+optuna = pytest.importorskip("optuna")
+
+from rl_zoo3.exp_manager import ExperimentManager  # noqa: E402
+
+from sb3_hapi import HKLSPI  # noqa: E402
+from sb3_hapi.compare import _reaching, load_config, scale_budget  # noqa: E402
+from sb3_hapi.lstdq import NumericalError  # noqa: E402
+from sb3_hapi.zoo import HapiExperimentManager, main, pruning_objective, sample_hapi_params  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "zoo_configs"
+ENV = "MountainCar-HAPI-v0"
+
+
+def _python(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    result = subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    return result
+
+
+@pytest.fixture(scope="module")
+def zoo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One ``python -m sb3_hapi.zoo train`` run of HKLSPI with the paper's settings (10 collection episodes)."""
+    logs = tmp_path_factory.mktemp("zoo") / "logs"
+    _python("-m", "sb3_hapi.zoo", "train", "--algo", "hklspi", "--env", ENV, "--conf-file", str(CONFIGS / "hklspi_paper.yml"),
+            "-f", str(logs), "--seed", "0", cwd=ROOT)
+    return logs
+
+
+def test_zoo_train_writes_the_rl_zoo_layout_and_its_model_loads(zoo_run: Path) -> None:
+    run = zoo_run / "hklspi" / f"{ENV}_1"
+    for name in (f"{ENV}.zip", f"{ENV}/config.yml", f"{ENV}/args.yml", f"{ENV}/command.txt", "0.monitor.csv"):
+        assert (run / name).is_file(), f"missing {name}"
+    config = yaml.load((run / ENV / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
+    assert config["kernel_widths"] == [0.5, 0.05] and config["policy"] == "HAPIPolicy"
+    model = HKLSPI.load(run / f"{ENV}.zip", env=gym.make(ENV))
+    assert model.tree is not None and len(model.tree) >= 1
+    action, _ = model.predict(np.array([-0.5, 0.0], dtype=np.float32), deterministic=True)
+    assert int(action) in (0, 1)
+    # n_timesteps + StopTrainingOnMaxEpisodes: the zoo run collects exactly what learn() collects by default
+    episodes = (run / "0.monitor.csv").read_text().strip().splitlines()[2:]
+    assert len(episodes) == 10
+    kwargs = {k: v for k, v in yaml.safe_load((CONFIGS / "hklspi_paper.yml").read_text())[ENV].items()
+              if k not in ("n_timesteps", "policy", "callback")}
+    reference = HKLSPI("HAPIPolicy", ENV, seed=0, **kwargs).learn()
+    assert model.num_timesteps == reference.num_timesteps
+
+
+def test_zoo_enjoy_replays_the_trained_model(zoo_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # rl-zoo3's enjoy loads the model without an env, in this process
+    main(["enjoy", "--algo", "hklspi", "--env", ENV, "-f", str(zoo_run), "--no-render", "--deterministic", "-n", "1000"])
+    assert "Episode Length" in capsys.readouterr().out
+
+
+def test_zoo_optimize_samples_our_hyperparameters(tmp_path: Path) -> None:
+    _python("-m", "sb3_hapi.zoo", "train", "--algo", "hklspi", "--env", "Chain-HAPI-v0", "--conf-file",
+            str(CONFIGS / "hklspi.yml"), "-f", str(tmp_path), "-n", "500", "--seed", "0", "-optimize", "--n-trials", "2",
+            "--pruner", "none", "--no-optim-plots", cwd=ROOT)
+    (report,) = (tmp_path / "hklspi").glob("report_*.csv")
+    text = report.read_text()
+    assert "params_kernel_width_scale" in text and "params_n_min" in text and "COMPLETE" in text
+
+
+def test_sampler_scales_the_configured_kernel_widths() -> None:
+    trial = optuna.trial.FixedTrial({"ridge": 1e-3, "exploration_rate": 0.1, "sticky_steps": 10, "train_freq": 50,
+                                     "kernel_width_scale": 2.0, "ald_threshold": 0.05, "beta": 0.3, "n_min": 100,
+                                     "collection_policy": "tree"})
+    params = sample_hapi_params(trial, 2, 1, {}, algo="hklspi", defaults={"kernel_widths": [0.5, 0.05]})
+    assert params["kernel_widths"] == [1.0, 0.1] and "kernel_width_scale" not in params
+    HKLSPI("HAPIPolicy", ENV, **params)  # every sampled key is a constructor keyword argument
+
+
+@pytest.mark.parametrize("error", [NumericalError("singular LSTDQ system"), ValueError("beta must be in (0, 1)")])
+def test_a_failing_trial_is_pruned_and_the_study_goes_on(error: Exception) -> None:
+    calls: list[int] = []
+
+    def objective(trial: optuna.Trial) -> float:
+        calls.append(trial.number)
+        if trial.number == 0:
+            raise error
+        return 1.0
+
+    study = optuna.create_study(direction="maximize")
+    study.optimize(pruning_objective(objective), n_trials=2)
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.COMPLETE]
+    assert type(error).__name__ in study.trials[0].user_attrs["pruned_reason"]
+    with pytest.raises(type(error)):  # without the wrapper the study itself stops
+        optuna.create_study().optimize(objective, n_trials=1)
+
+
+def test_the_zoo_objective_prunes_numerical_errors_but_not_bugs(monkeypatch: pytest.MonkeyPatch) -> None:
+    manager = object.__new__(HapiExperimentManager)  # objective() needs no set-up once the parent is replaced
+    trial = optuna.create_study().ask()
+
+    def singular(self: ExperimentManager, trial: optuna.Trial) -> float:
+        raise NumericalError("the LSTDQ system is singular")
+
+    monkeypatch.setattr(ExperimentManager, "objective", singular)
+    with pytest.raises(optuna.TrialPruned):
+        manager.objective(trial)
+
+    def bug(self: ExperimentManager, trial: optuna.Trial) -> float:
+        raise KeyError("a bug must not be hidden as a pruned trial")
+
+    monkeypatch.setattr(ExperimentManager, "objective", bug)
+    with pytest.raises(KeyError):
+        manager.objective(trial)
+
+
+def test_comparison_writes_a_table_and_plots(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    _python("-m", "sb3_hapi.compare", "--env", "Chain-HAPI-v0", "--algos", "hklspi", "dqn", "--seeds", "2",
+            "--budget-scale", "0.02", "--hapi-scales", "0.1", "--curve-points", "4", "--out", str(out),
+            "--log-folder", str(tmp_path / "logs"), "--workers", "1", cwd=ROOT)  # inline: no process start-up cost
+    for name in ("results.md", "success_vs_env_steps.png", "steps_to_goal_vs_env_steps.png", "records.jsonl"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, f"missing {name}"
+    table = (out / "results.md").read_text()
+    assert "| HKLSPI | 1000 steps | 2 |" in table
+    assert "| DQN | zoo budget, 1,000 steps | 2 |" in table and "| DQN | HKLSPI budget, 1,000 steps | 2 |" in table
+    records = [json.loads(line) for line in (out / "records.jsonl").read_text().splitlines()]
+    assert len(records) == 6 and all(r["status"] == "ok" for r in records)
+    curves = [r["curve"] for r in records if r["algo"] == "dqn" and r["variant"] == "zoo"]
+    assert [p["env_steps"] for p in curves[0]] == [250, 500, 750, 1000]
+    assert (tmp_path / "logs" / "Chain-HAPI-v0" / "zoo" / "seed0" / "dqn" / "Chain-HAPI-v0_1" / "Chain-HAPI-v0.zip").is_file()
+
+
+def test_scale_budget_scales_steps_and_episodes_together() -> None:
+    config = load_config(CONFIGS, "hklspi", ENV)
+    doubled = scale_budget(config, 2)
+    assert doubled["n_timesteps"] == 20_000 and doubled["collection_episodes"] == 20
+    assert doubled["callback"][0]["stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes"]["max_episodes"] == 20
+    assert config["n_timesteps"] == 10_000  # the original is not edited
+
+
+def test_steps_to_target_reports_the_first_crossing_and_where_it_holds() -> None:
+    rates = [0.5, 0.9, 0.8, 0.95, 1.0]
+    rows = [{"env_steps": float(step), "rate": rate} for step, rate in enumerate(rates, start=1)]
+    assert _reaching(rows) == (2.0, 4.0)
+    assert _reaching(rows[:1]) == (None, None)

@@ -1,0 +1,58 @@
+# rl-zoo3 hyperparameters for HLSPI (sb3_hapi.HLSPI: HAPI over LSPI, polynomial basis of eq. (46)).
+# Every key but n_timesteps and callback is a constructor keyword argument.
+#   python -m sb3_hapi.zoo train --algo hlspi --env Chain-HAPI-v0 --conf-file zoo_configs/hlspi.yml -f logs
+#
+# Budget. rl-zoo3 calls model.learn(total_timesteps=n_timesteps), but the paper's budget is a number of
+# collection *episodes*. So n_timesteps is an upper bound (episodes x the env's time limit, as if every episode
+# timed out) and SB3's StopTrainingOnMaxEpisodes ends the collection after those episodes: the zoo run collects
+# exactly what HLSPI(...).learn() collects without total_timesteps (collection_episodes episodes).
+# `-n N -params callback:None` gives a plain budget of N steps instead.
+#
+# Only what the task fixes is set here; every other keyword argument is the library default.
+
+MountainCar-HAPI-v0: &mountain_car
+  n_timesteps: 10000              # 10 episodes x 1000 steps, an upper bound (see above)
+  policy: 'HAPIPolicy'
+  callback:
+    - stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes:
+        max_episodes: 10          # the paper's N = 10 collection episodes
+  collection_episodes: 10
+  gamma: 0.9
+  degree: 4
+  beta: 0.3
+  n_min: 100
+
+# The paper's Models 2-5 (Table I): the same settings.
+MountainCarGravityUniform-HAPI-v0: *mountain_car
+MountainCarGravityGaussian-HAPI-v0: *mountain_car
+MountainCarActionUniform-HAPI-v0: *mountain_car
+MountainCarActionGaussian-HAPI-v0: *mountain_car
+
+# Chain (section IV-A, Fig. 5): learning_starts = n_timesteps keeps every action uniformly random (no online
+# solve), as the paper's uniformly drawn samples (10,000 on the stochastic chain). The budget is in samples here.
+Chain-HAPI-v0: &chain
+  n_timesteps: 10000
+  policy: 'HAPIPolicy'
+  learning_starts: 10000
+  gamma: 0.9
+  degree: 4
+  feature_scale: 0.04975124378109453  # s = 10/201 of eq. (46)
+  beta: 0.3
+  n_min: 20
+StochasticChain-HAPI-v0: *chain
+
+# P3-AT path tracker (section IV-C, Table III): 1000 collection episodes of at most 10 steps with uniformly
+# random PD gains (learning_starts = n_timesteps: no online solve), as the paper and benchmarks/p3at_table3.py.
+# Evaluate from (0, 0, 0) on P3ATTrackerEval-HAPI-v0 (zoo: --eval-env-kwargs start:"'evaluation'" command_noise:0.0).
+P3ATTracker-HAPI-v0:
+  n_timesteps: 10000              # 1000 episodes x 10 steps, an upper bound
+  policy: 'HAPIPolicy'
+  callback:
+    - stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes:
+        max_episodes: 1000
+  collection_episodes: 1000
+  learning_starts: 10000
+  gamma: 0.9
+  degree: 4
+  beta: 0.3
+  n_min: 50
