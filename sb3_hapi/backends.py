@@ -17,7 +17,7 @@ import warnings
 import numpy as np
 import torch
 
-from sb3_hapi.lstdq import NumericalError, PolicyIterationInfo, _policy_key
+from sb3_hapi.lstdq import NumericalError, PolicyIterationInfo, policy_iteration
 
 __all__ = ["resolve_device", "torch_policy_iteration"]
 
@@ -45,7 +45,7 @@ class _TorchSystem:
         self.features, self.next_features, self.actions = features, next_features, actions
         self.n_actions, self.gamma, self.n_features = n_actions, gamma, k
         dtype, device = torch.float64, features.device
-        self.next_actions = torch.full((m,), -1, dtype=torch.int64, device=features.device)
+        self._next_actions = torch.full((m,), -1, dtype=torch.int64, device=features.device)
         # Terminated samples have zero next features: they never enter the cross blocks.
         self.absorbing = ~torch.any(next_features != 0.0, dim=1)
         self.gram = torch.zeros((n_actions, k, k), dtype=dtype, device=device)
@@ -73,20 +73,31 @@ class _TorchSystem:
                 self.cross[a, b] += sign * (self.features[sel].T @ self.next_features[sel])
             start += count
 
-    def set_policy(self, next_actions: torch.Tensor) -> int:
+    @property
+    def next_actions(self) -> np.ndarray:
+        """The next actions the cross blocks currently hold (-1: not yet counted), on the host."""
+        return self._next_actions.cpu().numpy()
+
+    def greedy(self, weights: np.ndarray) -> np.ndarray:
+        """Greedy next actions of ``weights`` (ties: the first maximum, as numpy), computed on the device."""
+        w = torch.as_tensor(weights, dtype=torch.float64, device=self.features.device)
+        return torch.argmax(self.next_features @ w.T, dim=1).cpu().numpy()
+
+    def set_policy(self, next_actions: np.ndarray) -> int:
         """Point the cross blocks at a new policy's next actions; returns how many samples changed."""
-        changed = torch.nonzero((next_actions != self.next_actions) & ~self.absorbing).flatten()
+        new = torch.as_tensor(np.asarray(next_actions, dtype=np.int64), device=self.features.device)
+        changed = torch.nonzero((new != self._next_actions) & ~self.absorbing).flatten()
         if changed.numel() == 0:
             return 0
-        old = self.next_actions[changed]
+        old = self._next_actions[changed]
         had = old >= 0
         if bool(had.any()):
             self._accumulate(changed[had], old[had], -1.0)
-        self._accumulate(changed, next_actions[changed], +1.0)
-        self.next_actions.copy_(next_actions)
+        self._accumulate(changed, new[changed], +1.0)
+        self._next_actions.copy_(new)
         return int(changed.numel())
 
-    def solve(self, ridge: float) -> torch.Tensor:
+    def solve(self, ridge: float = 1e-3) -> np.ndarray:
         """Weights ``(n_actions, k)`` solving ``(A + lambda I) W = b``, ``lambda = ridge * mean(diag(G_a))``."""
         n_a, k = self.n_actions, self.n_features
         a_mat = -self.gamma * self.cross.permute(0, 2, 1, 3).reshape(n_a * k, n_a * k)
@@ -110,7 +121,7 @@ class _TorchSystem:
                 "LSTDQ produced non-finite weights: the samples or rewards contain inf/NaN or the features are degenerate; "
                 "check the data and increase `ridge`."
             )
-        return w.reshape(n_a, k)
+        return w.reshape(n_a, k).cpu().numpy()
 
 
 def torch_policy_iteration(
@@ -160,27 +171,6 @@ def torch_policy_iteration(
         int(n_actions),
         float(gamma),
     )
-    weights = tensor(np.asarray(initial_weights, dtype=np.float64).reshape(int(n_actions), k), torch.float64)
-    seen: set[bytes] = set()
-    reason, change = "max_iterations", float("inf")
-    iterations = 0
-    for iterations in range(1, max_iterations + 1):
-        next_actions = torch.argmax(system.next_features @ weights.T, dim=1)  # ties: the first maximum, as numpy
-        key = _policy_key(next_actions.to(torch.int8).cpu().numpy())
-        if iterations > 1 and torch.equal(next_actions, system.next_actions):
-            reason, change = "converged", 0.0
-            iterations -= 1
-            break
-        if key in seen:
-            reason = "cycled"
-            iterations -= 1
-            break
-        seen.add(key)
-        system.set_policy(next_actions)
-        new_weights = system.solve(ridge)
-        change = float(torch.linalg.norm(new_weights - weights)) / max(float(torch.linalg.norm(new_weights)), 1e-12)
-        weights = new_weights
-        if change < tol:
-            reason = "weights"
-            break
-    return weights.cpu().numpy(), PolicyIterationInfo(iterations=iterations, stop_reason=reason, weight_change=change)
+    # The loop itself is the numpy one: only the system's products and solves run in torch.
+    return policy_iteration(system, np.asarray(initial_weights, dtype=np.float64).reshape(int(n_actions), k),
+                            max_iterations, tol, ridge)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -288,6 +289,10 @@ class LSTDQSystem:
                 if b_old > 0:
                     self.cross[a, b_old - 1] -= product
 
+    def greedy(self, weights: np.ndarray) -> np.ndarray:
+        """Greedy next actions ``(m,)`` of ``weights`` at every sample's successor (eq. 8's improvement step)."""
+        return greedy_actions(self.next_features, weights)
+
     def set_policy(self, next_actions: np.ndarray) -> int:
         """Point the cross blocks at a new policy's next actions; returns how many samples changed."""
         next_actions = np.asarray(next_actions, dtype=np.int64)
@@ -363,8 +368,21 @@ def _policy_key(next_actions: np.ndarray) -> bytes:
     return hashlib.blake2b(next_actions.astype(np.int8).tobytes(), digest_size=16).digest()
 
 
+class PolicyEvaluator(Protocol):
+    """What policy iteration needs of a system: :class:`LSTDQSystem`, or the torch backend's."""
+
+    @property
+    def next_actions(self) -> np.ndarray: ...
+
+    def greedy(self, weights: np.ndarray) -> np.ndarray: ...
+
+    def set_policy(self, next_actions: np.ndarray) -> int: ...
+
+    def solve(self, ridge: float = ...) -> np.ndarray: ...
+
+
 def policy_iteration(
-    system: LSTDQSystem,
+    system: PolicyEvaluator,
     initial_weights: np.ndarray,
     max_iterations: int = 30,
     tol: float = 1e-6,
@@ -383,7 +401,7 @@ def policy_iteration(
     reason, change = "max_iterations", float("inf")
     iterations = 0
     for iterations in range(1, max_iterations + 1):
-        next_actions = greedy_actions(system.next_features, weights)
+        next_actions = system.greedy(weights)
         key = _policy_key(next_actions)
         if iterations > 1 and np.array_equal(next_actions, system.next_actions):
             reason, change = "converged", 0.0
