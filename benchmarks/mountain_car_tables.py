@@ -35,7 +35,7 @@ MODELS = {
 # The online re-solve every 50 steps stands for the paper's "every time step" (REFERENCE: 50-250 steps are equivalent).
 CONFIGS: dict[str, dict[str, Any]] = {
     "paper": dict(kernel_widths=(0.5, 0.05), gamma=0.9, beta=0.3, n_min=100, exploration_rate=0.1, sticky_steps=1,
-                  train_freq=50, shared_features=False, node_init="random", ridge=1e-6),
+                  train_freq=50, resolve_growth=0.0, shared_features=False, node_init="random", ridge=1e-6),
     "default": {},
 }
 HIERARCHY_KEYS = {"beta", "n_min", "max_depth", "terminal_reward", "shared_features", "node_init"}

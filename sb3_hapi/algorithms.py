@@ -162,7 +162,9 @@ _COMMON_DOC = """
     :param collection_episodes: episodes collected by ``learn()`` without ``total_timesteps`` (paper: 10).
     :param collection_policy: ``"online"`` (the paper: online flat API) or ``"tree"`` (hierarchical algorithms:
         collect with the combined policy once a goal was reached, refitted every ``tree_refit_freq`` steps).
-    :param train_freq: the online API is re-solved on the buffer every ``train_freq`` steps.
+    :param train_freq: the online API is re-solved on the buffer at most every ``train_freq`` steps.
+    :param resolve_growth: ... and only once the buffer grew by this fraction since the last solve (default 0.2;
+        0: every ``train_freq`` steps). A geometric schedule keeps the total re-solve cost linear in the samples.
     :param learning_starts: steps of uniformly random actions before the first online solve.
     :param buffer_size: replay buffer capacity.
     :param blas_threads: BLAS threads while fitting (default 1: fastest for these small systems on a

@@ -185,7 +185,8 @@ class ApiSolver:
         features = feature_map(batch.obs)
         next_features = feature_map(batch.next_obs)
         next_features[batch.terminated] = 0.0
-        return LSTDQSystem(features, batch.actions, batch.rewards, next_features, self.n_actions, self.gamma)
+        return LSTDQSystem(features, batch.actions, batch.rewards, next_features, self.n_actions, self.gamma,
+                           absorbing=batch.terminated)
 
     def solve_system(
         self,

@@ -157,9 +157,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
 
     Subclasses choose the features (:meth:`_feature_spec`) and whether the final fit decomposes
     (``hierarchical``). Collection follows section III-B-1: epsilon-greedy (``exploration_rate``,
-    the paper's eta) on the online API estimate, re-solved on the whole buffer every
-    ``train_freq`` steps, warm-started. The final policy is fitted on the whole buffer at the end
-    of :meth:`learn` (or by :meth:`fit`).
+    the paper's eta) on the online API estimate, re-solved on the whole buffer (warm-started) every
+    ``train_freq`` steps once it grew by ``resolve_growth`` since the last solve. The final policy is fitted
+    on the whole buffer at the end of :meth:`learn` (or by :meth:`fit`).
 
     Bad hyperparameters, spaces and samples raise a ValueError/TypeError that names the argument
     and the fix. What a fit works around (no terminal transition in :meth:`learn`, no positive
@@ -188,6 +188,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         collection_policy: str = "online",
         tree_refit_freq: int = 250,
         train_freq: int | tuple[int, str] = 100,
+        resolve_growth: float = 0.2,
         learning_starts: int = 0,
         buffer_size: int = 1_000_000,
         blas_threads: int | None = 1,
@@ -217,6 +218,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         learning_starts = check_integer("learning_starts", learning_starts, 0,
                                         hint="pass 0 (the default) or a number of random steps before the first solve")
         train_freq = _check_train_freq(train_freq)
+        resolve_growth = check_real("resolve_growth", resolve_growth, 0.0, closed_low=True,
+                                    hint="pass e.g. resolve_growth=0.2, or 0 to re-solve every train_freq steps")
         if blas_threads is not None:
             blas_threads = check_integer("blas_threads", blas_threads,
                                          hint="pass e.g. blas_threads=1, or None for the BLAS default")
@@ -253,6 +256,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self.collection_episodes = collection_episodes
         self.collection_policy = collection_policy
         self.tree_refit_freq = tree_refit_freq
+        self.resolve_growth = resolve_growth
         self.hierarchy = hierarchy
         self.blas_threads = blas_threads
         self.tree: DecompositionTree | None = None
@@ -473,7 +477,11 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         new = self._new_samples()
         if new is not None:
             self._online.add(new)
-        q_function = self._online.solve()
+        # Geometric schedule: re-solve once the buffer grew by resolve_growth since the last solve, so the
+        # O(samples) re-solves sum to O(samples) over the run instead of O(samples^2 / train_freq).
+        solved = self._online.n_solved
+        due = not solved or self._online.n_pending >= self.resolve_growth * solved
+        q_function = self._online.solve() if due else None
         if q_function is not None:
             info = self._online.info
             assert info is not None

@@ -54,6 +54,16 @@ def greedy_actions(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return np.argmax(q_values(features, weights), axis=1)
 
 
+def _absorbing_rows(next_features: np.ndarray, absorbing: np.ndarray | None) -> np.ndarray:
+    """Rows with zero next-state features; ``absorbing`` (the terminated mask) skips scanning them."""
+    if absorbing is None:
+        return np.asarray(~next_features.any(axis=1))
+    absorbing = np.asarray(absorbing, dtype=bool).reshape(-1)
+    if absorbing.shape != (len(next_features),):
+        raise ValueError(f"absorbing has shape {absorbing.shape}, expected ({len(next_features)},)")
+    return absorbing.copy()
+
+
 class _GrowingRows:
     """A 2-D array that grows by rows (and columns) with amortised doubling, so appends never copy everything."""
 
@@ -105,17 +115,18 @@ class LSTDQSystem:
     """
 
     def __init__(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_features: np.ndarray,
-                 n_actions: int, gamma: float):
+                 n_actions: int, gamma: float, absorbing: np.ndarray | None = None):
         features = np.asarray(features, dtype=np.float64)
         m, k = features.shape
         self.n_actions, self.gamma = int(n_actions), float(gamma)
         self._features = _GrowingRows(features)
         self._next_features = _GrowingRows(np.asarray(next_features, dtype=np.float64))
+        self._rows: np.ndarray | None = None  # a HAPI child's rows of the shared storage (None: all of it)
         self._actions = _GrowingRows(np.asarray(actions, dtype=np.int64).reshape(-1))
         self._rewards = _GrowingRows(np.asarray(rewards, dtype=np.float64).reshape(-1))
         self._next_actions = _GrowingRows(np.full(m, -1, dtype=np.int64))
         # Terminated samples have zero next features: they never enter the cross blocks.
-        self._absorbing = _GrowingRows(~np.any(self.next_features != 0.0, axis=1))
+        self._absorbing = _GrowingRows(_absorbing_rows(self._next_features.view, absorbing))
         self.gram = np.zeros((self.n_actions, k, k))
         self.rhs = np.zeros((self.n_actions, k))
         self.cross = np.zeros((self.n_actions, self.n_actions, k, k))
@@ -123,11 +134,37 @@ class LSTDQSystem:
 
     @property
     def features(self) -> np.ndarray:
-        return self._features.view
+        """State features of this system's samples ``(m, k)`` (a HAPI child: a gathered copy; prefer :meth:`values`)."""
+        return self._features.view if self._rows is None else self._features.view[self._rows]
 
     @property
     def next_features(self) -> np.ndarray:
-        return self._next_features.view
+        """Next-state features as stored (a child's relabelled boundary rows keep theirs: see :attr:`absorbing`)."""
+        return self._next_features.view if self._rows is None else self._next_features.view[self._rows]
+
+    @property
+    def n_samples(self) -> int:
+        return int(self._actions.rows)
+
+    def _take(self, store: _GrowingRows, idx: np.ndarray) -> np.ndarray:
+        """Rows ``idx`` (this system's numbering) of a shared feature store, gathered."""
+        return store.view[idx if self._rows is None else self._rows[idx]]
+
+    def _chunks(self) -> list[np.ndarray]:
+        step = _chunk_rows(self.n_features)
+        return [np.arange(lo, min(lo + step, self.n_samples)) for lo in range(0, self.n_samples, step)]
+
+    def values(self, weights: np.ndarray, *, next_states: bool = False, rows: np.ndarray | None = None) -> np.ndarray:
+        """``V(x) = max_a Q(x, a)`` (eq. 20) at the samples' states (or successors), computed in chunks of rows."""
+        store = self._next_features if next_states else self._features
+        idx = np.arange(self.n_samples) if rows is None else np.asarray(rows)
+        if self._rows is None and rows is None:
+            return q_values(store.view, weights).max(axis=1)
+        step = _chunk_rows(self.n_features)
+        out = np.empty(len(idx))
+        for lo in range(0, len(idx), step):
+            out[lo : lo + step] = q_values(self._take(store, idx[lo : lo + step]), weights).max(axis=1)
+        return out
 
     @property
     def actions(self) -> np.ndarray:
@@ -165,9 +202,11 @@ class LSTDQSystem:
                 self.gram[a] += sign * (f_a.T @ f_a)
                 self.rhs[a] += sign * (f_a.T @ rewards[rows[lo : lo + chunk]])
 
-    def add_samples(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_features: np.ndarray) -> None:
+    def add_samples(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_features: np.ndarray,
+                    absorbing: np.ndarray | None = None) -> None:
         """Append samples: only their rows enter the fixed blocks; the cross blocks pick them up at the
         next :meth:`set_policy` (their next action is unset)."""
+        self._require_root("add_samples")
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
         self._add_fixed_blocks(features, actions, rewards)
@@ -176,13 +215,14 @@ class LSTDQSystem:
         self._actions.append(actions)
         self._rewards.append(rewards)
         self._next_actions.append(np.full(len(actions), -1, dtype=np.int64))
-        self._absorbing.append(~np.any(next_features != 0.0, axis=1))
+        self._absorbing.append(_absorbing_rows(next_features, absorbing))
 
     def add_features(self, new_features: np.ndarray, new_next_features: np.ndarray) -> None:
         """Append feature columns ``(m, dk)`` for every stored sample (e.g. new ALD centres).
 
         Costs ``O(m k dk)``: the old ``k x k`` blocks are kept and bordered with the new rows/columns.
         """
+        self._require_root("add_features")
         k, dk = self.n_features, new_features.shape[1]
         n_a = self.n_actions
         f, f2, acts, nxt = self.features, self.next_features, self.actions, self.next_actions
@@ -212,41 +252,45 @@ class LSTDQSystem:
         self._features.append_columns(new_features)
         self._next_features.append_columns(new_next_features)
 
+    def _require_root(self, what: str) -> None:
+        if self._rows is not None:
+            raise RuntimeError(f"{what} needs the root system: a HAPI child (restrict) shares its parent's feature rows")
+
     def restrict(self, keep: np.ndarray, boundary: np.ndarray, boundary_reward: float) -> LSTDQSystem:
         """The system of a HAPI sub-MDP (eqs. 16, 21-22) derived from this one, which is left unchanged.
 
         ``keep`` (over this system's rows) selects ``D_{i+1}``; ``boundary`` (over the kept rows) marks the
         samples relabelled terminal with reward ``boundary_reward``. Only the removed and relabelled rows
-        are multiplied out of the blocks, so a child costs ``O((removed + boundary) k^2)`` plus a copy; it
-        inherits this system's next actions (the parent's policy), which warm-starts its policy iteration.
+        are multiplied out of the blocks, so a child costs ``O((removed + boundary) k^2)``; it shares the
+        feature rows (an index, no copy: boundary rows become absorbing instead of zeroed) and inherits this
+        system's next actions (the parent's policy), which warm-starts its policy iteration.
         """
         keep_idx = np.flatnonzero(keep)
         drop_idx = np.flatnonzero(~np.asarray(keep, dtype=bool))
-        relabel_idx = keep_idx[np.asarray(boundary, dtype=bool)]
+        relabel_local = np.flatnonzero(boundary)
+        relabel_idx = keep_idx[relabel_local]
         child = object.__new__(LSTDQSystem)
         child.n_actions, child.gamma = self.n_actions, self.gamma
         child.gram, child.rhs, child.cross = self.gram.copy(), self.rhs.copy(), self.cross.copy()
-        child._add_fixed_blocks(self.features[drop_idx], self.actions[drop_idx], self.rewards[drop_idx], -1.0)
-        live = ~self._absorbing.view & (self.next_actions >= 0)
+        child._features, child._next_features = self._features, self._next_features
+        child._rows = keep_idx if self._rows is None else self._rows[keep_idx]
+        for idx in np.array_split(drop_idx, max(1, -(-drop_idx.size // _chunk_rows(self.n_features)))):
+            if idx.size:
+                child._add_fixed_blocks(self._take(self._features, idx), self.actions[idx], self.rewards[idx], -1.0)
+        live = ~self.absorbing & (self.next_actions >= 0)
         for rows in (drop_idx, relabel_idx):  # their successor features leave the cross blocks
             rows = rows[live[rows]]
             if rows.size:
                 child._accumulate_from(self, rows, self.next_actions[rows], -1.0)
         rewards = self.rewards[keep_idx]
-        relabel_local = np.flatnonzero(boundary)
-        delta = np.zeros(len(keep_idx))
-        delta[relabel_local] = boundary_reward - rewards[relabel_local]
+        delta = boundary_reward - rewards[relabel_local]
         for a in range(self.n_actions):
-            rows = relabel_local[self.actions[keep_idx][relabel_local] == a]
-            if rows.size:
-                child.rhs[a] += self.features[keep_idx[rows]].T @ delta[rows]
+            sel = self.actions[relabel_idx] == a
+            if sel.any():
+                child.rhs[a] += self._take(self._features, relabel_idx[sel]).T @ delta[sel]
         rewards[relabel_local] = boundary_reward
-        next_features = self.next_features[keep_idx]  # fancy indexing copies already
-        next_features[relabel_local] = 0.0
-        absorbing = self._absorbing.view[keep_idx]
+        absorbing = self.absorbing[keep_idx]
         absorbing[relabel_local] = True
-        child._features = _GrowingRows(self.features[keep_idx])
-        child._next_features = _GrowingRows(next_features)
         child._actions = _GrowingRows(self.actions[keep_idx])
         child._rewards = _GrowingRows(rewards)
         child._next_actions = _GrowingRows(self.next_actions[keep_idx])
@@ -266,7 +310,7 @@ class LSTDQSystem:
             chunk = _chunk_rows(source.n_features)
             for lo in range(0, group.size, chunk):
                 sel = rows[group[lo : lo + chunk]]
-                self.cross[a, b] += sign * (source.features[sel].T @ source.next_features[sel])
+                self.cross[a, b] += sign * (source._take(source._features, sel).T @ source._take(source._next_features, sel))
 
     def _move(self, rows: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
         """Move ``f(x_i) f(x'_i)^T`` from block ``(a_i, old_i)`` (``-1``: not counted) to ``(a_i, new_i)``: one product
@@ -284,19 +328,21 @@ class LSTDQSystem:
             a, b_old = divmod(rest, n_a + 1)
             for lo in range(0, group.size, chunk):
                 sel = rows[group[lo : lo + chunk]]
-                product = self.features[sel].T @ self.next_features[sel]
+                product = self._take(self._features, sel).T @ self._take(self._next_features, sel)
                 self.cross[a, b_new] += product
                 if b_old > 0:
                     self.cross[a, b_old - 1] -= product
 
     def greedy(self, weights: np.ndarray) -> np.ndarray:
         """Greedy next actions ``(m,)`` of ``weights`` at every sample's successor (eq. 8's improvement step)."""
-        return greedy_actions(self.next_features, weights)
+        if self._rows is None:
+            return greedy_actions(self.next_features, weights)
+        return np.concatenate([greedy_actions(self._take(self._next_features, idx), weights) for idx in self._chunks()])
 
     def set_policy(self, next_actions: np.ndarray) -> int:
         """Point the cross blocks at a new policy's next actions; returns how many samples changed."""
         next_actions = np.asarray(next_actions, dtype=np.int64)
-        changed = np.flatnonzero((next_actions != self.next_actions) & ~self._absorbing.view)
+        changed = np.flatnonzero((next_actions != self.next_actions) & ~self.absorbing)
         if changed.size == 0:
             return 0
         self._move(changed, self.next_actions[changed], next_actions[changed])

@@ -40,6 +40,16 @@ class OnlineApi:
         if len(batch):
             self._pending.append(batch)
 
+    @property
+    def n_solved(self) -> int:
+        """Samples in the last solve."""
+        return 0 if self.batch is None else len(self.batch)
+
+    @property
+    def n_pending(self) -> int:
+        """Samples queued since the last solve."""
+        return sum(len(b) for b in self._pending)
+
     def _concat(self, batches: list[SampleBatch]) -> SampleBatch:
         fields = ("obs", "actions", "rewards", "next_obs", "terminated")
         return SampleBatch(*(np.concatenate([getattr(b, name) for b in batches]) for name in fields))
@@ -77,9 +87,9 @@ class OnlineApi:
             features, next_features = self._features(new)
             if self.system is None:
                 self.system = LSTDQSystem(features, new.actions, new.rewards, next_features,
-                                          self.solver.n_actions, self.solver.gamma)
+                                          self.solver.n_actions, self.solver.gamma, absorbing=new.terminated)
             else:
-                self.system.add_samples(features, new.actions, new.rewards, next_features)
+                self.system.add_samples(features, new.actions, new.rewards, next_features, absorbing=new.terminated)
         if self.system is None or self.feature_map is None:
             return None
         shape = (self.solver.n_actions, self.feature_map.n_features)

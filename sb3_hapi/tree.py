@@ -204,7 +204,7 @@ def decompose(
         init = weights if node_init == "parent" else None
         if system is not None and shared_map is not None:
             q_function, info = solver.solve_system(system, shared_map, rng, init)
-            values = q_values(system.features, q_function.weights).max(axis=1)
+            values = system.values(q_function.weights)
         else:
             fmap = solver.feature_spec.build(data)
             q_function, info = solver.solve(data, rng, feature_map=fmap, initial_weights=None)
@@ -222,7 +222,7 @@ def decompose(
         # Eq. (22): samples of D_{i+1} whose successor reaches mu_i become terminal with reward r_T (eq. 16).
         if system is not None:
             live = ~system.absorbing[below]
-            boundary = (q_values(system.next_features[below], weights).max(axis=1) >= mu) & live
+            boundary = (system.values(weights, next_states=True, rows=np.flatnonzero(below)) >= mu) & live
             system = system.restrict(below, boundary, r_t)
         else:
             boundary = (q_function.value(data.next_obs[below]) >= mu) & ~data.terminated[below]
@@ -232,7 +232,7 @@ def decompose(
             # The last sub-MDP M_2n (at most n_min samples) gets its own API fit and acts wherever no node does.
             if system is not None and shared_map is not None:
                 q_function, info = solver.solve_system(system, shared_map, rng, weights if node_init == "parent" else None)
-                last_values = q_values(system.features, q_function.weights).max(axis=1)
+                last_values = system.values(q_function.weights)
             else:
                 q_function, info = solver.solve(data, rng)
                 last_values = q_function.value(data.obs)

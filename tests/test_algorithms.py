@@ -131,6 +131,33 @@ def test_default_budget_is_collection_episodes(mountain_car_models) -> None:
     assert model.tree is not None and len(model.tree) > 1
 
 
+@pytest.mark.parametrize("growth", [0.0, 0.2])
+def test_online_resolve_schedule(growth: float, monkeypatch: pytest.MonkeyPatch) -> None:
+    """resolve_growth=0 re-solves every train_freq steps; 0.2 only once the buffer grew by a fifth (geometric)."""
+    from sb3_hapi.online import OnlineApi
+
+    sizes: list[tuple[int, int]] = []
+    solve = OnlineApi.solve
+
+    def recording(self: OnlineApi):  # type: ignore[no-untyped-def]
+        sizes.append((self.n_solved, self.n_pending))
+        return solve(self)
+
+    monkeypatch.setattr(OnlineApi, "solve", recording)
+    model = KLSPI(MC, seed=0, train_freq=100, resolve_growth=growth).learn(total_timesteps=3000)
+    assert model.num_timesteps == 3000
+    if growth == 0.0:
+        assert [pending for _, pending in sizes] == [100] * 30
+    else:
+        assert sizes[0] == (0, 100) and all(pending >= growth * solved for solved, pending in sizes[1:])
+        assert all(pending < growth * solved + 100 for solved, pending in sizes[1:])
+        expected, solved = [100], 100  # the schedule: the first multiple of train_freq at or above 1.2x the last solve
+        while solved + 100 * int(np.ceil(growth * solved / 100)) <= 3000:
+            solved += 100 * int(np.ceil(growth * solved / 100))
+            expected.append(solved)
+        assert [solved + pending for solved, pending in sizes] == expected and len(expected) < 15
+
+
 def test_learn_total_timesteps_works_as_in_sb3() -> None:
     model = KLSPI(MC, seed=0).learn(total_timesteps=300)
     assert model.num_timesteps == 300 and model.replay_buffer.size() == 300 and model.tree is not None

@@ -290,6 +290,24 @@ def test_restricted_system_equals_a_fresh_build_of_the_relabelled_subset() -> No
     np.testing.assert_array_equal(child.absorbing, term[keep] | boundary)
     # the parent is untouched
     np.testing.assert_array_equal(parent.rewards, rewards)
+    # The child shares the parent's feature rows (an index, no copy) and behaves as the fresh build under
+    # policy changes, greedy steps, values and a further restrict (a grandchild).
+    assert np.shares_memory(child._features.view, parent._features.view)
+    weights = rng.normal(size=(2, k))
+    np.testing.assert_array_equal(child.greedy(weights)[~child.absorbing], fresh.greedy(weights)[~child.absorbing])
+    np.testing.assert_allclose(child.values(weights), fresh.values(weights))
+    rows = np.flatnonzero(rng.random(len(r_child)) < 0.5)
+    np.testing.assert_allclose(child.values(weights, next_states=True, rows=rows)[~child.absorbing[rows]],
+                               fresh.values(weights, next_states=True, rows=rows)[~child.absorbing[rows]])
+    new_policy = rng.integers(0, 2, len(r_child))
+    assert child.set_policy(new_policy) == fresh.set_policy(new_policy)
+    np.testing.assert_allclose(child.matrix(), fresh.matrix(), atol=1e-9)
+    keep2 = rng.random(len(r_child)) < 0.7
+    boundary2 = (rng.random(int(keep2.sum())) < 0.1) & ~child.absorbing[keep2]
+    grandchild, fresh_grandchild = child.restrict(keep2, boundary2, 50.0), fresh.restrict(keep2, boundary2, 50.0)
+    np.testing.assert_allclose(grandchild.matrix(), fresh_grandchild.matrix(), atol=1e-9)
+    np.testing.assert_allclose(grandchild.rhs, fresh_grandchild.rhs, atol=1e-9)
+    np.testing.assert_allclose(grandchild.solve(1e-6), fresh_grandchild.solve(1e-6), rtol=1e-8, atol=1e-10)
 
 
 # ---------------------------------------------------------------------------- property tests (hypothesis)
