@@ -8,7 +8,9 @@ with ``W`` of shape ``(n_actions, k)``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -33,9 +35,11 @@ _KERNEL_ROWS = 4096  # rows of x per block of gaussian_kernel
 def as_states(states: FloatArray) -> FloatArray:
     """States as a float64 ``(m, d)`` array; a 1-D input is read as ``m`` one-dimensional states."""
     x = np.asarray(states, dtype=np.float64)
+    if x.ndim == 2:
+        return x
     if x.ndim == 1:
         return x.reshape(-1, 1)
-    return x.reshape(x.shape[0], int(np.prod(x.shape[1:])))
+    return x.reshape(x.shape[0], math.prod(x.shape[1:]))
 
 
 @runtime_checkable
@@ -122,12 +126,18 @@ class KernelFeatures:
     def n_features(self) -> int:
         return int(len(self.centres))
 
+    @cached_property
+    def _scaled_centres(self) -> FloatArray:
+        return np.asarray(self.centres, dtype=np.float64) / self.widths
+
     def __call__(self, states: FloatArray) -> FloatArray:
         states = as_states(states)
         if len(states) <= 4:  # the per-step path of sample collection: a direct difference beats the GEMM trick
-            diff = (states[:, None, :] - self.centres[None, :, :]) / self.widths
-            sq = (diff * diff).sum(-1)
-            return np.where(sq > _KERNEL_CUTOFF, 0.0, np.exp(-sq))
+            diff = (states / self.widths)[:, None, :] - self._scaled_centres
+            sq = np.einsum("mnd,mnd->mn", diff, diff)
+            out = np.exp(-sq)
+            out[sq > _KERNEL_CUTOFF] = 0.0
+            return out
         return gaussian_kernel(states, self.centres, self.widths)
 
 
