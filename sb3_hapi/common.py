@@ -44,6 +44,7 @@ from sb3_hapi.lstdq import NumericalError, q_values
 from sb3_hapi.online import OnlineApi
 from sb3_hapi.policies import HAPIPolicy
 from sb3_hapi.tree import DecompositionTree, TreeNode, combine_policies, decompose
+from sb3_hapi.vec_env import wrap_env
 
 __all__ = ["ApiAlgorithm", "HAPIWarning", "HierarchyConfig", "batch_from_buffer", "replay_buffer_from_arrays"]
 
@@ -265,6 +266,11 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
+    @staticmethod
+    def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
+        """SB3's wrapping (Monitor, a single-process VecEnv), with :class:`~sb3_hapi.vec_env.LeanDummyVecEnv`."""
+        return OffPolicyAlgorithm._wrap_env(wrap_env(env, verbose, monitor_wrapper), verbose, monitor_wrapper)
+
     @classmethod
     def _resolve_policy_and_env(cls, policy: Any, env: Any) -> tuple[str | type[HAPIPolicy], GymEnv | None]:
         """The policy class or alias and the environment, accepting ``Algo(env_id)`` and ``Algo(env)`` as well."""
@@ -391,16 +397,20 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         """Epsilon-greedy actions (eta = ``exploration_rate``); a random action is held ``sticky_steps`` steps."""
         n_envs = len(obs)
         n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
-        greedy = self._greedy(np.asarray(obs, dtype=np.float64).reshape(n_envs, -1))
         explore = self._explore_rng.random(n_envs) < self.exploration_rate
         random_actions = self._explore_rng.integers(0, n_actions, n_envs)
         new_sticky = explore & (self._sticky_left == 0)
         self._sticky_action[new_sticky] = random_actions[new_sticky]
         self._sticky_left[new_sticky] = self.sticky_steps
         holding = self._sticky_left > 0
-        if greedy is None:
+        tree = self._collect_tree if self._collect_tree is not None else self.tree
+        if tree is None or len(tree) == 0:  # nothing solved yet: uniformly random actions
             actions = random_actions
+        elif holding.all():  # every env holds an exploratory action: the greedy one is not needed (it draws nothing)
+            actions = self._sticky_action.copy()
         else:
+            greedy = self._greedy(np.asarray(obs, dtype=np.float64).reshape(n_envs, -1))
+            assert greedy is not None
             actions = np.where(holding, self._sticky_action, greedy)
         self._sticky_left[holding] -= 1
         return actions.astype(np.int64)

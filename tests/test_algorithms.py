@@ -158,6 +158,34 @@ def test_online_resolve_schedule(growth: float, monkeypatch: pytest.MonkeyPatch)
         assert [solved + pending for solved, pending in sizes] == expected and len(expected) < 15
 
 
+def test_lean_dummy_vec_env_steps_as_sb3s() -> None:
+    """The algorithms' own VecEnv returns what SB3's DummyVecEnv returns, step for step, across episode ends."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_hapi.vec_env import LeanDummyVecEnv
+
+    def make() -> gym.Env:
+        return Monitor(gym.make("Chain-HAPI-v0", max_episode_steps=7))
+
+    lean, sb3 = LeanDummyVecEnv([make, make]), DummyVecEnv([make, make])
+    lean.seed(3), sb3.seed(3)
+    np.testing.assert_array_equal(lean.reset(), sb3.reset())
+    actions = np.random.default_rng(0).integers(0, 2, (40, 2))
+    for step_actions in actions:
+        (o1, r1, d1, i1), (o2, r2, d2, i2) = lean.step(step_actions), sb3.step(step_actions)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(d1, d2)
+        assert [sorted(i) for i in i1] == [sorted(i) for i in i2]
+        for a, b in zip(i1, i2, strict=True):
+            a, b = dict(a), dict(b)
+            if "episode" in a:  # Monitor's episode summary: same return and length (its wall-clock 't' differs)
+                ep_a, ep_b = a.pop("episode"), b.pop("episode")
+                assert (ep_a["r"], ep_a["l"]) == (ep_b["r"], ep_b["l"])
+            np.testing.assert_equal(a, b)
+    assert isinstance(HKLSPI(MC, seed=0).env, LeanDummyVecEnv)
+
+
 def test_learn_total_timesteps_works_as_in_sb3() -> None:
     model = KLSPI(MC, seed=0).learn(total_timesteps=300)
     assert model.num_timesteps == 300 and model.replay_buffer.size() == 300 and model.tree is not None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -80,12 +81,7 @@ def mountain_car_transition(
     thrust = 2.0 * np.asarray(action, dtype=np.float64) - 1.0
     gravity: float | np.ndarray = params.gravity
     if params.noise is not None:
-        if rng is None:
-            raise ValueError(f"the noisy model {params.noise!r} needs an rng")
-        term, distribution, paper_level = MOUNTAIN_CAR_NOISE[params.noise]
-        level = paper_level if params.noise_level is None else params.noise_level
-        shape = np.broadcast_shapes(position.shape, velocity.shape, thrust.shape)
-        draw = rng.uniform(-level, level, shape) if distribution == "uniform" else rng.normal(0.0, level, shape)
+        term, draw = _noise_draw(params, rng, np.broadcast_shapes(position.shape, velocity.shape, thrust.shape))
         if term == "gravity":
             gravity = gravity + draw
         else:
@@ -97,6 +93,33 @@ def mountain_car_transition(
     # inelastic left wall
     next_velocity = np.where(next_position <= params.min_position, 0.0, next_velocity)
     return next_position, next_velocity
+
+
+def _noise_draw(params: MountainCarParams, rng: np.random.Generator | None, shape: tuple[int, ...]) -> tuple[str, Any]:
+    """The perturbed term (``"gravity"`` or ``"action"``) of a noisy model and one fresh draw of the given shape."""
+    if rng is None:
+        raise ValueError(f"the noisy model {params.noise!r} needs an rng")
+    term, distribution, paper_level = MOUNTAIN_CAR_NOISE[str(params.noise)]
+    level = paper_level if params.noise_level is None else params.noise_level
+    return term, rng.uniform(-level, level, shape) if distribution == "uniform" else rng.normal(0.0, level, shape)
+
+
+def _scalar_transition(position: float, velocity: float, action: int, params: MountainCarParams,
+                       rng: np.random.Generator | None) -> tuple[float, float]:
+    """:func:`mountain_car_transition` for one state in Python floats: the env's per-step path (a few
+    microseconds instead of twenty numpy scalar operations); the same draws from ``rng``."""
+    thrust, gravity = 2.0 * action - 1.0, params.gravity
+    if params.noise is not None:
+        term, draw = _noise_draw(params, rng, ())
+        if term == "gravity":
+            gravity += float(draw)
+        else:
+            thrust += float(draw)
+    next_velocity = min(max(velocity + params.force * thrust + gravity * math.cos(3.0 * position), -params.max_speed),
+                        params.max_speed)
+    drive = velocity if params.position_update == "old_velocity" else next_velocity
+    next_position = min(max(position + drive, params.min_position), params.max_position)
+    return next_position, 0.0 if next_position <= params.min_position else next_velocity
 
 
 def mountain_car_terminal(next_position: np.ndarray, params: MountainCarParams) -> np.ndarray:
@@ -203,14 +226,14 @@ class MountainCarEnv(TemplateEnv[np.ndarray]):
         return state
 
     def _transition(self, state: np.ndarray, action: int) -> np.ndarray:
-        position, velocity = mountain_car_transition(state[0], state[1], np.array(action), self.params, self.np_random)
+        position, velocity = _scalar_transition(float(state[0]), float(state[1]), action, self.params, self.np_random)
         return np.array([position, velocity])
 
     def _reward(self, state: np.ndarray, action: int, next_state: np.ndarray) -> float:
-        return float(mountain_car_reward(next_state[0], self.params))
+        return self.params.goal_reward if self._terminal(next_state) else self.params.step_reward
 
     def _terminal(self, next_state: np.ndarray) -> bool:
-        return bool(mountain_car_terminal(next_state[0], self.params))
+        return bool(next_state[0] >= self.params.goal_position)
 
     def _observation(self, state: np.ndarray) -> np.ndarray:
         return state.astype(np.float32)
