@@ -137,7 +137,7 @@ def fit_stages(timer: StageTimer) -> None:
     timer.wrap(api, "ald_dictionary", "ALD dictionary")
     timer.wrap(online, "ald_dictionary", "ALD dictionary")
     timer.wrap(KernelFeatures, "__call__", "kernel features")
-    timer.wrap(LSTDQSystem, "__init__", "LSTDQ fixed blocks (+copies)")
+    timer.wrap(LSTDQSystem, "__init__", "LSTDQ fixed blocks")
     timer.wrap(LSTDQSystem, "add_samples", "LSTDQ add_samples")
     timer.wrap(LSTDQSystem, "add_features", "LSTDQ add_features")
     timer.wrap(LSTDQSystem, "restrict", "LSTDQ restrict (children)")
@@ -197,18 +197,20 @@ def part_lstdq(quick: bool) -> dict[str, Any]:
     else:
         grid = [(m, k) for m in (10_000, 100_000, 1_000_000) for k in (20, 100, 300, 1000)]
         repeats = 3
-    max_elements = 100_000_000  # m * k: F and F' (and LSTDQSystem's copies of them) need 4 * 8 * m * k bytes
+    max_elements = 300_000_000  # m * k: F and F' need 2 * 8 * m * k bytes (LSTDQSystem keeps them without copies)
     n_actions = 2
     rows: list[dict[str, Any]] = []
     for m, k in grid:
         if m * k > max_elements:
-            rows.append({"m": m, "k": k, "skipped": f"F and F' plus LSTDQSystem's copies of both: {32 * m * k / GIB:.0f} GiB"})
+            rows.append({"m": m, "k": k, "skipped": f"F and F' alone are {16 * m * k / GIB:.0f} GiB, and one evaluation "
+                         f"{4 * m * k * k / 1e12:.0f} TFLOP"})
             continue
         rng = np.random.default_rng(m + k)
         features = rng.random((m, k))
         next_features = rng.random((m, k))
         actions = rng.integers(0, n_actions, m)
         rewards = rng.random(m)
+        no_terminal = np.zeros(m, dtype=bool)  # the terminated mask every caller has (api.build_system passes it)
         weights = rng.standard_normal((n_actions, k))
         nudged = weights + 0.05 * rng.standard_normal((n_actions, k))  # a next policy that differs on some samples
         holder: dict[str, Any] = {}
@@ -218,14 +220,14 @@ def part_lstdq(quick: bool) -> dict[str, Any]:
 
         def evaluation(features: np.ndarray = features, next_features: np.ndarray = next_features,
                        actions: np.ndarray = actions, rewards: np.ndarray = rewards, weights: np.ndarray = weights,
-                       holder: dict[str, Any] = holder) -> None:
-            system = LSTDQSystem(features, actions, rewards, next_features, n_actions, GAMMA)
+                       no_terminal: np.ndarray = no_terminal, holder: dict[str, Any] = holder) -> None:
+            system = LSTDQSystem(features, actions, rewards, next_features, n_actions, GAMMA, absorbing=no_terminal)
             system.set_policy(greedy_actions(next_features, weights))
             system.solve()
             holder["system"] = system
 
         times: dict[str, list[float]] = {"reference": [], "evaluation": [], "iteration": []}
-        if m * k * k <= 1e9:  # cheap shapes: one untimed pair first (first touch of the copies), then more pairs
+        if m * k * k <= 1e9:  # cheap shapes: one untimed pair first (first touch of the blocks), then more pairs
             reference()
             evaluation()
         pairs = 3 * repeats if m * k * k <= 1e9 else repeats if m * k * k <= 1e10 else min(repeats, 2)
@@ -403,8 +405,9 @@ def part_mushroom(quick: bool, install: bool) -> dict[str, Any]:
         reference, ref_iterations = dense_lspi(features, data["actions"], data["rewards"], ours_next, n_actions, GAMMA)
         holder: dict[str, Any] = {}
 
-        def ours(ours_next: np.ndarray = ours_next, holder: dict[str, Any] = holder) -> None:
-            system = LSTDQSystem(features, data["actions"], data["rewards"], ours_next, n_actions, GAMMA)
+        def ours(ours_next: np.ndarray = ours_next, absorbing: np.ndarray = absorbing,
+                 holder: dict[str, Any] = holder) -> None:
+            system = LSTDQSystem(features, data["actions"], data["rewards"], ours_next, n_actions, GAMMA, absorbing=absorbing)
             # Same problem as mushroom's: zero initial weights, no ridge, run until the greedy policy repeats.
             holder["ours"] = policy_iteration(system, np.zeros((n_actions, k)), max_iterations=100, tol=0.0, ridge=0.0)
 
@@ -454,11 +457,12 @@ def instrumented_learn(model: Any, stages: StageTimer | None = None, **learn_kwa
     def timed_train(*args: Any, **kwargs: Any) -> None:
         if stages is not None:
             stages.reset()
+        solved_before = model._online.n_solved if model._online is not None else -1
         start = now()
         train(*args, **kwargs)
         online = model._online
         record = {"samples": len(online.batch) if online is not None and online.batch is not None else 0,
-                  "seconds": now() - start,
+                  "seconds": now() - start, "solved": online is not None and online.n_solved != solved_before,
                   "features": 0 if online is None or online.feature_map is None else online.feature_map.n_features,
                   "iterations": 0 if online is None or online.info is None else online.info.iterations}
         if stages is not None:
@@ -490,9 +494,12 @@ def part_collection(quick: bool) -> dict[str, Any]:
     from sb3_hapi import HKLSPI
 
     episodes = 5 if quick else 30
-    configs: dict[str, dict[str, Any]] = {"defaults (collection_policy='online', train_freq=100)": {},
-               "zoo config (collection_policy='tree', train_freq=50, refit every 250 steps)":
-                   {"collection_policy": "tree", "train_freq": 50, "tree_refit_freq": 250}}
+    configs: dict[str, dict[str, Any]] = {
+        "defaults (train_freq=100, resolve_growth=0.2: geometric)": {},
+        "every train_freq (train_freq=100, resolve_growth=0: the previous default)": {"resolve_growth": 0.0},
+        "tree collection (collection_policy='tree', train_freq=50, refit every 250 steps, resolve_growth=0.2)":
+            {"collection_policy": "tree", "train_freq": 50, "tree_refit_freq": 250},
+    }
     out: dict[str, Any] = {}
     for name, kwargs in configs.items():
         stages = StageTimer()
@@ -502,7 +509,11 @@ def part_collection(quick: bool) -> dict[str, Any]:
             run = instrumented_learn(model, stages)
         finally:
             stages.restore()
-        resolves = run["resolves"]
+        calls = run["resolves"]
+        # Cost per collected sample: all of train()'s time so far (re-solves, skipped calls, tree refits) / samples.
+        call_samples = np.array([r["samples"] for r in calls], dtype=float)
+        per_sample = np.cumsum([r["seconds"] for r in calls]) / np.maximum(call_samples, 1)
+        resolves = [r for r in calls if r["solved"]]
         samples = np.array([r["samples"] for r in resolves], dtype=float)
         seconds = np.array([r["seconds"] for r in resolves])
         features = np.array([r["features"] for r in resolves], dtype=float)
@@ -513,7 +524,6 @@ def part_collection(quick: bool) -> dict[str, Any]:
         exponent = (float(np.polyfit(np.log(samples[half][ok]), np.log(seconds[half][ok]), 1)[0])
                     if ok.sum() > 3 and np.ptp(samples[half][ok]) > 0 else float("nan"))
         quarter = max(len(resolves) // 4, 1)
-        cumulative = np.cumsum(seconds)
         stage_totals: dict[str, float] = defaultdict(float)
         for record in resolves:
             for stage, value in record.get("stages", {}).items():
@@ -527,7 +537,7 @@ def part_collection(quick: bool) -> dict[str, Any]:
                      "features": median(features[-quarter:].tolist())},
             "features_curve": features.tolist(),
             "samples_curve": samples.tolist(), "seconds_curve": seconds.tolist(),
-            "per_sample_curve": (cumulative / np.maximum(samples, 1)).tolist(),
+            "call_samples_curve": call_samples.tolist(), "per_sample_curve": per_sample.tolist(), "n_calls": len(calls),
             "stage_totals": dict(stage_totals),
         }
         print(f"  [3] {name}: {len(resolves)} re-solves up to {int(samples[-1]) if len(samples) else 0} samples, "
@@ -763,7 +773,7 @@ def plot_all(results: dict[str, Any], out_dir: Path) -> list[str]:
         for name, run in results["3"].items():
             label = name.split(" (")[0]
             axes[0].plot(run["samples_curve"], np.array(run["seconds_curve"]) * 1e3, ".", ms=3, label=label)
-            axes[1].plot(run["samples_curve"], np.array(run["per_sample_curve"]) * 1e6, "-", label=label)
+            axes[1].plot(run["call_samples_curve"], np.array(run["per_sample_curve"]) * 1e6, "-", label=label)
             axes[2].plot(run["samples_curve"], run["features_curve"], "-", label=label)
         axes[0].set(xlabel="samples collected", ylabel="one re-solve (ms)", yscale="log",
                     title="3. cost of each online re-solve")
@@ -915,19 +925,25 @@ def write_markdown(results: dict[str, Any], meta: dict[str, Any], plots: list[st
             rows.append([name, run["episodes"], f"{run['samples']:,}", run["n_resolves"], f"{run['online_s']:.2f}",
                          f"{early['seconds'] * 1e3:.1f} ms at {early['samples']:,.0f} ({early['features']:.0f} features)",
                          f"{late['seconds'] * 1e3:.1f} ms at {late['samples']:,.0f} ({late['features']:.0f} features)",
-                         f"**{run['exponent']:.2f}**",
-                         f"{run['per_sample_curve'][0] * 1e6:.0f} -> {run['per_sample_curve'][-1] * 1e6:.0f}"])
+                         f"{run['exponent']:.2f}",
+                         " -> ".join(f"{run['per_sample_curve'][int(q * (run['n_calls'] - 1))] * 1e6:.0f}"
+                                     for q in (0.25, 0.5, 1.0)),
+                         f"**{run['per_sample_curve'][-1] / run['per_sample_curve'][(run['n_calls'] - 1) // 2]:.2f}**"])
         lines += [
             "## 3. Adaptive collection",
             "",
-            "Every online re-solve of `HKLSPI(\"MountainCar-HAPI-v0\").learn()` (`train`, every `train_freq` steps) timed "
-            "against the samples collected so far (medians over the first and last quarter of the re-solves). Exponent e: "
-            "slope of log(re-solve time) against log(samples) over the second half of the run, when the dictionary has "
-            "mostly stopped growing; e = 0 keeps the total cost linear in the samples, e = 1 makes it quadratic. The cost "
-            "per collected sample (cumulative re-solve time / samples) is flat for a linear total.",
+            "Every online re-solve of `HKLSPI(\"MountainCar-HAPI-v0\").learn()` timed against the samples collected so "
+            "far (medians over the first and last quarter of the re-solves). `train()` runs every `train_freq` steps and "
+            "re-solves when the buffer grew by `resolve_growth` since the last solve (0: always). One re-solve costs "
+            "O(samples) (greedy actions at every stored successor, plus the new samples' rows): exponent e is the slope of "
+            "log(re-solve time) against log(samples) over the second half of the run. Re-solving every `train_freq` steps "
+            "makes the total O(m^(1+e)) (quadratic at e = 1); the geometric schedule makes it O(m) whatever e is, because "
+            "the solved sizes grow by a constant factor. Cost per collected sample = all of `train()`'s time so far / "
+            "samples, at a quarter, half and the end of the run; flat (end / half near 1) means a linear total.",
             "",
             markdown_table(["config", "episodes", "samples", "re-solves", "re-solve total s", "one re-solve, first quarter",
-                            "one re-solve, last quarter", "exponent e", "cost per sample (us), first -> last"], rows),
+                            "one re-solve, last quarter", "exponent e", "cost per sample (us): 1/4 -> 1/2 -> end",
+                            "end / half"], rows),
             "",
             "Where the re-solve time went (s, summed over the run; nested stages count in each):",
             "",

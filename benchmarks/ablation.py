@@ -1,0 +1,140 @@
+"""What matters in the default HKLSPI on mountain car: one setting changed at a time, against the defaults.
+
+Every variant is ``HKLSPI(env, seed=s, **variant).learn()`` at the default budget (N = 10 collection
+episodes from (-0.5, 0)), rolled out once greedily from the start; seeds 0..R-1, the same seeds for every
+variant (so the collection of the defaults and a fit-only variant is identical). "flat KLSPI" fits KLSPI on
+each default run's own replay buffer (same samples: the hierarchy alone). Runs are resumable records
+(``sb3_hapi.sweep``).
+
+    python benchmarks/ablation.py --runs 50                 # Model 1
+    python benchmarks/ablation.py --runs 50 --env MountainCarActionGaussian-HAPI-v0
+
+Writes ``docs/results/ablation_<env>.md``; records in ``benchmarks/records/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+RECORDS = ROOT / "benchmarks" / "records"
+OUT = ROOT / "docs" / "results"
+OPTIMUM = 86  # proven optimum from (-0.5, 0) (REFERENCE.md)
+
+#: name -> (what it changes, keyword arguments on top of the defaults). "flat" is KLSPI on the defaults' samples.
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "defaults": ("the library defaults", {}),
+    "flat": ("no hierarchy: KLSPI fitted on the defaults' own samples", {}),
+    "paper_widths": ("kernel widths (0.5, 0.05), the paper's", {"kernel_widths": (0.5, 0.05)}),
+    "no_sticky": ("plain epsilon-greedy (sticky_steps=1), the paper's", {"sticky_steps": 1}),
+    "every_100": ("online re-solve every 100 steps (resolve_growth=0)", {"resolve_growth": 0.0}),
+    "own_dictionary": ("one ALD dictionary per node (shared_features=False), the paper's", {"shared_features": False}),
+    "random_init": ("random initial policy per node (node_init='random'), the paper's", {"node_init": "random"}),
+    "ridge_1e-6": ("ridge 1e-6 (almost none, as the paper)", {"ridge": 1e-6}),
+    "beta_0.2": ("beta 0.2", {"beta": 0.2}),
+    "beta_0.4": ("beta 0.4", {"beta": 0.4}),
+    "ald_0.01": ("ALD threshold 0.01 (larger dictionary)", {"ald_threshold": 0.01}),
+    "narrow_widths": ("kernel widths (0.15, 0.015)", {"kernel_widths": (0.15, 0.015)}),
+    "tree_collection": ("collect with the combined policy once a goal was reached (collection_policy='tree')",
+                        {"collection_policy": "tree"}),
+    "paper_all": ("all of the paper's settings (benchmarks/mountain_car_tables.py --config paper)",
+                  {"kernel_widths": (0.5, 0.05), "sticky_steps": 1, "train_freq": 50, "resolve_growth": 0.0,
+                   "shared_features": False, "node_init": "random", "ridge": 1e-6}),
+}
+HIERARCHY_KEYS = {"beta", "n_min", "max_depth", "terminal_reward", "shared_features", "node_init"}
+
+
+def run_one(task: dict[str, Any]) -> dict[str, Any]:
+    """One run of one variant: learn, roll out from the start, record success, steps, samples and time."""
+    import torch
+
+    from sb3_hapi import HKLSPI, KLSPI
+    from sb3_hapi.evaluation import goal_rollout
+
+    torch.set_num_threads(1)
+    warnings.filterwarnings("ignore")
+    kwargs = dict(VARIANTS[task["variant"]][1])
+    start = time.perf_counter()
+    model: Any = HKLSPI(task["env_id"], seed=task["seed"], **kwargs).learn()
+    seconds = time.perf_counter() - start
+    nodes = len(model.tree or [])
+    if task["variant"] == "flat":
+        flat_kwargs = {k: v for k, v in kwargs.items() if k not in HIERARCHY_KEYS}
+        start = time.perf_counter()
+        model = KLSPI(task["env_id"], seed=task["seed"], **flat_kwargs).fit(model.replay_buffer)
+        seconds, nodes = time.perf_counter() - start, 1
+    result = goal_rollout(model, task["env_id"], seed=task["seed"])
+    return {"success": bool(result.success), "steps": int(result.steps) if result.success else None,
+            "optimal_within_10pct": bool(result.success and result.steps <= 1.1 * OPTIMUM),
+            "samples": int(model.num_timesteps), "seconds": seconds, "nodes": nodes}
+
+
+def write_report(records: list[dict[str, Any]], env_id: str, runs: int, path: Path, wall: float, command: str) -> None:
+    from sb3_hapi.sweep import format_interval, markdown_table, summarise
+
+    rows = summarise(records, by=["variant"], metrics=["success", "steps", "optimal_within_10pct", "samples", "seconds",
+                                                       "nodes"])
+    order = {name: i for i, name in enumerate(VARIANTS)}
+    rows.sort(key=lambda r: order[r["variant"]])
+    base = next((r for r in rows if r["variant"] == "defaults"), None)
+
+    def delta(row: dict[str, Any], metric: str, spec: str) -> str:
+        if base is None or row is base or row[f"{metric}_n"] == 0:
+            return ""
+        return f"{row[f'{metric}_mean'] - base[f'{metric}_mean']:+{spec}}"
+
+    table = markdown_table(rows, {
+        "variant": lambda r: f"`{r['variant']}`: {VARIANTS[r['variant']][0]}",
+        "runs": "runs",
+        "success [95% CI]": lambda r: format_interval(r, "success", ".2f"),
+        "vs defaults": lambda r: delta(r, "success", ".2f"),
+        "steps to goal [95% CI]": lambda r: format_interval(r, "steps", ".1f") if r["steps_n"] else "",
+        "vs defaults ": lambda r: delta(r, "steps", ".1f"),
+        f"runs <= {1.1 * OPTIMUM:.0f} steps": lambda r: f"{r['optimal_within_10pct_mean']:.2f}",
+        "env steps": lambda r: f"{r['samples_mean']:,.0f}",
+        "fit/learn s": lambda r: f"{r['seconds_mean']:.2f}",
+        "nodes": lambda r: f"{r['nodes_mean']:.1f}",
+    })
+    lines = [
+        f"# Ablation: HKLSPI on {env_id}, one setting changed at a time", "",
+        f"Generated by `{command}` (do not edit by hand): {len(records)} runs, seeds 0-{runs - 1} for every variant, "
+        f"{wall:.0f} s for the runs not yet recorded at start (2 worker processes).", "",
+        "Each run: `HKLSPI(env, seed=s, **variant).learn()` at the default budget (10 collection episodes), then one "
+        "greedy rollout from (-0.5, 0). Success: Wilson 95% interval; steps: mean over the successful runs with a t "
+        f"interval (the proven optimum is {OPTIMUM}); *runs <= {1.1 * OPTIMUM:.0f} steps*: share of all runs within 1.1 "
+        "times the optimum. *fit/learn s*: the learn() time (flat: the KLSPI fit on the defaults' samples). Variants "
+        "that change only the fit (`flat`, `own_dictionary`, `random_init`, `ridge_1e-6`, `beta_*`) see exactly the "
+        "defaults' samples, since the collection uses the flat online estimate.", "",
+        table,
+    ]
+    path.write_text("\n".join(lines))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--runs", type=int, default=50)
+    parser.add_argument("--env", default="MountainCar-HAPI-v0")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    from sb3_hapi.sweep import run_sweep
+
+    tasks = [{"variant": v, "env_id": args.env, "seed": s} for s in range(args.runs) for v in args.variants]
+    RECORDS.mkdir(parents=True, exist_ok=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    name = args.env.split("-")[0].lower()
+    start = time.perf_counter()
+    records = run_sweep(tasks, run_one, RECORDS / f"ablation_{name}.jsonl", workers=args.workers)
+    wall = time.perf_counter() - start
+    command = "python benchmarks/ablation.py " + " ".join(
+        [f"--runs {args.runs}"] + ([f"--env {args.env}"] if args.env != "MountainCar-HAPI-v0" else []))
+    write_report(records, args.env, args.runs, OUT / f"ablation_{name}.md", wall, command)
+    print(f"wrote {OUT / f'ablation_{name}.md'} ({len(records)} runs, {wall:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
