@@ -161,7 +161,8 @@ _COMMON_DOC = """
         epsilon-greedy). Held actions explore the swing-up much further (success at N = 10: 0.40 -> 0.75).
     :param collection_episodes: episodes collected by ``learn()`` without ``total_timesteps`` (paper: 10).
     :param collection_policy: ``"online"`` (the paper: online flat API) or ``"tree"`` (hierarchical algorithms:
-        collect with the combined policy once a goal was reached, refitted every ``tree_refit_freq`` steps).
+        collect with the combined policy once a goal was reached, refitted at most every ``tree_refit_freq`` steps and
+        only after a re-solve grew the online batch).
     :param train_freq: the online API is re-solved on the buffer at most every ``train_freq`` steps.
     :param resolve_growth: ... and only once the buffer grew by this fraction since the last solve (default 0.2;
         0: every ``train_freq`` steps). A geometric schedule keeps the total re-solve cost linear in the samples.

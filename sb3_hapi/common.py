@@ -365,6 +365,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self._sticky_action = np.zeros(self.n_envs, dtype=np.int64)
         self._buffer_seen = 0
         self._last_tree_refit = 0
+        self._tree_refit_samples = 0
         self._episode_budget: int | None = None
         self.policy.tree = getattr(self, "tree", None)
 
@@ -508,9 +509,11 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         """Collect with the combined policy once a goal was reached, refitted every ``tree_refit_freq`` steps."""
         assert self._online is not None and self._online.batch is not None
         batch = self._online.batch
-        if not batch.terminated.any() or self.num_timesteps - self._last_tree_refit < self.tree_refit_freq:
+        # Only a grown online batch is refitted: it grows at the (geometric) re-solves, so the refits are geometric too.
+        if (not batch.terminated.any() or self.num_timesteps - self._last_tree_refit < self.tree_refit_freq
+                or len(batch) <= self._tree_refit_samples):
             return
-        self._last_tree_refit = self.num_timesteps
+        self._last_tree_refit, self._tree_refit_samples = self.num_timesteps, len(batch)
         self._collect_tree = self._decompose(batch, callback=None)
 
     def _new_samples(self) -> SampleBatch | None:
@@ -745,6 +748,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         if reset_num_timesteps:
             self._online = None
             self._collect_tree = None
+            self._last_tree_refit = self._tree_refit_samples = 0
         try:
             total, cb = self._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
             self._check_finite_reset()

@@ -150,21 +150,25 @@ class LSTDQSystem:
         """Rows ``idx`` (this system's numbering) of a shared feature store, gathered."""
         return store.view[idx if self._rows is None else self._rows[idx]]
 
-    def _chunks(self) -> list[np.ndarray]:
+    def _q_at(self, store: _GrowingRows, weights: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Q-values ``(len(rows), n_actions)`` at this system's ``rows`` (None: all) of a shared feature store.
+
+        A child holding most of the store's rows takes one contiguous product over the store and picks its
+        rows from the small ``(m, n_actions)`` result; a small child gathers its rows in chunks instead.
+        """
+        if self._rows is None and rows is None:
+            return q_values(store.view, weights)
+        wanted = (np.arange(self.n_samples) if rows is None else np.asarray(rows)) if self._rows is None else (
+            self._rows if rows is None else self._rows[rows])
+        if 2 * len(wanted) >= store.rows:
+            return q_values(store.view, weights)[wanted]
         step = _chunk_rows(self.n_features)
-        return [np.arange(lo, min(lo + step, self.n_samples)) for lo in range(0, self.n_samples, step)]
+        return np.concatenate([q_values(store.view[wanted[lo : lo + step]], weights)
+                               for lo in range(0, len(wanted), step)] or [np.zeros((0, len(weights)))])
 
     def values(self, weights: np.ndarray, *, next_states: bool = False, rows: np.ndarray | None = None) -> np.ndarray:
-        """``V(x) = max_a Q(x, a)`` (eq. 20) at the samples' states (or successors), computed in chunks of rows."""
-        store = self._next_features if next_states else self._features
-        idx = np.arange(self.n_samples) if rows is None else np.asarray(rows)
-        if self._rows is None and rows is None:
-            return q_values(store.view, weights).max(axis=1)
-        step = _chunk_rows(self.n_features)
-        out = np.empty(len(idx))
-        for lo in range(0, len(idx), step):
-            out[lo : lo + step] = q_values(self._take(store, idx[lo : lo + step]), weights).max(axis=1)
-        return out
+        """``V(x) = max_a Q(x, a)`` (eq. 20) at the samples' states (or successors, ``next_states``), at ``rows``."""
+        return self._q_at(self._next_features if next_states else self._features, weights, rows).max(axis=1)
 
     @property
     def actions(self) -> np.ndarray:
@@ -335,9 +339,7 @@ class LSTDQSystem:
 
     def greedy(self, weights: np.ndarray) -> np.ndarray:
         """Greedy next actions ``(m,)`` of ``weights`` at every sample's successor (eq. 8's improvement step)."""
-        if self._rows is None:
-            return greedy_actions(self.next_features, weights)
-        return np.concatenate([greedy_actions(self._take(self._next_features, idx), weights) for idx in self._chunks()])
+        return np.argmax(self._q_at(self._next_features, weights), axis=1)
 
     def set_policy(self, next_actions: np.ndarray) -> int:
         """Point the cross blocks at a new policy's next actions; returns how many samples changed."""
