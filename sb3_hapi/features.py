@@ -100,14 +100,18 @@ def gaussian_kernel(x: FloatArray, y: FloatArray, widths: FloatArray) -> FloatAr
     for lo in range(0, len(x), _KERNEL_ROWS):
         xs = x[lo : lo + _KERNEL_ROWS] / widths
         # |x - y|^2 = |x|^2 + |y|^2 - 2 x.y: one matrix product instead of an (m, n, d) tensor.
-        sq = (xs * xs).sum(1)[:, None] + y_sq[None, :] - 2.0 * (xs @ ys.T)
+        sq = (xs * xs).sum(1)[:, None] + y_sq[None, :]
+        cross = xs @ ys.T
+        cross *= 2.0
+        sq -= cross  # in place, the same operations in the same order as |x|^2 + |y|^2 - 2 x.y
         np.maximum(sq, 0.0, out=sq)
         block = k[lo : lo + _KERNEL_ROWS]
         np.negative(sq, out=block)
         np.exp(block, out=block)
         # Values below e^-50 are zeroed: left in, their products are subnormal numbers, which make every
         # later matrix product of the features two orders of magnitude slower (measured: 0.2 s vs 1 ms).
-        block[sq > _KERNEL_CUTOFF] = 0.0
+        # A multiply by the mask is a third of the cost of a masked assignment.
+        np.multiply(block, sq <= _KERNEL_CUTOFF, out=block)
     return k
 
 
