@@ -497,7 +497,8 @@ def part_collection(quick: bool) -> dict[str, Any]:
     configs: dict[str, dict[str, Any]] = {
         "defaults (train_freq=100, resolve_growth=0.2: geometric)": {},
         "every train_freq (train_freq=100, resolve_growth=0: the previous default)": {"resolve_growth": 0.0},
-        "tree collection (collection_policy='tree', train_freq=50, refit every 250 steps, resolve_growth=0.2)":
+        "tree collection (collection_policy='tree', train_freq=50, refits at most every 250 steps after a re-solve, "
+        "resolve_growth=0.2)":
             {"collection_policy": "tree", "train_freq": 50, "tree_refit_freq": 250},
     }
     out: dict[str, Any] = {}
