@@ -367,6 +367,24 @@ def _target_cell(row: Mapping[str, Any]) -> str:
     return f"{_fmt_steps(first)} ({_fmt_steps(held)})"
 
 
+def _efficiency_lines(table_rows: Rows, reference: str) -> list[str]:
+    """Each baseline's env steps to the success target as a multiple of the reference (HAPI) algorithm's."""
+    ref = next((r["to_target"] for r in table_rows if r["name"] == reference and r["to_target"][0] is not None), None)
+    if ref is None:
+        return []
+    lines = []
+    for row in table_rows:
+        first, held = row["to_target"]
+        if row["name"] == reference or first is None or not str(row["label"]).startswith("zoo budget"):
+            continue
+        ratios = [f"{first / ref[0]:.1f} times {reference}'s by the first crossing"]
+        if held is not None and ref[1] is not None:
+            ratios.append(f"{held / ref[1]:.1f} times by the crossing it holds")
+        lines.append(f"- {row['name']} ({row['label']}): {_fmt_steps(first)} env steps to success >= {SUCCESS_TARGET} "
+                     f"({_fmt_steps(held)} held), {' and '.join(ratios)} ({_fmt_steps(ref[0])} / {_fmt_steps(ref[1])}).")
+    return [f"Environment steps to a success rate of {SUCCESS_TARGET}, against {reference}:", "", *lines, ""] if lines else []
+
+
 def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Sequence[str], out: Path, command: str,
                  elapsed_s: float, workers: int, matched: tuple[str, int] | None) -> None:
     """Write ``results.md`` and the two PNG plots from the comparison's records."""
@@ -411,7 +429,10 @@ def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Seque
     if matched is not None:
         lines += [f"The baselines' second budget, {matched[1]:,} steps, is the mean number of environment steps "
                   f"{matched[0].upper()} used at its own budget, so the sample-efficiency gap is read at equal data.", ""]
-    lines += [table, "", *[f"![{path.stem}]({path.name})" for path in plots], ""]
+    lines += [table, ""]
+    if matched is not None:
+        lines += _efficiency_lines(table_rows, _display(matched[0]))
+    lines += [*[f"![{path.stem}]({path.name})" for path in plots], ""]
     if failures:
         lines += ["## Failed runs", ""]
         lines += [f"- {_display(_name(r))} {r['label']} seed {r['seed']}: {r.get('error', '')[:200]}" for r in failures]

@@ -18,7 +18,7 @@ optuna = pytest.importorskip("optuna")
 from rl_zoo3.exp_manager import ExperimentManager  # noqa: E402
 
 from sb3_hapi import HKLSPI  # noqa: E402
-from sb3_hapi.compare import _reaching, load_config, scale_budget  # noqa: E402
+from sb3_hapi.compare import _efficiency_lines, _reaching, load_config, scale_budget  # noqa: E402
 from sb3_hapi.lstdq import NumericalError  # noqa: E402
 from sb3_hapi.zoo import HapiExperimentManager, main, pruning_objective, sample_hapi_params  # noqa: E402
 
@@ -152,3 +152,15 @@ def test_steps_to_target_reports_the_first_crossing_and_where_it_holds() -> None
     rows = [{"env_steps": float(step), "rate": rate} for step, rate in enumerate(rates, start=1)]
     assert _reaching(rows) == (2.0, 4.0)
     assert _reaching(rows[:1]) == (None, None)
+
+
+def test_efficiency_lines_give_each_baselines_steps_to_target_as_a_multiple_of_hapis() -> None:
+    rows = [{"name": "HKLSPI", "label": "5 episodes", "to_target": (3000.0, 3000.0)},
+            {"name": "HKLSPI", "label": "10 episodes", "to_target": (3000.0, 3000.0)},
+            {"name": "DQN", "label": "zoo budget, 120,000 steps", "to_target": (24000.0, 120000.0)},
+            {"name": "DQN", "label": "HKLSPI budget, 5,720 steps", "to_target": (None, None)},
+            {"name": "PPO", "label": "zoo budget, 1,000,000 steps", "to_target": (None, None)}]
+    lines = _efficiency_lines(rows, "HKLSPI")
+    body = [line for line in lines if line.startswith("- ")]
+    assert len(body) == 1 and "8.0 times HKLSPI's by the first crossing" in body[0] and "40.0 times" in body[0]
+    assert _efficiency_lines([{**rows[0], "to_target": (None, None)}, rows[2]], "HKLSPI") == []
