@@ -80,7 +80,7 @@ def sample_hapi_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     """Sample the hyperparameters of ``algo`` for one Optuna trial (rl-zoo3's sampler signature).
 
     Ranges follow what the paper and the ablations in ``REFERENCE.md`` found sensitive: the ridge,
-    exploration (eta, sticky steps), the online re-solve interval, the features (kernel width scale and
+    exploration (eta, sticky steps), the online re-solve interval and growth, the features (kernel width scale and
     ALD threshold, or polynomial degree) and, for the hierarchy, ``beta``, ``n_min`` and the collection policy.
 
     :param defaults: the configured hyperparameters (the widths to scale); ``None`` keeps the default widths.
@@ -91,6 +91,7 @@ def sample_hapi_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         "exploration_rate": trial.suggest_float("exploration_rate", 0.0, 0.3),
         "sticky_steps": trial.suggest_categorical("sticky_steps", [1, 5, 10, 20]),
         "train_freq": trial.suggest_categorical("train_freq", [25, 50, 100, 250]),
+        "resolve_growth": trial.suggest_categorical("resolve_growth", [0.0, 0.1, 0.2, 0.5]),
     }
     if issubclass(cls, KLSPI):
         if (defaults or {}).get("kernel_widths") is not None:

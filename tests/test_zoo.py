@@ -78,8 +78,8 @@ def test_zoo_optimize_samples_our_hyperparameters(tmp_path: Path) -> None:
 
 def test_sampler_scales_the_configured_kernel_widths() -> None:
     trial = optuna.trial.FixedTrial({"ridge": 1e-3, "exploration_rate": 0.1, "sticky_steps": 10, "train_freq": 50,
-                                     "kernel_width_scale": 2.0, "ald_threshold": 0.05, "beta": 0.3, "n_min": 100,
-                                     "collection_policy": "tree"})
+                                     "resolve_growth": 0.2, "kernel_width_scale": 2.0, "ald_threshold": 0.05, "beta": 0.3,
+                                     "n_min": 100, "collection_policy": "tree"})
     params = sample_hapi_params(trial, 2, 1, {}, algo="hklspi", defaults={"kernel_widths": [0.5, 0.05]})
     assert params["kernel_widths"] == [1.0, 0.1] and "kernel_width_scale" not in params
     HKLSPI("HAPIPolicy", ENV, **params)  # every sampled key is a constructor keyword argument
