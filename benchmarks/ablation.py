@@ -20,6 +20,9 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from mountain_car_tables import CONFIGS  # a sibling script: benchmarks/ is on sys.path
+
+PAPER_SETTINGS: dict[str, Any] = CONFIGS["paper"]
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "benchmarks" / "records"
 OUT = ROOT / "docs" / "results"
@@ -41,11 +44,8 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "narrow_widths": ("kernel widths (0.15, 0.015)", {"kernel_widths": (0.15, 0.015)}),
     "tree_collection": ("collect with the combined policy once a goal was reached (collection_policy='tree')",
                         {"collection_policy": "tree"}),
-    "paper_all": ("all of the paper's settings (benchmarks/mountain_car_tables.py --config paper)",
-                  {"kernel_widths": (0.5, 0.05), "sticky_steps": 1, "train_freq": 50, "resolve_growth": 0.0,
-                   "shared_features": False, "node_init": "random", "ridge": 1e-6}),
+    "paper_all": ("all of the paper's settings (benchmarks/mountain_car_tables.py --config paper)", PAPER_SETTINGS),
 }
-HIERARCHY_KEYS = {"beta", "n_min", "max_depth", "terminal_reward", "shared_features", "node_init"}
 
 
 def run_one(task: dict[str, Any]) -> dict[str, Any]:
@@ -53,6 +53,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     import torch
 
     from sb3_hapi import HKLSPI, KLSPI
+    from sb3_hapi.algorithms import HIERARCHY_ARGUMENTS
     from sb3_hapi.evaluation import goal_rollout
 
     torch.set_num_threads(1)
@@ -63,7 +64,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     seconds = time.perf_counter() - start
     nodes, samples = len(model.tree or []), int(model.num_timesteps)
     if task["variant"] == "flat":
-        flat_kwargs = {k: v for k, v in kwargs.items() if k not in HIERARCHY_KEYS}
+        flat_kwargs = {k: v for k, v in kwargs.items() if k not in HIERARCHY_ARGUMENTS}
         start = time.perf_counter()
         model = KLSPI(task["env_id"], seed=task["seed"], **flat_kwargs).fit(model.replay_buffer)
         seconds, nodes = time.perf_counter() - start, 1

@@ -38,7 +38,6 @@ CONFIGS: dict[str, dict[str, Any]] = {
                   train_freq=50, resolve_growth=0.0, shared_features=False, node_init="random", ridge=1e-6),
     "default": {},
 }
-HIERARCHY_KEYS = {"beta", "n_min", "max_depth", "terminal_reward", "shared_features", "node_init"}
 
 PAPER_SR = {1: (0.10, 0.71, 0.10, 0.76, 0.12, 0.89), 2: (0.11, 0.85, 0.12, 0.84, 0.09, 0.89),
             3: (0.13, 0.71, 0.20, 0.82, 0.16, 0.86), 4: (0.10, 0.83, 0.12, 0.84, 0.13, 0.86),
@@ -55,6 +54,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     import torch
 
     from sb3_hapi import HKLSPI, KLSPI
+    from sb3_hapi.algorithms import HIERARCHY_ARGUMENTS
     from sb3_hapi.evaluation import goal_rollout
 
     torch.set_num_threads(1)
@@ -65,7 +65,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     hapi = HKLSPI(env_id, seed=seed, collection_episodes=task["episodes"], **config).learn()
     collect_and_fit = time.perf_counter() - start
     hapi_fit = hapi.fit_time
-    flat_config = {k: v for k, v in config.items() if k not in HIERARCHY_KEYS}
+    flat_config = {k: v for k, v in config.items() if k not in HIERARCHY_ARGUMENTS}
     start = time.perf_counter()
     flat = KLSPI(env_id, seed=seed, **flat_config).fit(hapi.replay_buffer)  # type: ignore[arg-type]
     flat_fit = time.perf_counter() - start

@@ -764,11 +764,7 @@ def plot_all(results: dict[str, Any], out_dir: Path) -> list[str]:
         ax.axhline(0.5, color="grey", ls="--", label="target 0.5")
         ax.set(xscale="log", xlabel="samples m", ylabel="LSTDQ evaluation / matrix-product throughput",
                title="1. LSTDQ efficiency (1 BLAS thread)")
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out_dir / "speed_lstdq.png", dpi=110)
-        plt.close(fig)
-        written.append("speed_lstdq.png")
+        written.append(save_figure(fig, [ax], out_dir / "speed_lstdq.png"))
     if "3" in results:
         fig, axes = plt.subplots(1, 3, figsize=(15, 4))
         for name, run in results["3"].items():
@@ -781,12 +777,7 @@ def plot_all(results: dict[str, Any], out_dir: Path) -> list[str]:
         axes[1].set(xlabel="samples collected", ylabel="cumulative re-solve time / samples (us)",
                     title="re-solve cost per collected sample")
         axes[2].set(xlabel="samples collected", ylabel="ALD dictionary size", title="features of the online estimate")
-        for ax in axes:
-            ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out_dir / "speed_collection.png", dpi=110)
-        plt.close(fig)
-        written.append("speed_collection.png")
+        written.append(save_figure(fig, axes, out_dir / "speed_collection.png"))
     if "4" in results:
         fig, ax = plt.subplots(figsize=(6, 4))
         labels, parts = [], []
@@ -799,11 +790,7 @@ def plot_all(results: dict[str, Any], out_dir: Path) -> list[str]:
             ax.bar(labels, values, bottom=bottom, label=name)
             bottom += values
         ax.set(ylabel="seconds (median)", title=f"4. learn(); DQN at its zoo budget: {results['4']['dqn']['budget_s']:.0f} s")
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out_dir / "speed_end_to_end.png", dpi=110)
-        plt.close(fig)
-        written.append("speed_end_to_end.png")
+        written.append(save_figure(fig, [ax], out_dir / "speed_end_to_end.png"))
     if "5" in results:
         fig, axes = plt.subplots(1, 3, figsize=(15, 4))
         for name in ("default", f"max_dictionary_size={results['5']['capped']}"):
@@ -820,13 +807,20 @@ def plot_all(results: dict[str, Any], out_dir: Path) -> list[str]:
         twin.plot([p["dictionary"] for p in sweep], [p["peak_rss_gib"] for p in sweep], "s--", color="C3", label="peak GiB")
         axes[2].set(xlabel="dictionary size", ylabel="fit time (s)", title=f"m = {results['5']['sweep_m']:,}")
         twin.set_ylabel("peak RSS (GiB)")
-        for ax in axes[:2]:
-            ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out_dir / "speed_scale.png", dpi=110)
-        plt.close(fig)
-        written.append("speed_scale.png")
+        written.append(save_figure(fig, axes[:2], out_dir / "speed_scale.png"))
     return written
+
+
+def save_figure(fig: Any, legend_axes: Any, path: Path) -> str:
+    """Legends on ``legend_axes``, tight layout, write ``path`` and close the figure; returns the file name."""
+    import matplotlib.pyplot as plt
+
+    for ax in legend_axes:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path.name
 
 
 def verdict(ok: bool) -> str:

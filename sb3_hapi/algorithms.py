@@ -13,7 +13,7 @@ from sb3_hapi.api import AldKernelSpec, FeatureSpec, FixedFeatureSpec
 from sb3_hapi.common import ApiAlgorithm, HierarchyConfig, check_integer, check_real
 from sb3_hapi.features import KernelFeatures, PolynomialFeatures
 
-__all__ = ["HKLSPI", "HLSPI", "KLSPI", "LSPI"]
+__all__ = ["HIERARCHY_ARGUMENTS", "HKLSPI", "HLSPI", "KLSPI", "LSPI"]
 
 # Default Gaussian width per state dimension, as a fraction of the observation range: (0.2, 0.014) on
 # mountain car. The paper's (0.5, 0.05) is a quarter of the range; narrower kernels measured better
@@ -40,7 +40,8 @@ def _hierarchy(
     return HierarchyConfig(beta, n_min, max_depth, terminal_reward, bool(shared_features), node_init)
 
 
-_HIERARCHY_ARGUMENTS = ("beta", "n_min", "max_depth", "terminal_reward", "shared_features", "node_init")
+#: Keyword arguments only the hierarchical algorithms (HLSPI, HKLSPI) take.
+HIERARCHY_ARGUMENTS = ("beta", "n_min", "max_depth", "terminal_reward", "shared_features", "node_init")
 
 
 def _check_keywords(algo: type[ApiAlgorithm], kwargs: dict[str, Any]) -> None:
@@ -53,7 +54,7 @@ def _check_keywords(algo: type[ApiAlgorithm], kwargs: dict[str, Any]) -> None:
     for name in kwargs:
         if name in known:
             continue
-        if name in _HIERARCHY_ARGUMENTS:
+        if name in HIERARCHY_ARGUMENTS:
             raise TypeError(f"{algo.__name__} got {name}=, a hierarchy argument, but {algo.__name__} is flat: use "
                             f"H{algo.__name__} for the HAPI decomposition, or drop {name}")
         close = difflib.get_close_matches(name, sorted(known), n=1)

@@ -386,9 +386,14 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self.policy.tree = tree
 
     # ------------------------------------------------------------ collection
-    def _greedy(self, obs: np.ndarray) -> np.ndarray | None:
+    def _acting_tree(self) -> DecompositionTree | None:
+        """The tree that collects: the combined collection tree once there is one, else the online estimate."""
         tree = self._collect_tree if self._collect_tree is not None else self.tree
-        if tree is None or len(tree) == 0:
+        return tree if tree is not None and len(tree) else None
+
+    def _greedy(self, obs: np.ndarray) -> np.ndarray | None:
+        tree = self._acting_tree()
+        if tree is None:
             return None
         if len(tree) == 1:  # the online flat estimate: skip Algorithm 2's bookkeeping on this per-step path
             return tree.nodes[0].q_function.greedy(obs)
@@ -404,8 +409,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self._sticky_action[new_sticky] = random_actions[new_sticky]
         self._sticky_left[new_sticky] = self.sticky_steps
         holding = self._sticky_left > 0
-        tree = self._collect_tree if self._collect_tree is not None else self.tree
-        if tree is None or len(tree) == 0:  # nothing solved yet: uniformly random actions
+        if self._acting_tree() is None:  # nothing solved yet: uniformly random actions
             actions = random_actions
         elif holding.all():  # every env holds an exploratory action: the greedy one is not needed (it draws nothing)
             actions = self._sticky_action.copy()

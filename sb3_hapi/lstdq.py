@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -52,6 +53,16 @@ def q_values(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
 def greedy_actions(features: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """Greedy actions ``(m,)`` of eq. (8) (ties go to the lowest action index)."""
     return np.argmax(q_values(features, weights), axis=1)
+
+
+def _grouped_chunks(rows: np.ndarray, code: np.ndarray, chunk: int) -> Iterator[tuple[int, np.ndarray]]:
+    """``(code value, rows)`` for the rows grouped by ``code`` (stable order), at most ``chunk`` rows at a time."""
+    order = np.argsort(code, kind="stable")
+    rows, code = rows[order], code[order]
+    starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]]) if len(code) else np.zeros(0, dtype=np.int64)
+    for start, end in zip(starts, [*starts[1:], len(rows)], strict=True):
+        for lo in range(start, end, chunk):
+            yield int(code[start]), rows[lo : min(lo + chunk, end)]
 
 
 def _absorbing_rows(next_features: np.ndarray, absorbing: np.ndarray | None) -> np.ndarray:
@@ -146,9 +157,13 @@ class LSTDQSystem:
     def n_samples(self) -> int:
         return int(self._actions.rows)
 
+    def _store_rows(self, idx: np.ndarray) -> np.ndarray:
+        """This system's rows ``idx`` as rows of the (possibly shared) feature stores."""
+        return idx if self._rows is None else self._rows[idx]
+
     def _take(self, store: _GrowingRows, idx: np.ndarray) -> np.ndarray:
         """Rows ``idx`` (this system's numbering) of a shared feature store, gathered."""
-        return store.view[idx if self._rows is None else self._rows[idx]]
+        return store.view[self._store_rows(idx)]
 
     def _q_at(self, store: _GrowingRows, weights: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Q-values ``(len(rows), n_actions)`` at this system's ``rows`` (None: all) of a shared feature store.
@@ -158,13 +173,14 @@ class LSTDQSystem:
         """
         if self._rows is None and rows is None:
             return q_values(store.view, weights)
-        wanted = (np.arange(self.n_samples) if rows is None else np.asarray(rows)) if self._rows is None else (
-            self._rows if rows is None else self._rows[rows])
+        wanted = self._store_rows(np.arange(self.n_samples) if rows is None else np.asarray(rows))
         if 2 * len(wanted) >= store.rows:
             return q_values(store.view, weights)[wanted]
         step = _chunk_rows(self.n_features)
-        return np.concatenate([q_values(store.view[wanted[lo : lo + step]], weights)
-                               for lo in range(0, len(wanted), step)] or [np.zeros((0, len(weights)))])
+        out = np.empty((len(wanted), len(weights)))
+        for lo in range(0, len(wanted), step):
+            out[lo : lo + step] = q_values(store.view[wanted[lo : lo + step]], weights)
+        return out
 
     def values(self, weights: np.ndarray, *, next_states: bool = False, rows: np.ndarray | None = None) -> np.ndarray:
         """``V(x) = max_a Q(x, a)`` (eq. 20) at the samples' states (or successors, ``next_states``), at ``rows``."""
@@ -278,9 +294,10 @@ class LSTDQSystem:
         child.gram, child.rhs, child.cross = self.gram.copy(), self.rhs.copy(), self.cross.copy()
         child._features, child._next_features = self._features, self._next_features
         child._rows = keep_idx if self._rows is None else self._rows[keep_idx]
-        for idx in np.array_split(drop_idx, max(1, -(-drop_idx.size // _chunk_rows(self.n_features)))):
-            if idx.size:
-                child._add_fixed_blocks(self._take(self._features, idx), self.actions[idx], self.rewards[idx], -1.0)
+        step = _chunk_rows(self.n_features)
+        for lo in range(0, drop_idx.size, step):  # gathered a chunk at a time
+            idx = drop_idx[lo : lo + step]
+            child._add_fixed_blocks(self._take(self._features, idx), self.actions[idx], self.rewards[idx], -1.0)
         live = ~self.absorbing & (self.next_actions >= 0)
         for rows in (drop_idx, relabel_idx):  # their successor features leave the cross blocks
             rows = rows[live[rows]]
@@ -304,38 +321,22 @@ class LSTDQSystem:
     def _accumulate_from(self, source: LSTDQSystem, rows: np.ndarray, next_actions: np.ndarray, sign: float) -> None:
         """Add ``sign * f(x_i) f(x'_i)^T`` (rows of ``source``) to block ``(a_i, next_actions_i)``."""
         code = source.actions[rows] * self.n_actions + next_actions
-        order = np.argsort(code, kind="stable")
-        rows, code = rows[order], code[order]
-        bounds = np.flatnonzero(np.diff(code)) + 1
-        for group in np.split(np.arange(len(rows)), bounds):
-            if group.size == 0:
-                continue
-            a, b = divmod(int(code[group[0]]), self.n_actions)
-            chunk = _chunk_rows(source.n_features)
-            for lo in range(0, group.size, chunk):
-                sel = rows[group[lo : lo + chunk]]
-                self.cross[a, b] += sign * (source._take(source._features, sel).T @ source._take(source._next_features, sel))
+        for value, sel in _grouped_chunks(rows, code, _chunk_rows(source.n_features)):
+            a, b = divmod(value, self.n_actions)
+            self.cross[a, b] += sign * (source._take(source._features, sel).T @ source._take(source._next_features, sel))
 
     def _move(self, rows: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
         """Move ``f(x_i) f(x'_i)^T`` from block ``(a_i, old_i)`` (``-1``: not counted) to ``(a_i, new_i)``: one product
         per sample, applied to both blocks."""
         n_a = self.n_actions
         code = (self.actions[rows] * (n_a + 1) + old + 1) * n_a + new
-        order = np.argsort(code, kind="stable")
-        rows, code = rows[order], code[order]
-        bounds = np.flatnonzero(np.diff(code)) + 1
-        chunk = _chunk_rows(self.n_features)
-        for group in np.split(np.arange(len(rows)), bounds):
-            if group.size == 0:
-                continue
-            rest, b_new = divmod(int(code[group[0]]), n_a)
+        for value, sel in _grouped_chunks(rows, code, _chunk_rows(self.n_features)):
+            rest, b_new = divmod(value, n_a)
             a, b_old = divmod(rest, n_a + 1)
-            for lo in range(0, group.size, chunk):
-                sel = rows[group[lo : lo + chunk]]
-                product = self._take(self._features, sel).T @ self._take(self._next_features, sel)
-                self.cross[a, b_new] += product
-                if b_old > 0:
-                    self.cross[a, b_old - 1] -= product
+            product = self._take(self._features, sel).T @ self._take(self._next_features, sel)
+            self.cross[a, b_new] += product
+            if b_old > 0:
+                self.cross[a, b_old - 1] -= product
 
     def greedy(self, weights: np.ndarray) -> np.ndarray:
         """Greedy next actions ``(m,)`` of ``weights`` at every sample's successor (eq. 8's improvement step)."""

@@ -37,7 +37,8 @@ class LeanDummyVecEnv(DummyVecEnv):
                 obs, self.reset_infos[i] = self.envs[i].reset()
             self.buf_infos[i] = info
             self._save_obs(i, obs)
-        return self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones), [dict(i) for i in self.buf_infos]
+        # Each info is already this step's own copy: the list is returned as SB3's deepcopy would, without the copying.
+        return self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones), list(self.buf_infos)
 
     def _obs_from_buf(self) -> VecEnvObs:
         if isinstance(self.observation_space, spaces.Dict | spaces.Tuple):

@@ -20,10 +20,10 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
 from hapi_envs.chain import chain_transitions
-from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, HAPICallback, HAPIPolicy, TreeRecorder, replay_buffer_from_arrays
+from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, HAPIPolicy, TreeRecorder, replay_buffer_from_arrays
 from sb3_hapi.common import HAPIWarning
 from sb3_hapi.evaluation import goal_rollout
-from sb3_hapi.tree import DecompositionTree, TreeNode
+from sb3_hapi.tree import DecompositionTree
 
 MC = "MountainCar-HAPI-v0"
 START = {"state": [-0.5, 0.0]}
@@ -242,21 +242,8 @@ def test_polynomial_models_round_trip(algo, tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- callbacks
-class SplitCounter(HAPICallback):
-    def __init__(self) -> None:
-        super().__init__()
-        self.nodes: list[TreeNode] = []
-        self.trees: list[DecompositionTree] = []
-
-    def on_decomposition(self, node: TreeNode) -> None:
-        self.nodes.append(node)
-
-    def on_tree(self, tree: DecompositionTree) -> None:
-        self.trees.append(tree)
-
-
 def test_hapi_callbacks_see_every_split_also_when_nested(tmp_path: Path) -> None:
-    top, in_list, on_new_best, after_eval = SplitCounter(), SplitCounter(), SplitCounter(), SplitCounter()
+    top, in_list, on_new_best, after_eval = TreeRecorder(), TreeRecorder(), TreeRecorder(), TreeRecorder()
     evaluation = EvalCallback(gym.make(MC), eval_freq=300, n_eval_episodes=1, verbose=0, warn=False,
                               callback_on_new_best=on_new_best, callback_after_eval=after_eval)
     checkpoints = CheckpointCallback(save_freq=300, save_path=str(tmp_path), name_prefix="hk")
