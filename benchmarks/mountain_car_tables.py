@@ -88,6 +88,29 @@ def tasks_for(config: str, models: list[int], episodes: list[int], runs: int) ->
     return [{"config": config, "model": m, "episodes": n, "seed": s} for s in range(runs) for m in models for n in episodes]
 
 
+FEW_GOALS = 2  # a collection that reached the goal at most this often
+
+
+def collection_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (model, N): the share of runs whose collection reached the goal at most ``FEW_GOALS`` times, and
+    HKLSPI's success rate in those runs and in the others (the collection caps what any fit can reach)."""
+    from sb3_hapi.sweep import summarise
+
+    marked = [{**r, "few_goals": r["goals_collected"] <= FEW_GOALS} for r in records
+              if r.get("status") == "ok" and "goals_collected" in r]
+    few = {(r["model"], r["episodes"]): r for r in summarise([r for r in marked if r["few_goals"]], by=["model", "episodes"],
+                                                             metrics=["hklspi_success"])}
+    rest = {(r["model"], r["episodes"]): r for r in summarise([r for r in marked if not r["few_goals"]],
+                                                              by=["model", "episodes"], metrics=["hklspi_success"])}
+    rows = summarise(marked, by=["model", "episodes"], metrics=["few_goals", "goals_collected", "hklspi_success"])
+    for row in rows:
+        for name, part in (("few", few), ("rest", rest)):
+            other = part.get((row["model"], row["episodes"]))
+            row[f"{name}_success"] = other["hklspi_success_mean"] if other else None
+            row[f"{name}_runs"] = other["runs"] - other["failed"] if other else 0
+    return sorted(rows, key=lambda r: (r["model"], r["episodes"]))
+
+
 def write_tables(records: list[dict[str, Any]], config: str, episodes: list[int], path: Path, wall: float) -> None:
     from sb3_hapi.sweep import format_interval, markdown_table, summarise
 
@@ -123,8 +146,24 @@ def write_tables(records: list[dict[str, Any]], config: str, episodes: list[int]
                                     "tree nodes": lambda r: f"{r['tree_nodes_mean']:.1f}",
                                     "learn (collect + HKLSPI fit) s": lambda r: f"{r['learn_s_mean']:.2f}",
                                     "KLSPI fit s": lambda r: f"{r['klspi_fit_s_mean']:.3f}"}), "",
-              f"Sweep wall time for the runs not yet recorded at start: {wall:.0f} s on this machine (2 workers).", ""]
+              "## What the collection leaves to the fit", "",
+              f"A run whose collection reached the goal at most {FEW_GOALS} times (*few goals*) gives any fit little to "
+              "learn from: HKLSPI's success rate in those runs and in the others.", "",
+              markdown_table(collection_rows(records), {
+                  "model": "model", "N": "episodes",
+                  "goals collected, mean": lambda r: f"{r['goals_collected_mean']:.1f}",
+                  f"runs with <= {FEW_GOALS} goals": lambda r: format_interval(r, "few_goals", ".2f"),
+                  "HKLSPI success, few goals": lambda r: _rate(r["few_success"], r["few_runs"]),
+                  "HKLSPI success, the others": lambda r: _rate(r["rest_success"], r["rest_runs"]),
+                  "HKLSPI success, all": lambda r: f"{r['hklspi_success_mean']:.2f}"}), "",
+              f"Run time of the recorded runs: {sum(r.get('wall_s', 0.0) for r in records) / 60:.1f} min in all"
+              f", about half that in wall time on 2 workers (this invocation: {wall:.0f} s; a rerun resumes from the "
+              "records).", ""]
     path.write_text("\n".join(lines))
+
+
+def _rate(rate: float | None, runs: int) -> str:
+    return "n/a" if rate is None else f"{rate:.2f} (n = {runs})"
 
 
 def plot_curves(records: list[dict[str, Any]], config: str, path: Path) -> None:
