@@ -330,6 +330,7 @@ def _summaries(records: Sequence[Mapping[str, Any]], algos: Sequence[str]) -> tu
             scored = [r if r.get("status", "ok") == "ok" else {**r, "status": "ok", "success": False} for r in every_run]
             row = summarise(scored, by=["label"], metrics=METRICS)[0]
             row["name"], row["failed"] = display, len(every_run) - len(_ok(every_run))
+            row["hapi"] = algo in HAPI_ALGOS
             table_rows.append(row)
             ok = _ok(every_run)
             row["to_target"] = (None, None)
@@ -430,8 +431,9 @@ def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Seque
         lines += [f"The baselines' second budget, {matched[1]:,} steps, is the mean number of environment steps "
                   f"{matched[0].upper()} used at its own budget, so the sample-efficiency gap is read at equal data.", ""]
     lines += [table, ""]
-    if matched is not None:
-        lines += _efficiency_lines(table_rows, _display(matched[0]))
+    if matched is not None:  # against the matched algorithm first, then against each other HAPI entry
+        for reference in dict.fromkeys([_display(matched[0]), *(r["name"] for r in table_rows if r["hapi"])]):
+            lines += _efficiency_lines(table_rows, reference)
     lines += [*[f"![{path.stem}]({path.name})" for path in plots], ""]
     if failures:
         lines += ["## Failed runs", ""]

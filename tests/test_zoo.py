@@ -164,3 +164,15 @@ def test_efficiency_lines_give_each_baselines_steps_to_target_as_a_multiple_of_h
     body = [line for line in lines if line.startswith("- ")]
     assert len(body) == 1 and "8.0 times HKLSPI's by the first crossing" in body[0] and "40.0 times" in body[0]
     assert _efficiency_lines([{**rows[0], "to_target": (None, None)}, rows[2]], "HKLSPI") == []
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*lspi*.yml")), ids=lambda p: p.stem)
+def test_every_hapi_zoo_config_builds_its_algorithm(path: Path) -> None:
+    """Each entry's keys (but rl-zoo3's own) are keyword arguments of the file's algorithm, and valid."""
+    from sb3_hapi.zoo import HAPI_ALGOS
+
+    algo = HAPI_ALGOS[path.stem.split("_")[0]]
+    for env_id, entry in yaml.safe_load(path.read_text()).items():
+        kwargs = {k: v for k, v in entry.items() if k not in ("n_timesteps", "callback", "policy")}
+        model = algo(entry["policy"], env_id, **kwargs)
+        assert model.collection_episodes == entry.get("collection_episodes", model.collection_episodes)
