@@ -443,6 +443,18 @@ def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Seque
 
 
 # ------------------------------------------------------------------------------------ command line
+def parse_baseline_seeds(entries: Sequence[str] | None, default: int) -> dict[str, int]:
+    """``--baseline-seeds`` as ``{algo: seeds}``, with ``""`` for every baseline not named (``default`` if unset)."""
+    seeds = {"": default}
+    for entry in entries or []:
+        name, _, count = entry.rpartition("=")
+        try:
+            seeds[name] = int(count)
+        except ValueError:
+            raise SystemExit(f"--baseline-seeds takes N or ALGO=N entries, got {entry!r}") from None
+    return seeds
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sb3_hapi.compare", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -451,8 +463,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="rl-zoo3 algorithm names, each optionally with a config file stem: hklspi:hklspi_paper "
                              "uses zoo_configs/hklspi_paper.yml (default: hklspi klspi dqn ppo)")
     parser.add_argument("--seeds", type=int, default=10, help="seeds 0..N-1 per algorithm and budget (default 10)")
-    parser.add_argument("--baseline-seeds", type=int, default=None,
-                        help="seeds of the baselines, if fewer (a DQN/PPO run costs minutes, a HAPI run seconds)")
+    parser.add_argument("--baseline-seeds", nargs="+", default=None, metavar="N|ALGO=N",
+                        help="seeds of the baselines, if fewer (a DQN/PPO run costs minutes, a HAPI run seconds); "
+                             "ALGO=N sets one baseline's, e.g. --baseline-seeds 10 dqn=20")
     parser.add_argument("--out", type=Path, default=None, help="results folder (default docs/results/compare_<env>)")
     parser.add_argument("--conf-dir", type=Path, default=DEFAULT_CONF_DIR, help="folder of the <algo>.yml rl-zoo3 configs")
     parser.add_argument("--log-folder", type=Path, default=Path("logs/compare"),
@@ -471,8 +484,9 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> None:
     args = _parser().parse_args(argv)
     command = "python -m sb3_hapi.compare " + shlex.join(sys.argv[1:] if argv is None else argv)
-    baseline_seeds = range(args.seeds if args.baseline_seeds is None else args.baseline_seeds)
-    if min(args.seeds, len(baseline_seeds), args.curve_points) < 1 or args.budget_scale <= 0 or min(args.hapi_scales) <= 0:
+    baseline_seeds = parse_baseline_seeds(args.baseline_seeds, args.seeds)
+    counts = (args.seeds, *baseline_seeds.values(), args.curve_points)
+    if min(counts) < 1 or args.budget_scale <= 0 or min(args.hapi_scales) <= 0:
         raise SystemExit("--seeds, --baseline-seeds and --curve-points must be >= 1, --budget-scale and --hapi-scales > 0")
     out: Path = args.out or Path("docs/results") / f"compare_{args.env.split('-')[0].lower()}"
     records_path = out / "records.jsonl"
@@ -505,10 +519,11 @@ def main(argv: list[str] | None = None) -> None:
     for name in (a for a in args.algos if parse_algo(a)[0] not in HAPI_ALGOS):
         budget = max(1, round(float(configs[name]["n_timesteps"]) * args.budget_scale))
         every = max(1, budget // args.curve_points)
-        baseline_tasks += [task(name, seed, "zoo", f"zoo budget, {budget:,} steps", budget, every) for seed in baseline_seeds]
+        seeds_of = range(baseline_seeds.get(name, baseline_seeds[""]))
+        baseline_tasks += [task(name, seed, "zoo", f"zoo budget, {budget:,} steps", budget, every) for seed in seeds_of]
         if matched is not None:
             label = f"{_display(args.matched_to)} budget, {matched:,} steps"
-            baseline_tasks += [task(name, seed, "matched", label, matched) for seed in baseline_seeds]
+            baseline_tasks += [task(name, seed, "matched", label, matched) for seed in seeds_of]
     if baseline_tasks:
         records = [*records, *run_sweep(baseline_tasks, run_task, records_path, workers=args.workers)]
     write_report(records, args.env, args.algos, out, command, time.perf_counter() - start, args.workers,

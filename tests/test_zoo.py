@@ -176,3 +176,13 @@ def test_every_hapi_zoo_config_builds_its_algorithm(path: Path) -> None:
         kwargs = {k: v for k, v in entry.items() if k not in ("n_timesteps", "callback", "policy")}
         model = algo(entry["policy"], env_id, **kwargs)
         assert model.collection_episodes == entry.get("collection_episodes", model.collection_episodes)
+
+
+def test_baseline_seeds_take_a_count_per_baseline() -> None:
+    from sb3_hapi.compare import parse_baseline_seeds
+
+    assert parse_baseline_seeds(None, 30) == {"": 30}
+    assert parse_baseline_seeds(["10", "dqn=20"], 30) == {"": 10, "dqn": 20}
+    assert parse_baseline_seeds(["dqn:dqn_tuned=5"], 30) == {"": 30, "dqn:dqn_tuned": 5}
+    with pytest.raises(SystemExit, match="N or ALGO=N"):
+        parse_baseline_seeds(["dqn=many"], 30)
