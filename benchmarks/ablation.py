@@ -8,8 +8,11 @@ each default run's own replay buffer (same samples: the hierarchy alone). Runs a
 
     python benchmarks/ablation.py --runs 50                 # Model 1
     python benchmarks/ablation.py --runs 50 --env MountainCarActionGaussian-HAPI-v0
+    python benchmarks/ablation.py --runs 50 --base paper    # the paper's settings, one unstated choice changed
 
-Writes ``docs/results/ablation_<env>.md``; records in ``benchmarks/records/``.
+``--base paper`` starts from the paper's settings instead and changes one choice the paper leaves open (eta, the
+ridge, the ALD threshold, the re-solve frequency, the dictionary per node), recording how often each run's
+collection reached the goal. Writes ``docs/results/ablation_<env>[_paper].md``; records in ``benchmarks/records/``.
 """
 
 from __future__ import annotations
@@ -48,6 +51,24 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
+#: The paper's settings with one choice changed that the paper does not state (section IV-B gives gamma, the widths,
+#: beta, N_min, epsilon-greedy collection with "a small positive" eta and an online API re-solved "in every time step").
+PAPER_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "paper": ("the paper's settings (eta 0.1, ridge 1e-6, ALD 0.05, re-solve every 50 steps, a dictionary per node)",
+              PAPER_SETTINGS),
+    "paper_eta_0.2": ("eta 0.2", {**PAPER_SETTINGS, "exploration_rate": 0.2}),
+    "paper_eta_0.3": ("eta 0.3", {**PAPER_SETTINGS, "exploration_rate": 0.3}),
+    "paper_ridge_1e-8": ("ridge 1e-8", {**PAPER_SETTINGS, "ridge": 1e-8}),
+    "paper_ridge_1e-4": ("ridge 1e-4", {**PAPER_SETTINGS, "ridge": 1e-4}),
+    "paper_ald_0.01": ("ALD threshold 0.01", {**PAPER_SETTINGS, "ald_threshold": 0.01}),
+    "paper_every_10": ("online re-solve every 10 steps", {**PAPER_SETTINGS, "train_freq": 10}),
+    "paper_every_step": ("online re-solve every step, as the paper words it", {**PAPER_SETTINGS, "train_freq": 1}),
+    "paper_shared": ("one dictionary for all nodes (shared_features=True)", {**PAPER_SETTINGS, "shared_features": True}),
+}
+ALL_VARIANTS = {**VARIANTS, **PAPER_VARIANTS}
+FEW_GOALS = 2  # a collection that reached the goal at most this often
+
+
 def run_one(task: dict[str, Any]) -> dict[str, Any]:
     """One run of one variant: learn, roll out from the start, record success, steps, samples and time."""
     import torch
@@ -58,11 +79,13 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore")
-    kwargs = dict(VARIANTS[task["variant"]][1])
+    kwargs = dict(ALL_VARIANTS[task["variant"]][1])
     start = time.perf_counter()
     model: Any = HKLSPI(task["env_id"], seed=task["seed"], **kwargs).learn()
     seconds = time.perf_counter() - start
     nodes, samples = len(model.tree or []), int(model.num_timesteps)
+    buffer = model.replay_buffer
+    goals = int((buffer.dones[: buffer.pos] * (1 - buffer.timeouts[: buffer.pos])).sum())
     if task["variant"] == "flat":
         flat_kwargs = {k: v for k, v in kwargs.items() if k not in HIERARCHY_ARGUMENTS}
         start = time.perf_counter()
@@ -71,48 +94,55 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     result = goal_rollout(model, task["env_id"], seed=task["seed"])
     return {"success": bool(result.success), "steps": int(result.steps) if result.success else None,
             "optimal_within_10pct": bool(result.success and result.steps <= 1.1 * OPTIMUM),
-            "samples": samples, "seconds": seconds, "nodes": nodes}
+            "samples": samples, "seconds": seconds, "nodes": nodes, "goals": goals, "few_goals": goals <= FEW_GOALS}
 
 
 def write_report(records: list[dict[str, Any]], env_id: str, runs: int, path: Path, wall: float, command: str,
-                 workers: int) -> None:
+                 workers: int, base_name: str = "defaults") -> None:
     from sb3_hapi.sweep import format_interval, markdown_table, summarise
 
     rows = summarise(records, by=["variant"], metrics=["success", "steps", "optimal_within_10pct", "samples", "seconds",
-                                                       "nodes"])
-    order = {name: i for i, name in enumerate(VARIANTS)}
+                                                       "nodes", "few_goals"])
+    order = {name: i for i, name in enumerate(ALL_VARIANTS)}
     rows.sort(key=lambda r: order[r["variant"]])
-    base = next((r for r in rows if r["variant"] == "defaults"), None)
+    base = next((r for r in rows if r["variant"] == base_name), None)
 
     def delta(row: dict[str, Any], metric: str, spec: str) -> str:
         if base is None or row is base or row[f"{metric}_n"] == 0:
             return ""
         return f"{row[f'{metric}_mean'] - base[f'{metric}_mean']:+{spec}}"
 
-    table = markdown_table(rows, {
-        "variant": lambda r: f"`{r['variant']}`: {VARIANTS[r['variant']][0]}",
+    columns: dict[str, Any] = {
+        "variant": lambda r: f"`{r['variant']}`: {ALL_VARIANTS[r['variant']][0]}",
         "runs": "runs",
         "success [95% CI]": lambda r: format_interval(r, "success", ".2f"),
-        "vs defaults": lambda r: delta(r, "success", ".2f"),
+        f"vs {base_name}": lambda r: delta(r, "success", ".2f"),
         "steps to goal [95% CI]": lambda r: format_interval(r, "steps", ".1f") if r["steps_n"] else "",
-        "vs defaults ": lambda r: delta(r, "steps", ".1f"),
+        f"vs {base_name} ": lambda r: delta(r, "steps", ".1f"),
         f"runs <= {1.1 * OPTIMUM:.0f} steps": lambda r: f"{r['optimal_within_10pct_mean']:.2f}",
         "env steps": lambda r: f"{r['samples_mean']:,.0f}",
         "fit/learn s": lambda r: f"{r['seconds_mean']:.2f}",
         "nodes": lambda r: f"{r['nodes_mean']:.1f}",
-    })
+    }
+    if any(r["few_goals_n"] for r in rows):  # recorded since the paper-base ablation
+        columns[f"collections with <= {FEW_GOALS} goals"] = lambda r: f"{r['few_goals_mean']:.2f}" if r["few_goals_n"] else ""
+    table = markdown_table(rows, columns)
     lines = [
-        f"# Ablation: HKLSPI on {env_id}, one setting changed at a time", "",
+        f"# Ablation: HKLSPI on {env_id}, one setting changed at a time"
+        + ("" if base_name == "defaults" else f" from the {base_name}'s settings"), "",
         f"Generated by `{command}` (do not edit by hand): {len(records)} runs, seeds 0-{runs - 1} for every variant, "
         f"{sum(r.get('wall_s', 0.0) for r in records) / 60:.1f} min of run time in all (this invocation: {wall:.0f} s on "
         f"{workers} worker process(es); a rerun resumes from the records).", "",
         "Each run: `HKLSPI(env, seed=s, **variant).learn()` at the default budget (10 collection episodes), then one "
         "greedy rollout from (-0.5, 0). Success: Wilson 95% interval; steps: mean over the successful runs with a t "
         f"interval (the proven optimum is {OPTIMUM}); *runs <= {1.1 * OPTIMUM:.0f} steps*: share of all runs within 1.1 "
-        "times the optimum. *fit/learn s*: the learn() time (flat: the KLSPI fit on the defaults' samples). Variants "
-        "that change only the fit (`flat`, `own_dictionary`, `random_init`, `ridge_1e-6`, `beta_*`) see exactly the "
-        "defaults' samples, since the collection uses the flat online estimate.", "",
-        table,
+        "times the optimum. *fit/learn s*: the learn() time (flat: the KLSPI fit on the defaults' samples). "
+        + ("Variants that change only the fit (`flat`, `own_dictionary`, `random_init`, `ridge_1e-6`, `beta_*`) see "
+           "exactly the defaults' samples, since the collection uses the flat online estimate. " if base_name == "defaults"
+           else "")
+        + (f"*collections with <= {FEW_GOALS} goals*: share of the runs whose collection reached the goal at most "
+           f"{FEW_GOALS} times." if f"collections with <= {FEW_GOALS} goals" in columns else ""), "",
+        table, "",
     ]
     path.write_text("\n".join(lines))
 
@@ -121,21 +151,27 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=50)
     parser.add_argument("--env", default="MountainCar-HAPI-v0")
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--base", choices=["defaults", "paper"], default="defaults",
+                        help="vary the library defaults (default) or the paper's settings")
+    parser.add_argument("--variants", nargs="+", default=None, choices=list(ALL_VARIANTS),
+                        help="a subset of the base's variants (default: all of them)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
     from sb3_hapi.sweep import run_sweep
 
-    tasks = [{"variant": v, "env_id": args.env, "seed": s} for s in range(args.runs) for v in args.variants]
+    variants = args.variants or list(VARIANTS if args.base == "defaults" else PAPER_VARIANTS)
+    tasks = [{"variant": v, "env_id": args.env, "seed": s} for s in range(args.runs) for v in variants]
     RECORDS.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
-    name = args.env.split("-")[0].lower()
+    name = args.env.split("-")[0].lower() + ("" if args.base == "defaults" else f"_{args.base}")
     start = time.perf_counter()
     records = run_sweep(tasks, run_one, RECORDS / f"ablation_{name}.jsonl", workers=args.workers)
     wall = time.perf_counter() - start
     command = "python benchmarks/ablation.py " + " ".join(
-        [f"--runs {args.runs}"] + ([f"--env {args.env}"] if args.env != "MountainCar-HAPI-v0" else []))
-    write_report(records, args.env, args.runs, OUT / f"ablation_{name}.md", wall, command, args.workers)
+        [f"--runs {args.runs}"] + ([f"--env {args.env}"] if args.env != "MountainCar-HAPI-v0" else [])
+        + ([f"--base {args.base}"] if args.base != "defaults" else []))
+    write_report(records, args.env, args.runs, OUT / f"ablation_{name}.md", wall, command, args.workers,
+                 base_name=args.base if args.base == "defaults" else "paper")
     print(f"wrote {OUT / f'ablation_{name}.md'} ({len(records)} runs, {wall:.0f} s)")
 
 
