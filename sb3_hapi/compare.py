@@ -485,6 +485,9 @@ def main(argv: list[str] | None = None) -> None:
     args = _parser().parse_args(argv)
     command = "python -m sb3_hapi.compare " + shlex.join(sys.argv[1:] if argv is None else argv)
     baseline_seeds = parse_baseline_seeds(args.baseline_seeds, args.seeds)
+    unknown = sorted(set(baseline_seeds) - {""} - {a for a in args.algos if parse_algo(a)[0] not in HAPI_ALGOS})
+    if unknown:
+        raise SystemExit(f"--baseline-seeds names {', '.join(unknown)}, which is not a baseline in --algos")
     counts = (args.seeds, *baseline_seeds.values(), args.curve_points)
     if min(counts) < 1 or args.budget_scale <= 0 or min(args.hapi_scales) <= 0:
         raise SystemExit("--seeds, --baseline-seeds and --curve-points must be >= 1, --budget-scale and --hapi-scales > 0")

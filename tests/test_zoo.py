@@ -186,3 +186,10 @@ def test_baseline_seeds_take_a_count_per_baseline() -> None:
     assert parse_baseline_seeds(["dqn:dqn_tuned=5"], 30) == {"": 30, "dqn:dqn_tuned": 5}
     with pytest.raises(SystemExit, match="N or ALGO=N"):
         parse_baseline_seeds(["dqn=many"], 30)
+
+
+def test_baseline_seeds_must_name_a_baseline_of_the_comparison() -> None:
+    from sb3_hapi.compare import main as compare_main
+
+    with pytest.raises(SystemExit, match="ppo, which is not a baseline"):
+        compare_main(["--env", "Chain-HAPI-v0", "--algos", "hklspi", "dqn", "--baseline-seeds", "ppo=3"])
