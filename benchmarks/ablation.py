@@ -25,7 +25,9 @@ from typing import Any
 
 from mountain_car_tables import CONFIGS  # a sibling script: benchmarks/ is on sys.path
 
-PAPER_SETTINGS: dict[str, Any] = CONFIGS["paper"]
+# The base of the paper ablations: the paper's settings with ridge 1e-6 (its `paper_ridge_1e-8` variant is what
+# `benchmarks/mountain_car_tables.py --config paper` now runs). Variant names identify the records: keep them fixed.
+PAPER_SETTINGS: dict[str, Any] = CONFIGS["paper_ridge_1e-6"]
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "benchmarks" / "records"
 OUT = ROOT / "docs" / "results"
@@ -47,7 +49,8 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "narrow_widths": ("kernel widths (0.15, 0.015)", {"kernel_widths": (0.15, 0.015)}),
     "tree_collection": ("collect with the combined policy once a goal was reached (collection_policy='tree')",
                         {"collection_policy": "tree"}),
-    "paper_all": ("all of the paper's settings (benchmarks/mountain_car_tables.py --config paper)", PAPER_SETTINGS),
+    "paper_all": ("all of the paper's settings, ridge 1e-6 (mountain_car_tables.py --config paper_ridge_1e-6)",
+                  PAPER_SETTINGS),
 }
 
 
@@ -58,7 +61,7 @@ PAPER_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
               PAPER_SETTINGS),
     "paper_eta_0.2": ("eta 0.2", {**PAPER_SETTINGS, "exploration_rate": 0.2}),
     "paper_eta_0.3": ("eta 0.3", {**PAPER_SETTINGS, "exploration_rate": 0.3}),
-    "paper_ridge_1e-8": ("ridge 1e-8", {**PAPER_SETTINGS, "ridge": 1e-8}),
+    "paper_ridge_1e-8": ("ridge 1e-8 (mountain_car_tables.py --config paper)", {**PAPER_SETTINGS, "ridge": 1e-8}),
     "paper_ridge_1e-4": ("ridge 1e-4", {**PAPER_SETTINGS, "ridge": 1e-4}),
     "paper_ald_0.01": ("ALD threshold 0.01", {**PAPER_SETTINGS, "ald_threshold": 0.01}),
     "paper_every_10": ("online re-solve every 10 steps", {**PAPER_SETTINGS, "train_freq": 10}),

@@ -31,13 +31,16 @@ MODELS = {
 
 # The paper's settings (section IV-B): widths (0.5, 0.05), gamma 0.9, beta 0.3, N_min 100, eta 0.1,
 # plain epsilon-greedy, a KLSPI (own ALD dictionary, random initial policy) per sub-MDP, an (almost) unregularised
-# LSTDQ (the paper has no ridge; measured on 12 seeds, N = 10: success 0.58 at the library's ridge 1e-3, 0.67 at 1e-6).
+# LSTDQ: the paper has no ridge. 1e-8 came out best of the unstated choices in `benchmarks/ablation.py --base paper`
+# (Model 1, N = 10, seeds 0-49: 0.84 success against 0.66 at 1e-6) and then raised the success rate in 13 of the 15
+# cells at 100 runs each; `paper_ridge_1e-6` keeps the earlier choice for comparison.
 # The online re-solve every 50 steps stands for the paper's "every time step" (REFERENCE: 50-250 steps are equivalent).
 CONFIGS: dict[str, dict[str, Any]] = {
     "paper": dict(kernel_widths=(0.5, 0.05), gamma=0.9, beta=0.3, n_min=100, exploration_rate=0.1, sticky_steps=1,
-                  train_freq=50, resolve_growth=0.0, shared_features=False, node_init="random", ridge=1e-6),
+                  train_freq=50, resolve_growth=0.0, shared_features=False, node_init="random", ridge=1e-8),
     "default": {},
 }
+CONFIGS["paper_ridge_1e-6"] = {**CONFIGS["paper"], "ridge": 1e-6}
 
 PAPER_SR = {1: (0.10, 0.71, 0.10, 0.76, 0.12, 0.89), 2: (0.11, 0.85, 0.12, 0.84, 0.09, 0.89),
             3: (0.13, 0.71, 0.20, 0.82, 0.16, 0.86), 4: (0.10, 0.83, 0.12, 0.84, 0.13, 0.86),
