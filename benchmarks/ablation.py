@@ -23,7 +23,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from mountain_car_tables import CONFIGS  # a sibling script: benchmarks/ is on sys.path
+from mountain_car_tables import CONFIGS, FEW_GOALS, goals_collected  # a sibling script: benchmarks/ is on sys.path
 
 # The base of the paper ablations: the paper's settings with ridge 1e-6 (its `paper_ridge_1e-8` variant is what
 # `benchmarks/mountain_car_tables.py --config paper` now runs). Variant names identify the records: keep them fixed.
@@ -69,7 +69,6 @@ PAPER_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "paper_shared": ("one dictionary for all nodes (shared_features=True)", {**PAPER_SETTINGS, "shared_features": True}),
 }
 ALL_VARIANTS = {**VARIANTS, **PAPER_VARIANTS}
-FEW_GOALS = 2  # a collection that reached the goal at most this often
 
 
 def run_one(task: dict[str, Any]) -> dict[str, Any]:
@@ -87,8 +86,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     model: Any = HKLSPI(task["env_id"], seed=task["seed"], **kwargs).learn()
     seconds = time.perf_counter() - start
     nodes, samples = len(model.tree or []), int(model.num_timesteps)
-    buffer = model.replay_buffer
-    goals = int((buffer.dones[: buffer.pos] * (1 - buffer.timeouts[: buffer.pos])).sum())
+    goals = goals_collected(model)
     if task["variant"] == "flat":
         flat_kwargs = {k: v for k, v in kwargs.items() if k not in HIERARCHY_ARGUMENTS}
         start = time.perf_counter()

@@ -75,9 +75,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     record: dict[str, Any] = {"samples": int(hapi.num_timesteps), "tree_nodes": len(hapi.tree or []),
                               "collection_s": hapi.collection_time, "learn_s": collect_and_fit,
                               "klspi_fit_s": flat_fit, "hklspi_fit_s": hapi_fit}
-    buffer = hapi.replay_buffer
-    assert buffer is not None
-    record["goals_collected"] = int((buffer.dones[: buffer.pos] * (1 - buffer.timeouts[: buffer.pos])).sum())
+    record["goals_collected"] = goals_collected(hapi)
     for name, model in (("hklspi", hapi), ("klspi", flat)):
         # Models 2-5 are noisy: the evaluation rollout is seeded per run, as the collection is.
         result = goal_rollout(model, env_id, seed=seed)
@@ -94,6 +92,13 @@ def tasks_for(config: str, models: list[int], episodes: list[int], runs: int) ->
 FEW_GOALS = 2  # a collection that reached the goal at most this often
 
 
+def goals_collected(model: Any) -> int:
+    """How often the model's collection reached the goal: the terminated (not timed-out) transitions of its buffer."""
+    from sb3_hapi.common import batch_from_buffer
+
+    return int(batch_from_buffer(model.replay_buffer).terminated.sum())
+
+
 def collection_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (model, N): the share of runs whose collection reached the goal at most ``FEW_GOALS`` times, and
     HKLSPI's success rate in those runs and in the others (the collection caps what any fit can reach)."""
@@ -101,14 +106,12 @@ def collection_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
     marked = [{**r, "few_goals": r["goals_collected"] <= FEW_GOALS} for r in records
               if r.get("status") == "ok" and "goals_collected" in r]
-    few = {(r["model"], r["episodes"]): r for r in summarise([r for r in marked if r["few_goals"]], by=["model", "episodes"],
-                                                             metrics=["hklspi_success"])}
-    rest = {(r["model"], r["episodes"]): r for r in summarise([r for r in marked if not r["few_goals"]],
-                                                              by=["model", "episodes"], metrics=["hklspi_success"])}
+    split = {(r["model"], r["episodes"], r["few_goals"]): r
+             for r in summarise(marked, by=["model", "episodes", "few_goals"], metrics=["hklspi_success"])}
     rows = summarise(marked, by=["model", "episodes"], metrics=["few_goals", "goals_collected", "hklspi_success"])
     for row in rows:
-        for name, part in (("few", few), ("rest", rest)):
-            other = part.get((row["model"], row["episodes"]))
+        for name, few in (("few", True), ("rest", False)):
+            other = split.get((row["model"], row["episodes"], few))
             row[f"{name}_success"] = other["hklspi_success_mean"] if other else None
             row[f"{name}_runs"] = other["runs"] - other["failed"] if other else 0
     return sorted(rows, key=lambda r: (r["model"], r["episodes"]))

@@ -484,8 +484,9 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> None:
     args = _parser().parse_args(argv)
     command = "python -m sb3_hapi.compare " + shlex.join(sys.argv[1:] if argv is None else argv)
+    baselines = [a for a in args.algos if parse_algo(a)[0] not in HAPI_ALGOS]
     baseline_seeds = parse_baseline_seeds(args.baseline_seeds, args.seeds)
-    unknown = sorted(set(baseline_seeds) - {""} - {a for a in args.algos if parse_algo(a)[0] not in HAPI_ALGOS})
+    unknown = sorted(set(baseline_seeds) - {""} - set(baselines))
     if unknown:
         raise SystemExit(f"--baseline-seeds names {', '.join(unknown)}, which is not a baseline in --algos")
     counts = (args.seeds, *baseline_seeds.values(), args.curve_points)
@@ -507,7 +508,7 @@ def main(argv: list[str] | None = None) -> None:
 
     seeds = range(args.seeds)
     hapi_tasks = []
-    for name in (a for a in args.algos if parse_algo(a)[0] in HAPI_ALGOS):
+    for name in (a for a in args.algos if a not in baselines):
         for scale in args.hapi_scales:
             config = scale_budget(configs[name], scale)
             hapi_tasks += [task(name, seed, f"x{scale:g}", _budget_label(config), None, config=config) for seed in seeds]
@@ -519,7 +520,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.matched_to != "none" and reference:
         matched = math.ceil(float(np.mean([r["env_steps"] for r in reference])))
     baseline_tasks = []
-    for name in (a for a in args.algos if parse_algo(a)[0] not in HAPI_ALGOS):
+    for name in baselines:
         budget = max(1, round(float(configs[name]["n_timesteps"]) * args.budget_scale))
         every = max(1, budget // args.curve_points)
         seeds_of = range(baseline_seeds.get(name, baseline_seeds[""]))
