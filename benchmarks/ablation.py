@@ -37,6 +37,10 @@ OPTIMUM = 86  # proven optimum from (-0.5, 0) (REFERENCE.md)
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "defaults": ("the library defaults", {}),
     "flat": ("no hierarchy: KLSPI fitted on the defaults' own samples", {}),
+    "no_selection": ("one tree (selection=None), no model-based choice among candidate trees: the paper's",
+                     {"selection": None}),
+    "selection_betas": ("candidates beta 0.3 / 0.4 / 0.5 only (no wider-kernel candidate)",
+                        {"candidates": [{}, {"beta": 0.4}, {"beta": 0.5}]}),
     "paper_widths": ("kernel widths (0.5, 0.05), the paper's", {"kernel_widths": (0.5, 0.05)}),
     "no_sticky": ("plain epsilon-greedy (sticky_steps=1), the paper's", {"sticky_steps": 1}),
     "every_100": ("online re-solve every 100 steps (resolve_growth=0)", {"resolve_growth": 0.0}),
@@ -138,9 +142,10 @@ def write_report(records: list[dict[str, Any]], env_id: str, runs: int, path: Pa
         "greedy rollout from (-0.5, 0). Success: Wilson 95% interval; steps: mean over the successful runs with a t "
         f"interval (the proven optimum is {OPTIMUM}); *runs <= {1.1 * OPTIMUM:.0f} steps*: share of all runs within 1.1 "
         "times the optimum. *fit/learn s*: the learn() time (flat: the KLSPI fit on the defaults' samples). "
-        + ("Variants that change only the fit (`flat`, `own_dictionary`, `random_init`, `ridge_1e-6`, `beta_*`) see "
-           "exactly the defaults' samples, since the collection uses the flat online estimate. " if base_name == "defaults"
-           else "")
+        + ("Variants that change only the fit (`flat`, `no_selection`, `selection_betas`, `own_dictionary`, `random_init`, "
+           "`ridge_1e-6`, `beta_*`) see exactly the defaults' samples, since the collection uses the flat online estimate. "
+           "With the default `selection='model'` a changed `beta` or kernel width is the first of the candidate trees. "
+           if base_name == "defaults" else "")
         + (f"*collections with <= {FEW_GOALS} goals*: share of the runs whose collection reached the goal at most "
            f"{FEW_GOALS} times." if f"collections with <= {FEW_GOALS} goals" in columns else ""), "",
         table, "",

@@ -35,9 +35,11 @@ MODELS = {
 # (Model 1, N = 10, seeds 0-49: 0.84 success against 0.66 at 1e-6) and then raised the success rate in 13 of the 15
 # cells at 100 runs each; `paper_ridge_1e-6` keeps the earlier choice for comparison.
 # The online re-solve every 50 steps stands for the paper's "every time step" (REFERENCE: 50-250 steps are equivalent).
+# One tree, as the paper (selection=None: no model-based choice among candidate trees).
 CONFIGS: dict[str, dict[str, Any]] = {
     "paper": dict(kernel_widths=(0.5, 0.05), gamma=0.9, beta=0.3, n_min=100, exploration_rate=0.1, sticky_steps=1,
-                  train_freq=50, resolve_growth=0.0, shared_features=False, node_init="random", ridge=1e-8),
+                  train_freq=50, resolve_growth=0.0, shared_features=False, node_init="random", ridge=1e-8,
+                  selection=None),
     "default": {},
 }
 CONFIGS["paper_ridge_1e-6"] = {**CONFIGS["paper"], "ridge": 1e-6}

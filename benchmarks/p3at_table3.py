@@ -22,8 +22,8 @@ from sb3_hapi import HKLSPI, KLSPI, replay_buffer_from_arrays
 from sb3_hapi.evaluation import goal_rollout
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "results"
-# The paper's settings: gamma 0.9, N_min 50, ALD threshold 0.01, RBF width 4 (in every state dimension).
-PAPER = dict(kernel_widths=(4.0, 4.0), gamma=0.9, ald_threshold=0.01)
+# The paper's settings: gamma 0.9, N_min 50, ALD threshold 0.01, RBF width 4 (in every state dimension); one tree.
+PAPER = dict(kernel_widths=(4.0, 4.0), gamma=0.9, ald_threshold=0.01, selection=None)
 PAPER_TABLE = {"KLSPI": ((79, 183.7), (58, 116.3), (52, 116.1)), "HKLSPI": ((55, 106.3), (50, 101.7), (48, 100.9))}
 CONFIGS: dict[str, dict[str, Any]] = {"paper": PAPER, "default": {}}
 

@@ -648,7 +648,10 @@ def scale_point(m: int, max_dictionary_size: int | None, profile_path: str | Non
                                        env.observation_space, env.action_space)
     del data
     baseline_gib = peak_rss_gib()
-    kwargs: dict[str, Any] = {} if max_dictionary_size is None else {"max_dictionary_size": max_dictionary_size}
+    # One tree (selection=None): the scale of a single fit; the default model-based choice fits four.
+    kwargs: dict[str, Any] = {"selection": None}
+    if max_dictionary_size is not None:
+        kwargs["max_dictionary_size"] = max_dictionary_size
     model = HKLSPI("HAPIPolicy", env, seed=0, **kwargs)
     stages = StageTimer(on_enter)
     fit_stages(stages)
@@ -834,7 +837,8 @@ def write_markdown(results: dict[str, Any], meta: dict[str, Any], plots: list[st
         f"`{meta['command']}`: {meta['date']}, {meta['wall_s']:.0f} s in all. {meta['machine']}. "
         f"Load average (1/5/15 min) {meta['load_start']} at the start, {meta['load_end']} at the end: the machine is "
         "shared, so absolute times are noisy; every comparison is a ratio of runs made side by side. numpy "
-        f"{meta['numpy']}, torch {meta['torch']}; one BLAS / torch thread everywhere.",
+        f"{meta['numpy']}, torch {meta['torch']}; one BLAS / torch thread everywhere."
+        + (f" Parts kept from an earlier run (`--update`): {meta['kept_parts']}." if meta.get("kept_parts") else ""),
         "",
     ]
     if "1" in results:
@@ -1046,6 +1050,8 @@ def main() -> None:
                         help="DQN steps to time before extrapolating to the zoo budget (0: the whole budget)")
     parser.add_argument("--memory-limit-gib", type=float, default=8.0, help="kill a scale point past this resident memory")
     parser.add_argument("--install-mushroom", action="store_true", help="create the mushroom venv even with --quick")
+    parser.add_argument("--update", action="store_true",
+                        help="rerun only --parts and keep the other parts' results from benchmarks/records/speed.json")
     parser.add_argument("--scale-point", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--dictionary", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--profile-to", default=None, help=argparse.SUPPRESS)
@@ -1068,6 +1074,12 @@ def main() -> None:
     }
     start = now()
     results: dict[str, Any] = {}
+    records = ROOT / "benchmarks" / "records"
+    previous = records / ("speed_quick.json" if args.quick else "speed.json")
+    if args.update and previous.exists():
+        kept = json.loads(previous.read_text())
+        results = {k: v for k, v in kept["results"].items() if k not in parts}
+        meta["kept_parts"] = ", ".join(f"{k} ({kept['meta'].get('date', '?')})" for k in sorted(results))
     with threadpool_limits(limits=1):
         if "1" in parts:
             print("1. LSTDQ efficiency", flush=True)
@@ -1089,9 +1101,8 @@ def main() -> None:
     meta["load_end"] = load_average()
     plots = plot_all(results, out_dir)
     write_markdown(results, meta, plots, out_dir / "speed.md")
-    records = ROOT / "benchmarks" / "records"
     records.mkdir(parents=True, exist_ok=True)
-    (records / ("speed_quick.json" if args.quick else "speed.json")).write_text(json.dumps({"meta": meta, "results": results},
+    previous.write_text(json.dumps({"meta": meta, "results": results},
                                                                                          indent=1, default=str))
     print(f"wrote {out_dir / 'speed.md'} and {', '.join(plots)} in {meta['wall_s']:.0f} s")
 

@@ -2,18 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import inspect
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
-from sb3_hapi.api import AldKernelSpec, FeatureSpec, FixedFeatureSpec
+from sb3_hapi.api import AldKernelSpec, ApiSolver, FeatureSpec, FixedFeatureSpec
 from sb3_hapi.common import ApiAlgorithm, HierarchyConfig, check_integer, check_real
 from sb3_hapi.features import KernelFeatures, PolynomialFeatures
 
-__all__ = ["HIERARCHY_ARGUMENTS", "HKLSPI", "HLSPI", "KLSPI", "LSPI"]
+__all__ = ["HIERARCHY_ARGUMENTS", "HKLSPI", "HLSPI", "KERNEL_CANDIDATES", "KLSPI", "LINEAR_CANDIDATES", "LSPI"]
 
 # Default Gaussian width per state dimension, as a fraction of the observation range: (0.2, 0.014) on
 # mountain car. The paper's (0.5, 0.05) is a quarter of the range; narrower kernels measured better
@@ -21,8 +22,35 @@ __all__ = ["HIERARCHY_ARGUMENTS", "HKLSPI", "HLSPI", "KLSPI", "LSPI"]
 DEFAULT_WIDTH_FRACTION = 0.1
 
 
+#: Candidate trees of the model-based selection (HKLSPI): ``{}`` is the model's own settings; the others change
+#: ``beta`` (eq. 19) or scale the kernel widths. Chosen on 40 seeds of mountain car (benchmarks/ablation.py).
+KERNEL_CANDIDATES: tuple[dict[str, float], ...] = ({}, {"beta": 0.4}, {"beta": 0.5}, {"width_scale": 1.25})
+#: HLSPI's candidates (polynomial features: beta only).
+LINEAR_CANDIDATES: tuple[dict[str, float], ...] = ({}, {"beta": 0.4}, {"beta": 0.5})
+
+
+def _candidates(candidates: Sequence[Mapping[str, float]], beta: float, kernel: bool) -> tuple[tuple[float, float], ...]:
+    """``(beta, width_scale)`` per candidate, the model's own settings first, duplicates dropped."""
+    if isinstance(candidates, Mapping | str) or not isinstance(candidates, Sequence) or not candidates:
+        raise ValueError(f"candidates must be a non-empty list of dicts, got {candidates!r}; pass e.g. "
+                         "candidates=[{}, {'beta': 0.4}] ({} is the model's own settings)")
+    allowed = ("beta", "width_scale") if kernel else ("beta",)
+    out = [(beta, 1.0)]
+    for candidate in candidates:
+        if not isinstance(candidate, Mapping) or set(candidate) - set(allowed):
+            raise ValueError(f"each candidate must be a dict with keys from {allowed}, got {candidate!r}"
+                             + ("" if kernel else " (width_scale needs kernel features: HKLSPI)"))
+        b = check_real("candidate beta", candidate.get("beta", beta), 0.0, 1.0, hint="pass e.g. {'beta': 0.4}")
+        w = check_real("candidate width_scale", candidate.get("width_scale", 1.0), 0.0,
+                       hint="pass a positive factor on the kernel widths, e.g. {'width_scale': 1.25}")
+        out.append((float(b), float(w)))
+    return tuple(dict.fromkeys(out))
+
+
 def _hierarchy(
-    beta: float, n_min: int, max_depth: int, terminal_reward: float | str, shared_features: bool, node_init: str
+    beta: float, n_min: int, max_depth: int, terminal_reward: float | str, shared_features: bool, node_init: str,
+    selection: str | None = None, candidates: Sequence[Mapping[str, float]] = ({},), model_neighbours: int = 8,
+    selection_threads: int | None = None, kernel: bool = False,
 ) -> HierarchyConfig:
     beta = check_real("beta", beta, 0.0, 1.0, hint="pass the threshold factor of eq. (19), e.g. the paper's beta=0.3")
     n_min = check_integer("n_min", n_min, hint="pass N_min of Algorithm 1, e.g. the paper's n_min=100 (20 on the chain)")
@@ -37,11 +65,21 @@ def _hierarchy(
     if node_init not in ("parent", "random"):
         raise ValueError(f"node_init must be 'parent' or 'random', got {node_init!r}; pass 'parent' (warm start from the "
                          "parent node's policy, the default) or 'random' (a fresh random policy per node)")
-    return HierarchyConfig(beta, n_min, max_depth, terminal_reward, bool(shared_features), node_init)
+    if selection not in ("model", None):
+        raise ValueError(f"selection must be 'model' or None, got {selection!r}; pass 'model' (choose among the candidate "
+                         "trees by steps to the goal predicted in a model of the samples) or None (one tree)")
+    model_neighbours = check_integer("model_neighbours", model_neighbours, 2,
+                                     hint="pass the neighbours of the selection's local-linear model, e.g. 8")
+    if selection_threads is not None:
+        selection_threads = check_integer("selection_threads", selection_threads,
+                                          hint="pass e.g. selection_threads=2, or None for one per core")
+    return HierarchyConfig(beta, n_min, max_depth, terminal_reward, bool(shared_features), node_init, selection,
+                           _candidates(candidates, beta, kernel), model_neighbours, selection_threads)
 
 
 #: Keyword arguments only the hierarchical algorithms (HLSPI, HKLSPI) take.
-HIERARCHY_ARGUMENTS = ("beta", "n_min", "max_depth", "terminal_reward", "shared_features", "node_init")
+HIERARCHY_ARGUMENTS = ("beta", "n_min", "max_depth", "terminal_reward", "shared_features", "node_init", "selection",
+                       "candidates", "model_neighbours", "selection_threads")
 
 
 def _check_keywords(algo: type[ApiAlgorithm], kwargs: dict[str, Any]) -> None:
@@ -143,11 +181,16 @@ class _KernelMixin(ApiAlgorithm):
         low, high = self._obs_bounds()
         return tuple(float(w) for w in np.maximum(DEFAULT_WIDTH_FRACTION * (high - low), 1e-12))
 
-    def _feature_spec(self) -> FeatureSpec:
-        widths = self._widths()
+    def _feature_spec(self, width_scale: float = 1.0) -> FeatureSpec:
+        widths = tuple(w * width_scale for w in self._widths())
         if self.dictionary is not None:
             return FixedFeatureSpec(KernelFeatures(self.dictionary, np.asarray(widths)))
         return AldKernelSpec(widths, self.ald_threshold, self.max_dictionary_size)
+
+    def _candidate_solver(self, width_scale: float) -> ApiSolver:
+        if width_scale == 1.0:
+            return self.solver
+        return dataclasses.replace(self.solver, feature_spec=self._feature_spec(width_scale))
 
 
 _COMMON_DOC = """
@@ -230,6 +273,17 @@ _HIER_DOC = """
         ALD dictionary from its samples, as KLSPI run on the sub-MDP would (measured: no loss in success, fewer steps).
     :param node_init: initial policy of each node's policy iteration: ``"parent"`` (the parent's final policy, a warm
         start; default) or ``"random"`` (a fresh seeded random policy, as the root's).
+
+    Choice of the final tree (beyond the paper; **model-based**, :mod:`sb3_hapi.selection`):
+
+    :param selection: ``"model"`` (default): fit one tree per candidate on the same samples, roll each tree's policy out
+        in a k-nearest-neighbour local-linear model of the samples from the collected episodes' start states, and keep
+        the tree with the fewest predicted steps to the goal (no environment interaction). ``None``: one tree (the paper).
+        Without terminal samples or identifiable start states the model's own settings are fitted alone.
+    :param candidates: the candidate trees, dicts of ``beta`` and (HKLSPI) ``width_scale`` (a factor on the kernel
+        widths); ``{}`` is the model's own settings, always the first candidate.
+    :param model_neighbours: neighbours of each local-linear fit of the selection's model.
+    :param selection_threads: threads fitting the candidates (``None``: one per core, at most one per candidate).
 """
 
 
@@ -241,8 +295,11 @@ class HLSPI(LSPI):
 
     def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, beta: float = 0.3, n_min: int = 100,
                  max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = True,
-                 node_init: str = "parent", **kwargs: Any):
-        hierarchy = _hierarchy(beta, n_min, max_depth, terminal_reward, shared_features, node_init)
+                 node_init: str = "parent", selection: str | None = "model",
+                 candidates: Sequence[Mapping[str, float]] = LINEAR_CANDIDATES, model_neighbours: int = 8,
+                 selection_threads: int | None = None, **kwargs: Any):
+        hierarchy = _hierarchy(beta, n_min, max_depth, terminal_reward, shared_features, node_init, selection, candidates,
+                               model_neighbours, selection_threads, kernel=False)
         super().__init__(policy, env, hierarchy=hierarchy, **kwargs)
 
 
@@ -254,6 +311,9 @@ class HKLSPI(KLSPI):
 
     def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, *, beta: float = 0.3, n_min: int = 100,
                  max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = True,
-                 node_init: str = "parent", **kwargs: Any):
-        hierarchy = _hierarchy(beta, n_min, max_depth, terminal_reward, shared_features, node_init)
+                 node_init: str = "parent", selection: str | None = "model",
+                 candidates: Sequence[Mapping[str, float]] = KERNEL_CANDIDATES, model_neighbours: int = 8,
+                 selection_threads: int | None = None, **kwargs: Any):
+        hierarchy = _hierarchy(beta, n_min, max_depth, terminal_reward, shared_features, node_init, selection, candidates,
+                               model_neighbours, selection_threads, kernel=True)
         super().__init__(policy, env, hierarchy=hierarchy, **kwargs)

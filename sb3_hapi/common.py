@@ -17,7 +17,8 @@ import secrets
 import time
 import warnings
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
@@ -43,7 +44,8 @@ from sb3_hapi.features import FeatureMap, KernelFeatures, gaussian_kernel
 from sb3_hapi.lstdq import NumericalError, q_values
 from sb3_hapi.online import OnlineApi
 from sb3_hapi.policies import HAPIPolicy
-from sb3_hapi.tree import DecompositionTree, TreeNode, combine_policies, decompose
+from sb3_hapi.selection import TransitionModel, choose, episode_starts, jittered, predicted_steps
+from sb3_hapi.tree import DecompositionTree, RootFit, TreeNode, combine_policies, decompose, fit_root
 from sb3_hapi.vec_env import wrap_env
 
 __all__ = ["ApiAlgorithm", "HAPIWarning", "HierarchyConfig", "batch_from_buffer", "replay_buffer_from_arrays"]
@@ -51,6 +53,7 @@ __all__ = ["ApiAlgorithm", "HAPIWarning", "HierarchyConfig", "batch_from_buffer"
 SelfApiAlgorithm = TypeVar("SelfApiAlgorithm", bound="ApiAlgorithm")
 
 DEFAULT_EPISODE_STEPS = 10_000  # step bound per collection episode when the env has no time limit
+SELECTION_HORIZON = 1_000  # longest model rollout of a candidate tree (or the env's time limit, if shorter)
 ILL_CONDITIONED = 1e12  # condition number above which a fit's feature matrix is reported as near-singular
 
 
@@ -64,6 +67,13 @@ class HierarchyConfig:
     terminal_reward: float | str = "auto"
     shared_features: bool = True
     node_init: str = "parent"
+    #: ``"model"``: fit one tree per candidate and keep the one with the fewest steps to the goal predicted in a
+    #: model of the samples (:mod:`sb3_hapi.selection`); ``None``: one tree with the settings above.
+    selection: str | None = None
+    #: Candidates as ``(beta, width_scale)``; the first should be ``(beta, 1.0)``, the settings above.
+    candidates: tuple[tuple[float, float], ...] = ()
+    model_neighbours: int = 8
+    selection_threads: int | None = None
 
 
 def batch_from_buffer(replay_buffer: ReplayBuffer) -> SampleBatch:
@@ -261,6 +271,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self.hierarchy = hierarchy
         self.blas_threads = blas_threads
         self.tree: DecompositionTree | None = None
+        self.selection_report: list[dict[str, Any]] | None = None
         self.fit_time = 0.0
         self.collection_time = 0.0
         if _init_setup_model:
@@ -541,15 +552,71 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         )
 
     # ----------------------------------------------------------------- fitting
-    def _decompose(self, batch: SampleBatch, callback: BaseCallback | None) -> DecompositionTree:
+    def _decompose(self, batch: SampleBatch, callback: BaseCallback | None, *, solver: ApiSolver | None = None,
+                   beta: float | None = None, rng: np.random.Generator | None = None,
+                   root: RootFit | None = None) -> DecompositionTree:
         config = self.hierarchy or HierarchyConfig()
 
         def on_node(node: TreeNode) -> None:
             dispatch_tree_event(callback, node=node)
 
-        return decompose(batch, self.solver, self._fit_rng, beta=config.beta, n_min=config.n_min, max_depth=config.max_depth,
-                         terminal_reward=config.terminal_reward, shared_features=config.shared_features,
-                         node_init=getattr(config, "node_init", "parent"), on_node=on_node)
+        return decompose(batch, solver or self.solver, rng or self._fit_rng, beta=config.beta if beta is None else beta,
+                         n_min=config.n_min, max_depth=config.max_depth, terminal_reward=config.terminal_reward,
+                         shared_features=config.shared_features, node_init=getattr(config, "node_init", "parent"),
+                         on_node=on_node if callback is not None else None, root=root)
+
+    def _candidate_solver(self, width_scale: float) -> ApiSolver:
+        """The solver of a candidate tree whose kernel widths are ``width_scale`` times the model's."""
+        if width_scale != 1.0:
+            raise ValueError(f"{type(self).__name__} has no kernel widths to scale (width_scale={width_scale:g})")
+        return self.solver
+
+    def _select_tree(self, batch: SampleBatch, callback: BaseCallback | None) -> DecompositionTree:
+        """Fit every candidate tree and keep the one with the fewest predicted steps to the goal (model-based).
+
+        Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.tree.fit_root`); the
+        first candidate (the model's own settings) draws from the fit generator exactly as a single fit
+        would, so it is the tree ``selection=None`` gives. Fits run on ``selection_threads`` threads.
+        """
+        config = self.hierarchy or HierarchyConfig()
+        candidates = list(dict.fromkeys(getattr(config, "candidates", ()) or ((config.beta, 1.0),)))
+        starts = episode_starts(batch)
+        if len(candidates) < 2 or len(starts) == 0 or not batch.terminated.any():
+            self.selection_report = None  # nothing to choose from, or no start / goal to measure steps between
+            return self._decompose(batch, callback)
+        scales = list(dict.fromkeys(scale for _, scale in candidates))
+        solvers = {scale: self._candidate_solver(scale) for scale in scales}
+        rngs = [self._fit_rng] + [np.random.default_rng([self._rng_seed, 4, i]) for i in range(1, len(candidates))]
+        root_rngs = {scale: rngs[next(i for i, c in enumerate(candidates) if c[1] == scale)] for scale in scales}
+        threads = getattr(config, "selection_threads", None) or min(len(candidates), os.cpu_count() or 1)
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            roots: dict[float, RootFit | None] = {scale: None for scale in scales}
+            if config.shared_features:
+                fitted = pool.map(lambda sc: fit_root(batch, solvers[sc], root_rngs[sc]), scales)
+                roots = dict(zip(scales, fitted, strict=True))
+            trees = list(pool.map(lambda i: self._decompose(batch, None, solver=solvers[candidates[i][1]],
+                                                            beta=candidates[i][0], rng=rngs[i],
+                                                            root=roots[candidates[i][1]]),
+                                  range(len(candidates))))
+        span = batch.obs.max(axis=0) - batch.obs.min(axis=0)
+        span = np.where(span > 0, span, 1.0)
+        model = TransitionModel.fit(batch, int(self.action_space.n), 1.0 / span,  # type: ignore[attr-defined]
+                                    getattr(config, "model_neighbours", 8))
+        horizon = min(self._episode_step_bound() if self.env is not None else SELECTION_HORIZON, SELECTION_HORIZON)
+        policies: list[Callable[[np.ndarray], np.ndarray]] = [tree.predict for tree in trees]
+        steps, exact = predicted_steps(model, policies, jittered(starts, span), horizon)
+        chosen = choose(steps, horizon)
+        # predicted_steps: mean over the (jittered) starts that reach the goal in the model; a lower bound where not exact
+        self.selection_report = [
+            {"beta": beta, "width_scale": scale, "nodes": len(tree), "chosen": i == chosen,
+             "predicted_failures": int((row > horizon).sum()), "exact": bool(ok),
+             "predicted_steps": float(row[row <= horizon].mean()) if (row <= horizon).any() else None,
+             "first_start_steps": int(row[0]) if row[0] <= horizon else None}
+            for i, ((beta, scale), tree, row, ok) in enumerate(zip(candidates, trees, steps, exact, strict=True))
+        ]
+        for node in trees[chosen].nodes:
+            dispatch_tree_event(callback, node=node)
+        return trees[chosen]
 
     def fit_batch(self, batch: SampleBatch, callback: BaseCallback | None = None) -> DecompositionTree:
         """Fit the final policy on ``batch``: the decomposition (HLSPI/HKLSPI) or one flat API (LSPI/KLSPI).
@@ -561,6 +628,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
 
     def _fit(self, batch: SampleBatch, callback: BaseCallback | None, *, flat_fallback: bool) -> DecompositionTree:
         start = time.perf_counter()
+        self.selection_report = None
         self._check_batch(batch)
         config = self.hierarchy or HierarchyConfig()
         undecomposable = self.hierarchical and isinstance(config.terminal_reward, str) and not batch.terminated.any()
@@ -579,7 +647,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             )
         with self._blas_limit():
             if self.hierarchical and not fallback:
-                tree = self._decompose(batch, callback)
+                selecting = getattr(config, "selection", None) == "model"
+                tree = self._select_tree(batch, callback) if selecting else self._decompose(batch, callback)
             else:
                 q_function, info = self.solver.solve(batch, self._fit_rng)
                 tree = DecompositionTree([TreeNode(0, 0, -np.inf, len(batch), 0, float(q_function.value(batch.obs).max()),
@@ -707,6 +776,14 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         if thresholds:
             logger.record("hapi/first_threshold", thresholds[0])
             logger.record("hapi/last_threshold", thresholds[-1])
+        report = getattr(self, "selection_report", None)
+        if report:
+            chosen = next(c for c in report if c["chosen"])
+            logger.record("hapi/selected_candidate", report.index(chosen))
+            logger.record("hapi/selected_beta", chosen["beta"])
+            logger.record("hapi/selected_width_scale", chosen["width_scale"])
+            if chosen["predicted_steps"] is not None:
+                logger.record("hapi/predicted_steps", chosen["predicted_steps"])
         logger.record("time/fit_s", self.fit_time)
         logger.record("time/collection_s", self.collection_time)
         logger.dump(step=self.num_timesteps)

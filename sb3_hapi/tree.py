@@ -24,14 +24,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sb3_hapi.api import ApiSolver, QFunction, SampleBatch
-from sb3_hapi.features import as_states
-from sb3_hapi.lstdq import PolicyIterationInfo, q_values
+from sb3_hapi.features import FeatureMap, as_states
+from sb3_hapi.lstdq import LSTDQSystem, PolicyIterationInfo, q_values
 
 __all__ = [
     "DecompositionTree",
+    "RootFit",
     "TreeNode",
     "combine_policies",
     "decompose",
+    "fit_root",
     "split_samples",
     "resolve_terminal_reward",
 ]
@@ -161,6 +163,26 @@ def split_samples(
     return mu, max_value, below, boundary
 
 
+@dataclass(frozen=True)
+class RootFit:
+    """The root node of Algorithm 1 with shared features: its system, fit and values, reusable by every tree
+    grown from the same samples and features (trees that differ only in ``beta`` share it)."""
+
+    feature_map: FeatureMap
+    system: LSTDQSystem
+    q_function: QFunction
+    info: PolicyIterationInfo
+    values: np.ndarray  # V_1 at the samples' states
+
+
+def fit_root(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator) -> RootFit:
+    """API on the whole batch from a random policy drawn from ``rng`` (the root of :func:`decompose`)."""
+    feature_map = solver.feature_spec.build(batch)
+    system = solver.build_system(batch, feature_map)
+    q_function, info = solver.solve_system(system, feature_map, rng, None)
+    return RootFit(feature_map, system, q_function, info, system.values(q_function.weights))
+
+
 def decompose(
     batch: SampleBatch,
     solver: ApiSolver,
@@ -172,6 +194,7 @@ def decompose(
     shared_features: bool = False,
     node_init: str = "parent",
     on_node: Callable[[TreeNode], None] | None = None,
+    root: RootFit | None = None,
 ) -> DecompositionTree:
     """Algorithm 1: fit API on ``D_i``, split at ``mu_i = beta * max V_i``, relabel boundaries, recurse on ``D_{i+1}``.
 
@@ -185,13 +208,23 @@ def decompose(
     :param node_init: initial policy of each node's policy iteration: ``"parent"`` (the parent's final
         policy, a warm start) or ``"random"`` (a fresh random policy, as the paper's root).
     :param on_node: called with each node as soon as it is fitted (callbacks' ``on_decomposition``).
+    :param root: the root already fitted on ``batch`` by :func:`fit_root` (needs ``shared_features``); it is
+        not modified, so several trees may grow from one root. ``fit_root(batch, solver, rng)`` followed by
+        ``decompose(..., rng, root=...)`` gives the same tree as ``decompose(..., rng)``.
     """
     if node_init not in ("parent", "random"):
         raise ValueError(f"node_init must be 'parent' or 'random', got {node_init!r}")
+    if root is not None and not shared_features:
+        raise ValueError("a precomputed root needs shared_features=True (its features are every node's)")
     r_t = resolve_terminal_reward(batch, terminal_reward)
     tree = DecompositionTree()
-    shared_map = solver.feature_spec.build(batch) if shared_features else None
-    system = solver.build_system(batch, shared_map) if shared_map is not None else None
+    shared_map: FeatureMap | None
+    system: LSTDQSystem | None
+    if root is not None:
+        shared_map, system = root.feature_map, root.system
+    else:
+        shared_map = solver.feature_spec.build(batch) if shared_features else None
+        system = solver.build_system(batch, shared_map) if shared_map is not None else None
     data, n_boundary, depth = batch, 0, 0
     weights: np.ndarray | None = None
 
@@ -202,7 +235,9 @@ def decompose(
 
     while True:
         init = weights if node_init == "parent" else None
-        if system is not None and shared_map is not None:
+        if depth == 0 and root is not None:
+            q_function, info, values = root.q_function, root.info, root.values
+        elif system is not None and shared_map is not None:
             q_function, info = solver.solve_system(system, shared_map, rng, init)
             values = system.values(q_function.weights)
         else:

@@ -32,6 +32,7 @@ MountainCar-HAPI-v0: &mountain_car
   train_freq: 50                  # stands for the paper's "every time step" (REFERENCE.md: 50-250 are equivalent)
   resolve_growth: 0.0             # re-solve every train_freq steps (the library default re-solves geometrically)
   ridge: 1.0e-8                   # the paper's LSTDQ has no ridge (benchmarks/mountain_car_tables.py --config paper)
+  selection: null                 # one tree, as the paper (no model-based choice among candidate trees)
 
 # The paper's Models 2-5 (Table I): the same settings.
 MountainCarGravityUniform-HAPI-v0: *mountain_car
@@ -54,6 +55,7 @@ Chain-HAPI-v0: &chain
   terminal_reward: 100.0          # r_T of eq. (16): the goal reward
   shared_features: false          # one KLSPI (own ALD dictionary) per sub-MDP
   node_init: 'random'             # each node's API starts from a random policy
+  selection: null                 # one tree, as the paper
 StochasticChain-HAPI-v0: *chain
 
 # P3-AT path tracker (section IV-C, Table III): 1000 collection episodes of at most 10 steps with uniformly
@@ -75,3 +77,4 @@ P3ATTracker-HAPI-v0:
   terminal_reward: 100.0          # r_T of eq. (16): the goal reward
   shared_features: false          # one KLSPI (own ALD dictionary) per sub-MDP
   node_init: 'random'             # each node's API starts from a random policy
+  selection: null                 # one tree, as the paper

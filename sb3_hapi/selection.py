@@ -1,0 +1,174 @@
+"""Choosing the final tree among candidates by a model of the samples (beyond the paper; **model-based**).
+
+HAPI's trees fitted from the same samples with different thresholds ``beta`` (eq. 19) or kernel widths
+differ mostly in how they leave the start: one swing back or two on mountain car (86-100 vs 125-150
+steps). At gamma = 0.9 the start-state value cannot rank them, but a model can: each candidate's greedy
+policy is rolled out in a k-nearest-neighbour *local-linear* model of the collected transitions, from
+the collected episodes' start states, and the candidate with the fewest predicted steps to a terminal
+(goal) transition is kept. No environment interaction is used beyond the collection. Each start is also
+rolled out displaced by +-0.5% of the observed range along each axis (:func:`jittered`): a policy that
+reaches the goal in the model only from the exact start is a knife-edge one (the model's error over a
+rollout is about that size), and it then counts a failure.
+
+The model: for a state ``s`` and action ``a``, the ``k`` nearest samples taken with ``a`` (in states scaled
+to the observed range) give a least-squares affine fit of the step ``x' - x``, evaluated at ``s``. The
+predicted successor is terminal when an affine fit of the terminal flag over its 16 nearest observed
+successors exceeds 1/2: a local linear discriminant, which places the goal's edge between the terminal
+and non-terminal successors instead of at the nearest one (with a handful of goal samples the nearest
+successor of a slow car below the goal can be a terminal one).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from sb3_hapi.api import SampleBatch
+
+__all__ = ["TransitionModel", "choose", "episode_starts", "jittered", "local_linear_predict", "predicted_steps"]
+
+#: Ridge of the local affine fits of the step (in scaled coordinates), so that collinear neighbours stay solvable.
+LOCAL_RIDGE = 1e-6
+#: Observed successors in the local fit of the terminal flag, and its ridge (the flags are 0/1, far from collinear).
+TERMINAL_NEIGHBOURS = 16
+TERMINAL_RIDGE = 1e-3
+
+
+def local_linear_predict(query: np.ndarray, inputs: np.ndarray, targets: np.ndarray, ridge: float = LOCAL_RIDGE) -> np.ndarray:
+    """Affine least squares through each query's neighbours, evaluated at the query.
+
+    :param query: ``(n, d)`` scaled query states.
+    :param inputs: ``(n, k, d)`` the neighbours' scaled states.
+    :param targets: ``(n, k, t)`` the neighbours' targets.
+    :return: ``(n, t)`` predictions (the fitted intercept in coordinates centred on each query).
+    """
+    local = inputs - query[:, None, :]
+    design = np.concatenate([np.ones(local.shape[:2] + (1,)), local], axis=2)  # (n, k, d + 1)
+    gram = design.transpose(0, 2, 1) @ design
+    gram += ridge * np.eye(design.shape[2])
+    coef = np.linalg.solve(gram, design.transpose(0, 2, 1) @ targets)  # (n, d + 1, t)
+    return coef[:, 0, :]
+
+
+@dataclass(frozen=True)
+class TransitionModel:
+    """A k-nearest-neighbour local-linear model of the transitions (used only to rank candidate trees)."""
+
+    scale: np.ndarray  # (d,) state scale: 1 / observation range
+    neighbours: int
+    per_action: tuple[tuple[cKDTree, np.ndarray, np.ndarray] | None, ...]  # (tree, scaled states, steps) per action
+    successors: cKDTree  # over the scaled observed successors
+    terminated: np.ndarray  # (m,) whether each observed successor was terminal
+
+    @classmethod
+    def fit(cls, batch: SampleBatch, n_actions: int, scale: np.ndarray, neighbours: int = 8) -> TransitionModel:
+        scale = np.asarray(scale, dtype=np.float64)
+        per_action: list[tuple[cKDTree, np.ndarray, np.ndarray] | None] = []
+        for a in range(n_actions):
+            sel = batch.actions == a
+            if not sel.any():
+                per_action.append(None)
+                continue
+            states = batch.obs[sel] * scale
+            per_action.append((cKDTree(states), states, (batch.next_obs[sel] - batch.obs[sel]) * scale))
+        return cls(scale, int(neighbours), tuple(per_action), cKDTree(batch.next_obs * scale), batch.terminated.copy())
+
+    def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Predicted ``(next_states, terminated, known)``; ``known`` is False where the action has no sample."""
+        scaled = states * self.scale
+        out = scaled.copy()
+        known = np.ones(len(states), dtype=bool)
+        for a in np.unique(actions):
+            idx = np.flatnonzero(actions == a)
+            entry = self.per_action[int(a)]
+            if entry is None:
+                known[idx] = False
+                continue
+            tree, inputs, steps = entry
+            k = min(self.neighbours, len(inputs))
+            _, nn = tree.query(scaled[idx], k=k)
+            nn = nn.reshape(len(idx), k)
+            if k > states.shape[1]:
+                out[idx] += local_linear_predict(scaled[idx], inputs[nn], steps[nn])
+            else:  # too few samples for an affine fit: their mean step
+                out[idx] += steps[nn].mean(axis=1)
+        k = min(TERMINAL_NEIGHBOURS, len(self.terminated))
+        _, nn = self.successors.query(out, k=k)
+        nn = nn.reshape(len(out), k)
+        flags = self.terminated[nn].astype(np.float64)[:, :, None]
+        if k > states.shape[1]:
+            terminal = local_linear_predict(out, self.successors.data[nn], flags, TERMINAL_RIDGE)[:, 0] > 0.5
+        else:
+            terminal = flags[:, :, 0].mean(axis=1) > 0.5
+        return out / self.scale, terminal & known, known
+
+
+def episode_starts(batch: SampleBatch, limit: int = 16) -> np.ndarray:
+    """States that are no sample's successor: the collected episodes' starts (first ``limit``, in sample order).
+
+    Exact on trajectory data in continuous spaces; on data where every state is also a successor (the chain's
+    one-step samples) it is empty.
+    """
+    if len(batch) == 0:
+        return batch.obs[:0]
+    both = np.concatenate([batch.obs, batch.next_obs])
+    ids = np.unique(both, axis=0, return_inverse=True)[1].reshape(-1)
+    own, successor = ids[: len(batch)], ids[len(batch) :]
+    starts = np.flatnonzero(~np.isin(own, successor))
+    first = np.unique(own[starts], return_index=True)[1]  # one row per distinct start state
+    return batch.obs[starts[np.sort(first)]][:limit]
+
+
+def jittered(starts: np.ndarray, span: np.ndarray, fraction: float = 0.005) -> np.ndarray:
+    """Each start, then the start displaced by ``+-fraction * span`` along each axis: ``(n * (1 + 2 d), d)``."""
+    starts = np.asarray(starts, dtype=np.float64)
+    shifts = np.concatenate([np.zeros((1, starts.shape[1])), np.kron(np.eye(starts.shape[1]), [[1.0], [-1.0]])])
+    return (starts[:, None, :] + fraction * shifts[None] * np.asarray(span, dtype=np.float64)).reshape(-1, starts.shape[1])
+
+
+def predicted_steps(model: TransitionModel, policies: Sequence[Callable[[np.ndarray], np.ndarray]], starts: np.ndarray,
+                    horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """Steps each policy needs from each start to a predicted terminal (``horizon + 1``: never).
+
+    All rollouts advance in lockstep. A policy whose partial total can no longer beat the best finished
+    policy stops early; its unfinished entries then hold a lower bound (the steps taken plus one).
+
+    :return: ``(steps, exact)``: ``(n_policies, n_starts)`` steps, and ``(n_policies,)`` False where stopped early.
+    """
+    n_pol, n_start = len(policies), len(starts)
+    states = np.repeat(np.asarray(starts, dtype=np.float64)[None], n_pol, axis=0)  # (n_pol, n_start, d)
+    steps = np.full((n_pol, n_start), horizon + 1, dtype=np.int64)
+    alive = np.ones((n_pol, n_start), dtype=bool)
+    exact = np.ones(n_pol, dtype=bool)
+    for t in range(1, horizon + 1):
+        actions = np.zeros((n_pol, n_start), dtype=np.int64)
+        for i, policy in enumerate(policies):
+            if alive[i].any():
+                actions[i, alive[i]] = policy(states[i, alive[i]])
+        pol, start = np.nonzero(alive)
+        nxt, terminal, known = model.step(states[pol, start], actions[pol, start])
+        states[pol, start] = nxt
+        steps[pol[terminal], start[terminal]] = t
+        alive[pol[terminal], start[terminal]] = False
+        alive[pol[~known], start[~known]] = False  # an action never sampled: the model cannot follow it
+        finished = ~alive.any(axis=1) & (steps <= horizon).all(axis=1)
+        if finished.any() and t < horizon:
+            best = steps[finished].sum(axis=1).min()
+            bound = np.where(alive, t + 1, steps).sum(axis=1)  # unfinished rollouts need at least t + 1 steps
+            stop = alive.any(axis=1) & (bound > best)
+            steps[stop[:, None] & alive] = t + 1
+            alive[stop] = False
+            exact[stop] = False
+        if not alive.any():
+            break
+    return steps, exact
+
+
+def choose(steps: np.ndarray, horizon: int) -> int:
+    """The candidate with the fewest predicted failures (``> horizon``), then the fewest total steps; ties: the first."""
+    failures = (steps > horizon).sum(axis=1)
+    total = np.where(steps > horizon, 0, steps).sum(axis=1)
+    return int(np.lexsort((np.arange(len(steps)), total, failures))[0])

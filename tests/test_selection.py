@@ -1,0 +1,167 @@
+"""The model-based choice of the final tree (sb3_hapi.selection): the model, the rollouts, the choice, the wiring.
+
+One default 10-episode mountain-car collection (seed 0, about 2 s) is learned once per module; the
+candidate fits then reuse its replay buffer.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.callbacks import CallbackList
+
+from hapi_envs.chain import chain_transitions
+from sb3_hapi import HKLSPI, HLSPI, TreeRecorder
+from sb3_hapi.api import SampleBatch
+from sb3_hapi.common import HAPIWarning, batch_from_buffer
+from sb3_hapi.evaluation import goal_rollout
+from sb3_hapi.selection import TransitionModel, choose, episode_starts, jittered, local_linear_predict, predicted_steps
+
+MC = "MountainCar-HAPI-v0"
+
+
+@pytest.fixture(scope="module")
+def collected() -> HKLSPI:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HAPIWarning)
+        return HKLSPI(MC, seed=0).learn()
+
+
+def weights_of(model: HKLSPI) -> list[np.ndarray]:
+    assert model.tree is not None
+    return [node.q_function.weights for node in model.tree.nodes]
+
+
+def line_batch() -> SampleBatch:
+    """A 1-D deterministic walk sampled on 0, 0.5, .., 10: action 1 steps +1, action 0 steps -1; x' >= 5 is terminal."""
+    x = np.arange(0.0, 10.5, 0.5)
+    obs = np.concatenate([x, x])[:, None]
+    actions = np.repeat([0, 1], len(x))
+    nxt = obs + np.where(actions == 1, 1.0, -1.0)[:, None]
+    return SampleBatch(obs, actions, -np.ones(len(obs)), nxt, (nxt[:, 0] >= 5.0))
+
+
+def test_local_linear_fit_is_exact_on_affine_data() -> None:
+    rng = np.random.default_rng(0)
+    query = rng.standard_normal((5, 2))
+    inputs = query[:, None, :] + 0.1 * rng.standard_normal((5, 8, 2))
+    coef, offset = np.array([[1.0, -2.0], [0.5, 3.0]]), np.array([0.25, -1.0])
+    targets = inputs @ coef + offset
+    np.testing.assert_allclose(local_linear_predict(query, inputs, targets, ridge=0.0), query @ coef + offset, atol=1e-10)
+
+
+def test_model_predicts_mountain_car_steps(collected: HKLSPI) -> None:
+    """Near states the collection visited, one model step is about exact (in units of the observed range)."""
+    batch = batch_from_buffer(collected.replay_buffer)
+    span = batch.obs.max(axis=0) - batch.obs.min(axis=0)
+    model = TransitionModel.fit(batch, 2, 1.0 / span)
+    # Away from the left wall, where eq. (48) pins a car at p = -1.5 (v reset to 0), a kink no smooth model fits.
+    inside = np.flatnonzero(batch.obs[:, 0] > -1.45)
+    idx = np.random.default_rng(1).choice(inside, 200, replace=False)
+    env = gym.make(MC).unwrapped
+    jitter = 1e-3 * span * np.random.default_rng(2).standard_normal((200, 2))  # not the samples themselves
+    states = np.clip(batch.obs[idx] + jitter, env.observation_space.low, env.observation_space.high)
+    actions = batch.actions[idx]
+    truth = []
+    for s, a in zip(states, actions, strict=True):
+        env.reset(options={"state": s})
+        truth.append(env.step(int(a))[0])
+    predicted, _, known = model.step(states, actions)
+    assert known.all()
+    error = np.abs(predicted - np.asarray(truth)) / span
+    assert np.median(error) < 1e-4 and np.quantile(error, 0.95) < 1e-3
+
+
+def test_episode_starts() -> None:
+    mountain_car = HKLSPI(MC, seed=3, selection=None).learn(total_timesteps=600)
+    starts = episode_starts(batch_from_buffer(mountain_car.replay_buffer))
+    np.testing.assert_array_equal(starts, [[-0.5, 0.0]])  # every collection episode starts at the task's start
+    obs, actions, rewards, nxt, terminated = chain_transitions()
+    chain = SampleBatch(np.asarray(obs, float).reshape(-1, 1), np.asarray(actions), np.asarray(rewards, float),
+                        np.asarray(nxt, float).reshape(-1, 1), np.asarray(terminated, bool))
+    assert len(episode_starts(chain)) == 0  # every state is some sample's successor
+
+
+def test_jittered_starts() -> None:
+    out = jittered(np.array([[1.0, 2.0]]), np.array([100.0, 10.0]), 0.01)
+    np.testing.assert_allclose(out, [[1.0, 2.0], [2.0, 2.0], [0.0, 2.0], [1.0, 2.1], [1.0, 1.9]])
+
+
+def test_predicted_steps_and_choice() -> None:
+    model = TransitionModel.fit(line_batch(), 2, np.array([1.0]), neighbours=2)
+    right, left = (lambda s: np.ones(len(s), dtype=int)), (lambda s: np.zeros(len(s), dtype=int))
+    stall = lambda s: np.where(s[:, 0] < 2.5, 1, 0)  # noqa: E731  (oscillates between 2 and 3)
+    steps, exact = predicted_steps(model, [left, right, stall], np.array([[0.0], [1.0]]), horizon=20)
+    assert steps[1].tolist() == [5, 4]
+    assert exact.tolist() == [False, True, False]  # the others stop once they cannot beat 9 steps in all
+    assert choose(steps, 20) == 1
+    assert choose(np.array([[5, 21], [7, 7], [7, 7]]), 20) == 1  # fewer failures first, then total, then order
+
+
+def test_selection_keeps_the_fewest_predicted_steps(collected: HKLSPI) -> None:
+    report = collected.selection_report
+    assert report is not None and len(report) == 4 and sum(c["chosen"] for c in report) == 1
+    chosen = next(c for c in report if c["chosen"])
+    assert chosen["exact"] and chosen["predicted_failures"] == 0
+    exact = [c["predicted_steps"] for c in report if c["exact"]]
+    assert chosen["predicted_steps"] == min(exact)
+    assert all(c["predicted_steps"] >= chosen["predicted_steps"] for c in report if not c["exact"])
+    rollout = goal_rollout(collected, MC, seed=0)
+    assert rollout.success and abs(rollout.steps - chosen["first_start_steps"]) <= 5  # the model about right on the winner
+
+
+def test_first_candidate_is_the_single_fit(collected: HKLSPI) -> None:
+    """selection=None fits exactly the first candidate; a one-candidate list is the same single fit."""
+    single = HKLSPI(MC, seed=0, selection=None).fit(collected.replay_buffer)
+    only_first = HKLSPI(MC, seed=0, candidates=[{}]).fit(collected.replay_buffer)
+    assert single.selection_report is None and only_first.selection_report is None
+    for a, b in zip(weights_of(single), weights_of(only_first), strict=True):
+        np.testing.assert_array_equal(a, b)
+    first = HKLSPI(MC, seed=0, candidates=[{}, {"beta": 0.9}]).fit(collected.replay_buffer)
+    assert first.selection_report is not None
+    if first.selection_report[0]["chosen"]:
+        for a, b in zip(weights_of(single), weights_of(first), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_selection_is_deterministic_across_threads(collected: HKLSPI) -> None:
+    one = HKLSPI(MC, seed=0, selection_threads=1).fit(collected.replay_buffer)
+    two = HKLSPI(MC, seed=0, selection_threads=2).fit(collected.replay_buffer)
+    assert one.selection_report == two.selection_report
+    for a, b in zip(weights_of(one), weights_of(two), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_callbacks_see_the_chosen_tree(collected: HKLSPI) -> None:
+    model = HKLSPI(MC, seed=0)
+    recorder = TreeRecorder()
+    model.fit(collected.replay_buffer, callback=CallbackList([recorder]))
+    assert model.tree is not None and recorder.trees == [model.tree]
+    assert recorder.nodes == model.tree.nodes  # one event per node of the kept tree, none for the others
+
+
+def test_save_load_keeps_the_choice(collected: HKLSPI, tmp_path: Path) -> None:
+    collected.save(tmp_path / "model.zip")
+    loaded = HKLSPI.load(tmp_path / "model.zip")
+    assert loaded.selection_report == collected.selection_report
+    obs = batch_from_buffer(collected.replay_buffer).obs[:500]
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], collected.predict(obs, deterministic=True)[0])
+
+
+@pytest.mark.parametrize(("algo", "kwargs", "match"), [
+    (HKLSPI, {"selection": "rollouts"}, "selection must be 'model' or None"),
+    (HKLSPI, {"candidates": [{"gamma": 0.99}]}, "keys from"),
+    (HKLSPI, {"candidates": {"beta": 0.4}}, "non-empty list of dicts"),
+    (HKLSPI, {"candidates": [{"beta": 1.5}]}, "candidate beta"),
+    (HKLSPI, {"candidates": [{"width_scale": 0.0}]}, "candidate width_scale"),
+    (HLSPI, {"candidates": [{"width_scale": 2.0}]}, "width_scale needs kernel features"),
+    (HKLSPI, {"model_neighbours": 1}, "model_neighbours"),
+    (HKLSPI, {"selection_threads": 0}, "selection_threads"),
+])
+def test_bad_selection_arguments(algo, kwargs, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        algo(MC, **kwargs)
