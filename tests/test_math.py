@@ -354,3 +354,29 @@ def test_property_ald_residuals_at_most_threshold(seed: int, threshold: float, m
     widths = np.array([0.4, 0.3])
     dic = ald_dictionary(states, widths, threshold, chunk_size=64)
     assert np.all(ald_residuals(states, dic) <= threshold + 1e-9)
+
+
+def test_trees_grown_from_one_root_equal_separate_decompositions() -> None:
+    """fit_root + decompose(root=) is decompose; one root serves several betas and is left unchanged."""
+    from sb3_hapi.api import AldKernelSpec
+    from sb3_hapi.tree import fit_root
+
+    rng = np.random.default_rng(9)
+    obs = np.column_stack([rng.uniform(-1.5, 0.5, 2000), rng.uniform(-0.07, 0.07, 2000)])
+    nxt = obs + np.column_stack([obs[:, 1], rng.normal(0, 0.002, 2000)])
+    acts = rng.integers(0, 2, 2000)
+    term = nxt[:, 0] >= 0.3
+    batch = SampleBatch.from_arrays(obs, acts, np.where(term, 100.0, -1.0), nxt, term)
+    solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
+    root = fit_root(batch, solver, np.random.default_rng(1))
+    before = root.system.matrix().copy()
+    for beta in (0.3, 0.5):
+        grown = decompose(batch, solver, np.random.default_rng(2), beta=beta, shared_features=True, root=root)
+        alone = decompose(batch, solver, np.random.default_rng(1), beta=beta, shared_features=True)
+        assert len(grown) == len(alone) > 1
+        for a, b in zip(grown.nodes, alone.nodes, strict=True):
+            np.testing.assert_allclose(a.q_function.weights, b.q_function.weights, rtol=1e-9, atol=1e-9)
+            assert a.threshold == b.threshold or (np.isneginf(a.threshold) and np.isneginf(b.threshold))
+    np.testing.assert_array_equal(root.system.matrix(), before)
+    with pytest.raises(ValueError, match="shared_features"):
+        decompose(batch, solver, np.random.default_rng(2), root=root, shared_features=False)
