@@ -13,7 +13,7 @@ rollout is about that size), and it then counts a failure.
 The model: for a state ``s`` and action ``a``, the ``k`` nearest samples taken with ``a`` (in states scaled
 to the observed range) give a least-squares affine fit of the step ``x' - x``, evaluated at ``s``. The
 predicted successor is terminal when an affine fit of the terminal flag over its 16 nearest observed
-successors exceeds 1/2: a local linear discriminant, which places the goal's edge between the terminal
+successors exceeds 0.7: a local linear discriminant, which places the goal's edge between the terminal
 and non-terminal successors instead of at the nearest one (with a handful of goal samples the nearest
 successor of a slow car below the goal can be a terminal one).
 """
@@ -35,6 +35,10 @@ LOCAL_RIDGE = 1e-6
 #: Observed successors in the local fit of the terminal flag, and its ridge (the flags are 0/1, far from collinear).
 TERMINAL_NEIGHBOURS = 16
 TERMINAL_RIDGE = 1e-3
+#: The fitted terminal flag above which a predicted successor is terminal: a margin on the goal side of the
+#: midpoint, so that a car that only creeps up to the goal's edge in the model is not credited with reaching it
+#: (Model 1, 100 seeds: 96.2 -> 94.8 steps with 0.5 -> 0.7; 0.9: 94.9; Model 5, 60 seeds: 96.7 / 96.8 / 97.9).
+TERMINAL_LEVEL = 0.7
 
 
 def local_linear_predict(query: np.ndarray, inputs: np.ndarray, targets: np.ndarray, ridge: float = LOCAL_RIDGE) -> np.ndarray:
@@ -100,9 +104,9 @@ class TransitionModel:
         nn = nn.reshape(len(out), k)
         flags = self.terminated[nn].astype(np.float64)[:, :, None]
         if k > states.shape[1]:
-            terminal = local_linear_predict(out, self.successors.data[nn], flags, TERMINAL_RIDGE)[:, 0] > 0.5
+            terminal = local_linear_predict(out, self.successors.data[nn], flags, TERMINAL_RIDGE)[:, 0] > TERMINAL_LEVEL
         else:
-            terminal = flags[:, :, 0].mean(axis=1) > 0.5
+            terminal = flags[:, :, 0].mean(axis=1) > TERMINAL_LEVEL
         return out / self.scale, terminal & known, known
 
 
