@@ -588,16 +588,18 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         solvers = {scale: self._candidate_solver(scale) for scale in scales}
         rngs = [self._fit_rng] + [np.random.default_rng([self._rng_seed, 4, i]) for i in range(1, len(candidates))]
         root_rngs = {scale: rngs[next(i for i, c in enumerate(candidates) if c[1] == scale)] for scale in scales}
-        threads = getattr(config, "selection_threads", None) or min(len(candidates), os.cpu_count() or 1)
-        with ThreadPoolExecutor(max_workers=threads) as pool:
+        threads = getattr(config, "selection_threads", 1) or min(len(candidates), os.cpu_count() or 1)
+        with ThreadPoolExecutor(max_workers=threads) if threads > 1 else nullcontext() as pool:
+            run: Callable[..., Any] = pool.map if pool is not None else map  # one thread: inline, as a plain fit
+
             roots: dict[float, RootFit | None] = {scale: None for scale in scales}
             if config.shared_features:
-                fitted = pool.map(lambda sc: fit_root(batch, solvers[sc], root_rngs[sc]), scales)
+                fitted = run(lambda sc: fit_root(batch, solvers[sc], root_rngs[sc]), scales)
                 roots = dict(zip(scales, fitted, strict=True))
-            trees = list(pool.map(lambda i: self._decompose(batch, None, solver=solvers[candidates[i][1]],
-                                                            beta=candidates[i][0], rng=rngs[i],
-                                                            root=roots[candidates[i][1]]),
-                                  range(len(candidates))))
+            trees = list(run(lambda i: self._decompose(batch, None, solver=solvers[candidates[i][1]],
+                                                       beta=candidates[i][0], rng=rngs[i],
+                                                       root=roots[candidates[i][1]]),
+                             range(len(candidates))))
         span = batch.obs.max(axis=0) - batch.obs.min(axis=0)
         span = np.where(span > 0, span, 1.0)
         model = TransitionModel.fit(batch, int(self.action_space.n), 1.0 / span,  # type: ignore[attr-defined]
