@@ -28,6 +28,13 @@ def main(argv: list[str] | None = None) -> None:
     wall = time.perf_counter() - start
     result = goal_rollout(model, args.env, seed=args.seed)
     print(model.tree)
+    for i, c in enumerate(getattr(model, "selection_report", None) or []):  # the model-based choice among trees
+        first = "n/a" if c["first_start_steps"] is None else c["first_start_steps"]
+        mean = "n/a" if c["predicted_steps"] is None else f"{c['predicted_steps']:.1f}"
+        print(f"candidate {i}: beta={c['beta']:g} width_scale={c['width_scale']:g} nodes={c['nodes']} predicted steps: "
+              f"from the start {first}{'' if c.get('first_start_exact', True) else ' (at least)'}, over the displaced "
+              f"starts {mean}{'' if c['exact'] else ' (at least)'}, failures {c['predicted_failures']}"
+              f"{'  <- kept' if c['chosen'] else ''}")
     print(
         f"{args.algo.upper()} on {args.env} (seed {args.seed}, {args.episodes} collection episodes, "
         f"{model.num_timesteps} samples): success={result.success} steps_to_goal={result.steps if result.success else 'n/a'} "

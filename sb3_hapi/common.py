@@ -611,9 +611,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         # predicted_steps: mean over the (jittered) starts that reach the goal in the model; a lower bound where not exact
         self.selection_report = [
             {"beta": beta, "width_scale": scale, "nodes": len(tree), "chosen": i == chosen,
-             "predicted_failures": int((row > horizon).sum()), "exact": bool(ok),
+             "predicted_failures": int((row > horizon).sum()), "exact": bool(ok.all()),
              "predicted_steps": float(row[row <= horizon].mean()) if (row <= horizon).any() else None,
-             "first_start_steps": int(row[0]) if row[0] <= horizon else None}
+             "first_start_steps": int(row[0]) if row[0] <= horizon else None, "first_start_exact": bool(ok[0])}
             for i, ((beta, scale), tree, row, ok) in enumerate(zip(candidates, trees, steps, exact, strict=True))
         ]
         for node in trees[chosen].nodes:

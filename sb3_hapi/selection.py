@@ -140,13 +140,13 @@ def predicted_steps(model: TransitionModel, policies: Sequence[Callable[[np.ndar
     All rollouts advance in lockstep. A policy whose partial total can no longer beat the best finished
     policy stops early; its unfinished entries then hold a lower bound (the steps taken plus one).
 
-    :return: ``(steps, exact)``: ``(n_policies, n_starts)`` steps, and ``(n_policies,)`` False where stopped early.
+    :return: ``(steps, exact)``, both ``(n_policies, n_starts)``; ``exact`` is False for the lower bounds.
     """
     n_pol, n_start = len(policies), len(starts)
     states = np.repeat(np.asarray(starts, dtype=np.float64)[None], n_pol, axis=0)  # (n_pol, n_start, d)
     steps = np.full((n_pol, n_start), horizon + 1, dtype=np.int64)
     alive = np.ones((n_pol, n_start), dtype=bool)
-    exact = np.ones(n_pol, dtype=bool)
+    exact = np.ones((n_pol, n_start), dtype=bool)
     for t in range(1, horizon + 1):
         actions = np.zeros((n_pol, n_start), dtype=np.int64)
         for i, policy in enumerate(policies):
@@ -163,9 +163,10 @@ def predicted_steps(model: TransitionModel, policies: Sequence[Callable[[np.ndar
             best = steps[finished].sum(axis=1).min()
             bound = np.where(alive, t + 1, steps).sum(axis=1)  # unfinished rollouts need at least t + 1 steps
             stop = alive.any(axis=1) & (bound > best)
-            steps[stop[:, None] & alive] = t + 1
+            cut = stop[:, None] & alive
+            steps[cut] = t + 1
+            exact[cut] = False
             alive[stop] = False
-            exact[stop] = False
         if not alive.any():
             break
     return steps, exact

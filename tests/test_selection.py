@@ -99,7 +99,7 @@ def test_predicted_steps_and_choice() -> None:
     # 5 and 4 true steps; on this coarse grid the fitted terminal flag first exceeds TERMINAL_LEVEL = 0.7 one grid
     # point inside the goal (x' = 6), so the goal is credited one step late, for every policy alike.
     assert steps[1].tolist() == [6, 5]
-    assert exact.tolist() == [False, True, False]  # the others stop once they cannot beat 11 steps in all
+    assert exact.all(axis=1).tolist() == [False, True, False]  # the others stop once they cannot beat 11 steps in all
     assert choose(steps, 20) == 1
     assert choose(np.array([[5, 21], [7, 7], [7, 7]]), 20) == 1  # fewer failures first, then total, then order
 
