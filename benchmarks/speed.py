@@ -574,13 +574,16 @@ def part_end_to_end(quick: bool, dqn_steps: int | None) -> dict[str, Any]:
     seeds = [0] if quick else [0, 1, 2]
     episodes = [3] if quick else [10, 30]
     instrumented_learn(HKLSPI("MountainCar-HAPI-v0", seed=99, collection_episodes=1))  # warm-up: imports, caches
-    runs: dict[int, list[dict[str, Any]]] = {n: [] for n in episodes}
-    for seed in seeds:  # N = 10 and 30 in alternation, so that load swings hit both
-        for n in episodes:
-            run = instrumented_learn(HKLSPI("MountainCar-HAPI-v0", seed=seed, collection_episodes=n))
+    # The defaults, and beside them one tree (selection=None: no model-based choice), so that its cost is a ratio.
+    variants = {f"{n}{label}": (n, kwargs) for n in episodes
+                for label, kwargs in (("", {}), (", one tree", {"selection": None}))}
+    runs: dict[str, list[dict[str, Any]]] = {name: [] for name in variants}
+    for seed in seeds:  # N = 10 and 30, with and without the choice, in alternation, so that load swings hit all
+        for name, (n, kwargs) in variants.items():
+            run = instrumented_learn(HKLSPI("MountainCar-HAPI-v0", seed=seed, collection_episodes=n, **kwargs))
             run.pop("resolves")
-            runs[n].append(run)
-            print(f"  [4] HKLSPI N={n} seed={seed}: {run['total_s']:.2f} s (collection {run['collection_s']:.2f}, online "
+            runs[name].append(run)
+            print(f"  [4] HKLSPI N={name} seed={seed}: {run['total_s']:.2f} s (collection {run['collection_s']:.2f}, online "
                   f"{run['online_s']:.2f}, final fit {run['final_fit_s']:.2f}; {run['samples']} samples)", flush=True)
     # A cProfile of one N = 10 learn(): where the time goes.
     profiler = cProfile.Profile()
@@ -616,7 +619,7 @@ def part_end_to_end(quick: bool, dqn_steps: int | None) -> dict[str, Any]:
         rate, dqn_total = measured / steps, measured
     print(f"  [4] DQN: {steps} steps in {measured:.1f} s -> {budget} steps {'~' if steps < budget else ''}{dqn_total:.0f} s",
           flush=True)
-    return {"runs": {str(n): r for n, r in runs.items()}, "profile": profile, "profile_episodes": episodes[0],
+    return {"runs": runs, "profile": profile, "profile_episodes": episodes[0],
             "dqn": {"budget": budget, "steps_timed": steps, "measured_s": measured, "seconds_per_step": rate,
                     "budget_s": dqn_total, "extrapolated": steps < budget, "kwargs": kwargs}}
 
@@ -972,7 +975,9 @@ def write_markdown(results: dict[str, Any], meta: dict[str, Any], plots: list[st
             "## 4. End to end",
             "",
             "`HKLSPI(\"MountainCar-HAPI-v0\", seed=s, collection_episodes=N).learn()` with every other setting at its "
-            "default, seeds 0-2 (N = 10 and 30 in alternation), after a warm-up run. Collection = `collect_rollouts` (env "
+            "default, seeds 0-2, after a warm-up run; *one tree*: the same with `selection=None` (no model-based choice "
+            "among four candidate trees; the defaults until session 4), all four in alternation. "
+            "Collection = `collect_rollouts` (env "
             "steps and action selection); online = the re-solves during collection; final = the fit of the tree on the whole "
             f"buffer. DQN: SB3's `DQN` with `zoo_configs/dqn.yml` (rl-zoo's MountainCar hyperparameters), "
             f"`torch.set_num_threads(1)`, {note}.",
@@ -986,6 +991,11 @@ def write_markdown(results: dict[str, Any], meta: dict[str, Any], plots: list[st
                       + (f"; N = 30 under 3 s: {verdict(median([r['total_s'] for r in n30]) < 3)} "
                          f"({median([r['total_s'] for r in n30]):.2f} s)" if n30 else "")
                       + f". DQN at its zoo budget / HKLSPI N = 10: **{dqn['budget_s'] / t10:.0f}**.", ""]
+            one = part["runs"].get("10, one tree")
+            if one:
+                t_one = median([r["total_s"] for r in one])
+                lines += [f"One tree (`selection=None`) at N = 10: {t_one:.2f} s, under 1 s: {verdict(t_one < 1)}; the "
+                          f"model-based choice costs **{t10 / t_one:.2f}** times its learn() time, side by side.", ""]
         lines += [f"cProfile of one N = {part['profile_episodes']} `learn()` (functions with the most own time):", "",
                   profile_table([tuple(row) for row in part["profile"]]), ""]  # type: ignore[misc]
     if "5" in results:

@@ -283,9 +283,9 @@ _HIER_DOC = """
     :param candidates: the candidate trees, dicts of ``beta`` and (HKLSPI) ``width_scale`` (a factor on the kernel
         widths); ``{}`` is the model's own settings, always the first candidate.
     :param model_neighbours: neighbours of each local-linear fit of the selection's model.
-    :param selection_threads: threads fitting the candidates (default 1; ``None``: one per core, at most one per
-        candidate). On mountain car's ~5,000 samples two threads were no faster (the fits are many small numpy calls
-        that hold the GIL); on large fits, where BLAS dominates, more threads help. The choice is the same either way.
+    :param selection_threads: threads fitting the candidates (``None``, the default: one per core, at most one per
+        candidate; 1: inline). On mountain car's ~5,000 samples two threads fit the four candidates in 1.55 s against
+        1.79 s (median of 5; the fits are many small numpy calls, partly holding the GIL). The choice is the same.
 """
 
 
@@ -299,7 +299,7 @@ class HLSPI(LSPI):
                  max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = True,
                  node_init: str = "parent", selection: str | None = "model",
                  candidates: Sequence[Mapping[str, float]] = LINEAR_CANDIDATES, model_neighbours: int = 8,
-                 selection_threads: int | None = 1, **kwargs: Any):
+                 selection_threads: int | None = None, **kwargs: Any):
         hierarchy = _hierarchy(beta, n_min, max_depth, terminal_reward, shared_features, node_init, selection, candidates,
                                model_neighbours, selection_threads, kernel=False)
         super().__init__(policy, env, hierarchy=hierarchy, **kwargs)
@@ -315,7 +315,7 @@ class HKLSPI(KLSPI):
                  max_depth: int = 50, terminal_reward: float | str = "auto", shared_features: bool = True,
                  node_init: str = "parent", selection: str | None = "model",
                  candidates: Sequence[Mapping[str, float]] = KERNEL_CANDIDATES, model_neighbours: int = 8,
-                 selection_threads: int | None = 1, **kwargs: Any):
+                 selection_threads: int | None = None, **kwargs: Any):
         hierarchy = _hierarchy(beta, n_min, max_depth, terminal_reward, shared_features, node_init, selection, candidates,
                                model_neighbours, selection_threads, kernel=True)
         super().__init__(policy, env, hierarchy=hierarchy, **kwargs)

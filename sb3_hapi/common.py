@@ -588,7 +588,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         solvers = {scale: self._candidate_solver(scale) for scale in scales}
         rngs = [self._fit_rng] + [np.random.default_rng([self._rng_seed, 4, i]) for i in range(1, len(candidates))]
         root_rngs = {scale: rngs[next(i for i, c in enumerate(candidates) if c[1] == scale)] for scale in scales}
-        threads = getattr(config, "selection_threads", 1) or min(len(candidates), os.cpu_count() or 1)
+        threads = getattr(config, "selection_threads", None) or min(len(candidates), os.cpu_count() or 1)
         with ThreadPoolExecutor(max_workers=threads) if threads > 1 else nullcontext() as pool:
             run: Callable[..., Any] = pool.map if pool is not None else map  # one thread: inline, as a plain fit
 
