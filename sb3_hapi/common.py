@@ -571,35 +571,37 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             raise ValueError(f"{type(self).__name__} has no kernel widths to scale (width_scale={width_scale:g})")
         return self.solver
 
-    def _select_tree(self, batch: SampleBatch, callback: BaseCallback | None) -> DecompositionTree:
-        """Fit every candidate tree and keep the one with the fewest predicted steps to the goal (model-based).
+    def _fit_candidates(self, batch: SampleBatch, candidates: list[tuple[float, float]]) -> list[DecompositionTree]:
+        """One tree per ``(beta, width_scale)`` candidate on ``batch``.
 
-        Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.tree.fit_root`); the
-        first candidate (the model's own settings) draws from the fit generator exactly as a single fit
-        would, so it is the tree ``selection=None`` gives. Fits run on ``selection_threads`` threads.
+        Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.tree.fit_root`); the first
+        candidate (the model's own settings) draws from the fit generator exactly as a single fit would, so it is
+        the tree ``selection=None`` gives. Fits run on ``selection_threads`` threads (1: inline).
         """
         config = self.hierarchy or HierarchyConfig()
-        candidates = list(dict.fromkeys(getattr(config, "candidates", ()) or ((config.beta, 1.0),)))
-        starts = episode_starts(batch)
-        if len(candidates) < 2 or len(starts) == 0 or not batch.terminated.any():
-            self.selection_report = None  # nothing to choose from, or no start / goal to measure steps between
-            return self._decompose(batch, callback)
         scales = list(dict.fromkeys(scale for _, scale in candidates))
         solvers = {scale: self._candidate_solver(scale) for scale in scales}
         rngs = [self._fit_rng] + [np.random.default_rng([self._rng_seed, 4, i]) for i in range(1, len(candidates))]
         root_rngs = {scale: rngs[next(i for i, c in enumerate(candidates) if c[1] == scale)] for scale in scales}
         threads = getattr(config, "selection_threads", None) or min(len(candidates), os.cpu_count() or 1)
         with ThreadPoolExecutor(max_workers=threads) if threads > 1 else nullcontext() as pool:
-            run: Callable[..., Any] = pool.map if pool is not None else map  # one thread: inline, as a plain fit
-
+            run: Callable[..., Any] = pool.map if pool is not None else map
             roots: dict[float, RootFit | None] = {scale: None for scale in scales}
             if config.shared_features:
                 fitted = run(lambda sc: fit_root(batch, solvers[sc], root_rngs[sc]), scales)
                 roots = dict(zip(scales, fitted, strict=True))
-            trees = list(run(lambda i: self._decompose(batch, None, solver=solvers[candidates[i][1]],
-                                                       beta=candidates[i][0], rng=rngs[i],
-                                                       root=roots[candidates[i][1]]),
-                             range(len(candidates))))
+            return list(run(lambda i: self._decompose(batch, None, solver=solvers[candidates[i][1]], beta=candidates[i][0],
+                                                      rng=rngs[i], root=roots[candidates[i][1]]),
+                            range(len(candidates))))
+
+    def _select_tree(self, batch: SampleBatch, callback: BaseCallback | None) -> DecompositionTree:
+        """Fit every candidate tree and keep the one with the fewest predicted steps to the goal (model-based)."""
+        config = self.hierarchy or HierarchyConfig()
+        candidates = list(dict.fromkeys(getattr(config, "candidates", ()) or ((config.beta, 1.0),)))
+        starts = episode_starts(batch)
+        if len(candidates) < 2 or len(starts) == 0 or not batch.terminated.any():
+            return self._decompose(batch, callback)  # nothing to choose from, or no start / goal to count steps between
+        trees = self._fit_candidates(batch, candidates)
         span = batch.obs.max(axis=0) - batch.obs.min(axis=0)
         span = np.where(span > 0, span, 1.0)
         model = TransitionModel.fit(batch, int(self.action_space.n), 1.0 / span,  # type: ignore[attr-defined]
