@@ -86,9 +86,10 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     return record
 
 
-def tasks_for(config: str, models: list[int], episodes: list[int], runs: int) -> list[dict[str, Any]]:
+def tasks_for(config: str, models: list[int], episodes: list[int], runs: int, first_seed: int = 0) -> list[dict[str, Any]]:
     # Seed-major order: an interrupted sweep has filled every cell evenly.
-    return [{"config": config, "model": m, "episodes": n, "seed": s} for s in range(runs) for m in models for n in episodes]
+    return [{"config": config, "model": m, "episodes": n, "seed": s}
+            for s in range(first_seed, first_seed + runs) for m in models for n in episodes]
 
 
 FEW_GOALS = 2  # a collection that reached the goal at most this often
@@ -127,7 +128,8 @@ def write_tables(records: list[dict[str, Any]], config: str, episodes: list[int]
                               "learn_s", "klspi_fit_s"])
     by_cell = {(r["model"], r["episodes"]): r for r in rows}
     lines = [f"# Mountain car, Tables I and II: KLSPI vs HKLSPI from the same samples (`{config}` settings)", "",
-             f"Settings: `{CONFIGS[config] or 'the library defaults'}`.", "",
+             f"Settings: `{CONFIGS[config] or 'the library defaults'}`. Seeds "
+             f"{min(r['seed'] for r in records)}-{max(r['seed'] for r in records)}.", "",
              "Each cell: mean [95% interval] over the runs (Wilson for success rates, t for steps; steps average the "
              "successful runs only, as the paper's). Paper values in parentheses where the paper has the cell.", ""]
     for title, metric, paper in (("Table I: success rate", "success", PAPER_SR), ("Table II: average steps to goal",
@@ -215,24 +217,29 @@ def main() -> None:
     parser.add_argument("--figures", action="store_true", help="also N = 1, 2, 5, 15, 25 on Model 1 for Figs. 7-8")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--backend", choices=["process", "ray"], default="process")
+    parser.add_argument("--first-seed", type=int, default=0,
+                        help="seeds first-seed .. first-seed + runs - 1 (default 0; otherwise the files are suffixed "
+                             "_seeds<first>-<last>: fresh seeds for a check out of the sample settings were chosen on)")
     args = parser.parse_args()
     from sb3_hapi.sweep import run_sweep
 
-    tasks = tasks_for(args.config, args.models, args.episodes, args.runs)
+    tasks = tasks_for(args.config, args.models, args.episodes, args.runs, args.first_seed)
     curve_episodes = sorted(set(args.episodes) | {1, 2, 5, 15, 25}) if args.figures else []
     if args.figures:
-        tasks += [t for t in tasks_for(args.config, [1], curve_episodes, args.runs) if t["episodes"] not in args.episodes]
+        tasks += [t for t in tasks_for(args.config, [1], curve_episodes, args.runs, args.first_seed)
+                  if t["episodes"] not in args.episodes]
     RECORDS.mkdir(parents=True, exist_ok=True)
     OUT.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     records = run_sweep(tasks, run_one, RECORDS / f"mountain_car_{args.config}.jsonl", workers=args.workers,
                         backend=args.backend)
     wall = time.perf_counter() - start
-    write_tables([r for r in records if r["episodes"] in args.episodes], args.config, args.episodes,
-                 OUT / f"mountain_car_tables_{args.config}.md", wall)
+    suffix = "" if args.first_seed == 0 else f"_seeds{args.first_seed}-{args.first_seed + args.runs - 1}"
+    out = OUT / f"mountain_car_tables_{args.config}{suffix}.md"
+    write_tables([r for r in records if r["episodes"] in args.episodes], args.config, args.episodes, out, wall)
     if args.figures:
-        plot_curves(records, args.config, OUT / f"mountain_car_curves_{args.config}.png")
-    print(f"wrote {OUT / f'mountain_car_tables_{args.config}.md'} ({len(records)} runs, {wall:.0f} s)")
+        plot_curves(records, args.config, OUT / f"mountain_car_curves_{args.config}{suffix}.png")
+    print(f"wrote {out} ({len(records)} runs, {wall:.0f} s)")
 
 
 if __name__ == "__main__":
