@@ -23,7 +23,8 @@ DEFAULT_WIDTH_FRACTION = 0.1
 
 
 #: Candidate trees of the model-based selection (HKLSPI): ``{}`` is the model's own settings; the others change
-#: ``beta`` (eq. 19) or scale the kernel widths. Chosen on 40 seeds of mountain car (benchmarks/ablation.py).
+#: ``beta`` (eq. 19) or scale the kernel widths. Chosen from ten candidates on 40 seeds of mountain car (README,
+#: 'The model-based choice'; `benchmarks/ablation.py` measures the betas-only set).
 KERNEL_CANDIDATES: tuple[dict[str, float], ...] = ({}, {"beta": 0.4}, {"beta": 0.5}, {"width_scale": 1.25})
 #: HLSPI's candidates (polynomial features: beta only).
 LINEAR_CANDIDATES: tuple[dict[str, float], ...] = ({}, {"beta": 0.4}, {"beta": 0.5})

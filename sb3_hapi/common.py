@@ -597,7 +597,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     def _select_tree(self, batch: SampleBatch, callback: BaseCallback | None) -> DecompositionTree:
         """Fit every candidate tree and keep the one with the fewest predicted steps to the goal (model-based)."""
         config = self.hierarchy or HierarchyConfig()
-        candidates = list(dict.fromkeys(getattr(config, "candidates", ()) or ((config.beta, 1.0),)))
+        candidates = list(getattr(config, "candidates", ()) or ((config.beta, 1.0),))  # deduplicated by _hierarchy
         starts = episode_starts(batch)
         if len(candidates) < 2 or len(starts) == 0 or not batch.terminated.any():
             return self._decompose(batch, callback)  # nothing to choose from, or no start / goal to count steps between
