@@ -507,7 +507,14 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         # O(samples) re-solves sum to O(samples) over the run instead of O(samples^2 / train_freq).
         solved = self._online.n_solved
         due = not solved or self._online.n_pending >= self.resolve_growth * solved
-        q_function = self._online.solve() if due else None
+        if self._collect_tree is not None:
+            # The combined policy collects now and the flat estimate never acts again: its batch (what the
+            # tree is refitted on) grows on the same schedule, without the solve.
+            if due:
+                self._online.extend()
+            q_function = None
+        else:
+            q_function = self._online.solve() if due else None
         if q_function is not None:
             info = self._online.info
             assert info is not None

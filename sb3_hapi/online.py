@@ -34,6 +34,7 @@ class OnlineApi:
     info: PolicyIterationInfo | None = None
     n_feature_updates: int = 0
     _pending: list[SampleBatch] = field(default_factory=list)
+    _extended: bool = False
 
     def add(self, batch: SampleBatch) -> None:
         """Queue new samples; they are featurised at the next :meth:`solve`."""
@@ -61,8 +62,21 @@ class OnlineApi:
         next_features[batch.terminated] = 0.0
         return features, next_features
 
+    def extend(self) -> None:
+        """Move the queued samples into :attr:`batch` without featurising or solving them.
+
+        For a caller that no longer needs the estimate, only the samples (the collection tree's refits);
+        :meth:`solve` refuses to run afterwards, as its system no longer matches the batch.
+        """
+        if self._pending:
+            self.batch = self._concat(self._pending if self.batch is None else [self.batch, *self._pending])
+            self._pending.clear()
+            self._extended = True
+
     def solve(self) -> QFunction | None:
         """Re-solve on all samples so far (warm-started); ``None`` while there are no samples."""
+        if self._extended:
+            raise RuntimeError("OnlineApi.solve after extend(): the batch holds samples its system never saw")
         if self._pending:
             new = self._concat(self._pending)
             self._pending.clear()

@@ -380,3 +380,47 @@ def test_trees_grown_from_one_root_equal_separate_decompositions() -> None:
     np.testing.assert_array_equal(root.system.matrix(), before)
     with pytest.raises(ValueError, match="shared_features"):
         decompose(batch, solver, np.random.default_rng(2), root=root, shared_features=False)
+
+
+def test_stacked_node_features_give_the_node_by_node_q_values() -> None:
+    """A dictionary per node: _q featurises once over the stacked centres, with the same numbers as each node alone."""
+    import pickle
+
+    from sb3_hapi.api import AldKernelSpec
+
+    rng = np.random.default_rng(11)
+    obs = np.column_stack([rng.uniform(-1.5, 0.5, 2000), rng.uniform(-0.07, 0.07, 2000)])
+    nxt = obs + np.column_stack([obs[:, 1], rng.normal(0, 0.002, 2000)])
+    acts = rng.integers(0, 2, 2000)
+    term = nxt[:, 0] >= 0.3
+    batch = SampleBatch.from_arrays(obs, acts, np.where(term, 100.0, -1.0), nxt, term)
+    tree = decompose(batch, ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9), np.random.default_rng(1),
+                     shared_features=False)
+    assert len(tree) > 2 and len({id(n.q_function.features) for n in tree.nodes}) == len(tree)
+    states = np.column_stack([rng.uniform(-1.5, 0.5, 300), rng.uniform(-0.07, 0.07, 300)])
+    for x in (states, states[:1], states[1:4]):  # the batched and the per-step kernel paths
+        for node, q in zip(tree.nodes, tree._q(x), strict=True):
+            np.testing.assert_array_equal(q, node.q_function(x))
+    assert tree._plan is not None and len(tree._plan.stacked) == 1
+    copy = pickle.loads(pickle.dumps(tree))
+    assert copy._plan is None  # the plan is not saved with the tree, and is rebuilt on use
+    np.testing.assert_array_equal(copy.predict(states), tree.predict(states))
+
+
+def test_online_api_extend_grows_the_batch_and_then_refuses_to_solve() -> None:
+    from sb3_hapi.api import AldKernelSpec
+    from sb3_hapi.online import OnlineApi
+
+    rng = np.random.default_rng(3)
+    obs = rng.uniform(-1, 1, (200, 2))
+    batch = SampleBatch.from_arrays(obs, rng.integers(0, 2, 200), -np.ones(200), obs, np.zeros(200, dtype=bool))
+    online = OnlineApi(ApiSolver(AldKernelSpec((0.5, 0.5), 0.1, 100), 2, 0.9), np.random.default_rng(0))
+    online.add(batch.subset(slice(0, 100)))
+    online.solve()
+    online.add(batch.subset(slice(100, 150)))
+    online.add(batch.subset(slice(150, 200)))
+    online.extend()
+    assert online.n_solved == 200 and online.n_pending == 0
+    np.testing.assert_array_equal(online.batch.obs, obs)
+    with pytest.raises(RuntimeError, match="extend"):
+        online.solve()
