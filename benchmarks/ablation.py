@@ -26,7 +26,8 @@ from typing import Any
 from mountain_car_tables import CONFIGS, FEW_GOALS, goals_collected  # a sibling script: benchmarks/ is on sys.path
 
 # The base of the paper ablations: the paper's settings with ridge 1e-6 (its `paper_ridge_1e-8` variant is what
-# `benchmarks/mountain_car_tables.py --config paper` now runs). Variant names identify the records: keep them fixed.
+# `benchmarks/mountain_car_tables.py --config paper` now runs, `paper_ridge_1e-8_tree` its `paper_tree_collection`).
+# Variant names identify the records: keep them fixed.
 PAPER_SETTINGS: dict[str, Any] = CONFIGS["paper_ridge_1e-6"]
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "benchmarks" / "records"
@@ -71,6 +72,11 @@ PAPER_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "paper_every_10": ("online re-solve every 10 steps", {**PAPER_SETTINGS, "train_freq": 10}),
     "paper_every_step": ("online re-solve every step, as the paper words it", {**PAPER_SETTINGS, "train_freq": 1}),
     "paper_shared": ("one dictionary for all nodes (shared_features=True)", {**PAPER_SETTINGS, "shared_features": True}),
+    "paper_tree": ("beyond the paper: the collection's online API is HAPI, epsilon-greedy on the combined policy once "
+                   "a goal was reached, refitted every 250 steps",
+                   {**PAPER_SETTINGS, "collection_policy": "tree", "tree_refit_freq": 250}),
+    "paper_ridge_1e-8_tree": ("ridge 1e-8 and the combined policy collects (mountain_car_tables.py --config "
+                              "paper_tree_collection)", CONFIGS["paper_tree_collection"]),
 }
 ALL_VARIANTS = {**VARIANTS, **PAPER_VARIANTS}
 

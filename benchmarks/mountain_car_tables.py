@@ -1,13 +1,14 @@
 """Tables I and II (and Figs. 7, 8): KLSPI vs HKLSPI on mountain car, Models 1-5, from the same samples.
 
-Each run collects ``N`` episodes adaptively with HKLSPI's ``learn()`` (the online estimate is flat
-KLSPI, so the samples do not depend on the final fit), then fits KLSPI on the very same replay
-buffer; both greedy policies are rolled out once from (-0.5, 0). Runs are resumable records
-(``sb3_hapi.sweep``): a killed sweep resumes where it stopped.
+Each run collects ``N`` episodes adaptively with HKLSPI's ``learn()`` (with the flat online KLSPI
+estimate, or with the combined policy under ``collection_policy="tree"``: the samples never depend on the
+final fit), then fits KLSPI on the very same replay buffer; both greedy policies are rolled out once
+from (-0.5, 0). Runs are resumable records (``sb3_hapi.sweep``): a killed sweep resumes where it stopped.
 
     python benchmarks/mountain_car_tables.py --config paper --runs 100          # Tables I/II, paper settings
     python benchmarks/mountain_car_tables.py --config default --runs 100 --episodes 10
     python benchmarks/mountain_car_tables.py --config paper --figures --runs 100  # + N = 1..30 curves
+    python benchmarks/mountain_car_tables.py --config paper_tree_collection --runs 100  # collecting with HAPI
 
 Writes ``docs/results/mountain_car_tables_<config>.md`` (and ``.png`` with ``--figures``); the records
 are kept in ``benchmarks/records/``.
@@ -43,6 +44,10 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "default": {},
 }
 CONFIGS["paper_ridge_1e-6"] = {**CONFIGS["paper"], "ridge": 1e-6}
+# Beyond the paper (REFERENCE lists it so): the collection's online API is HAPI itself once a goal was reached,
+# epsilon-greedy on the combined policy of Algorithms 1-2, refitted every 250 steps, instead of the flat online
+# KLSPI estimate that stalls at the bottom in 8-29% of the `paper` collections. The final fits are the paper's.
+CONFIGS["paper_tree_collection"] = {**CONFIGS["paper"], "collection_policy": "tree", "tree_refit_freq": 250}
 
 PAPER_SR = {1: (0.10, 0.71, 0.10, 0.76, 0.12, 0.89), 2: (0.11, 0.85, 0.12, 0.84, 0.09, 0.89),
             3: (0.13, 0.71, 0.20, 0.82, 0.16, 0.86), 4: (0.10, 0.83, 0.12, 0.84, 0.13, 0.86),

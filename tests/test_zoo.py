@@ -193,3 +193,19 @@ def test_baseline_seeds_must_name_a_baseline_of_the_comparison() -> None:
 
     with pytest.raises(SystemExit, match="ppo, which is not a baseline"):
         compare_main(["--env", "Chain-HAPI-v0", "--algos", "hklspi", "dqn", "--baseline-seeds", "ppo=3"])
+
+
+def test_the_zoo_paper_config_is_the_tables_paper_config() -> None:
+    """zoo_configs/hklspi_paper.yml and `benchmarks/mountain_car_tables.py --config paper` run the same settings."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from mountain_car_tables import CONFIGS as TABLE_CONFIGS
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    entry = yaml.safe_load((CONFIGS / "hklspi_paper.yml").read_text())[ENV]
+    # Besides the budget keys, the zoo file states two library defaults: r_T = 100 (the largest reward seen at the
+    # goal, the tables' "auto") and collection_policy 'online'.
+    assert entry.pop("terminal_reward") == 100.0 and entry.pop("collection_policy") == "online"
+    zoo = {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy", "callback", "collection_episodes")}
+    tables = {k: list(v) if isinstance(v, tuple) else v for k, v in TABLE_CONFIGS["paper"].items()}
+    assert zoo == tables
