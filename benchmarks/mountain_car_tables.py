@@ -9,6 +9,7 @@ from (-0.5, 0). Runs are resumable records (``sb3_hapi.sweep``): a killed sweep 
     python benchmarks/mountain_car_tables.py --config default --runs 100 --episodes 10
     python benchmarks/mountain_car_tables.py --config paper --figures --runs 100  # + N = 1..30 curves
     python benchmarks/mountain_car_tables.py --config paper_tree_collection --runs 100  # collecting with HAPI
+    python benchmarks/mountain_car_tables.py --config paper_inelastic_wall --runs 100   # env: left_wall="inelastic"
 
 Writes ``docs/results/mountain_car_tables_<config>.md`` (and ``.png`` with ``--figures``); the records
 are kept in ``benchmarks/records/``.
@@ -48,6 +49,11 @@ CONFIGS["paper_ridge_1e-6"] = {**CONFIGS["paper"], "ridge": 1e-6}
 # epsilon-greedy on the combined policy of Algorithms 1-2, refitted every 250 steps, instead of the flat online
 # KLSPI estimate that stalls at the bottom in 8-29% of the `paper` collections. The final fits are the paper's.
 CONFIGS["paper_tree_collection"] = {**CONFIGS["paper"], "collection_policy": "tree", "tree_refit_freq": 250}
+# The paper's settings on the env with an inelastic left wall (left_wall="inelastic": only a velocity into the wall
+# is stopped). MountainCar-HAPI-v0 reads "v is reset to zero when p reaches the left bound" literally, and with the
+# printed old-velocity update p' = p + v a car resting against the wall then stays there for good.
+CONFIGS["paper_inelastic_wall"] = dict(CONFIGS["paper"])
+ENV_KWARGS: dict[str, dict[str, Any]] = {"paper_inelastic_wall": {"left_wall": "inelastic"}}
 
 PAPER_SR = {1: (0.10, 0.71, 0.10, 0.76, 0.12, 0.89), 2: (0.11, 0.85, 0.12, 0.84, 0.09, 0.89),
             3: (0.13, 0.71, 0.20, 0.82, 0.16, 0.86), 4: (0.10, 0.83, 0.12, 0.84, 0.13, 0.86),
@@ -61,6 +67,7 @@ RECORDS = Path(__file__).resolve().parent / "records"
 
 def run_one(task: dict[str, Any]) -> dict[str, Any]:
     """One paired run: collect N episodes, fit HKLSPI and KLSPI on the same buffer, roll both out."""
+    import gymnasium as gym
     import torch
 
     from sb3_hapi import HKLSPI, KLSPI
@@ -70,9 +77,14 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore")
     config = dict(CONFIGS[task["config"]])
+    env_kwargs = ENV_KWARGS.get(task["config"])
     env_id, seed = MODELS[task["model"]], task["seed"]
+
+    def env() -> Any:  # the registered env, or one made with the config's env arguments
+        return env_id if env_kwargs is None else gym.make(env_id, **env_kwargs)
+
     start = time.perf_counter()
-    hapi = HKLSPI(env_id, seed=seed, collection_episodes=task["episodes"], **config).learn()
+    hapi = HKLSPI(env(), seed=seed, collection_episodes=task["episodes"], **config).learn()
     collect_and_fit = time.perf_counter() - start
     hapi_fit = hapi.fit_time
     flat_config = {k: v for k, v in config.items() if k not in HIERARCHY_ARGUMENTS}
@@ -85,7 +97,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     record["goals_collected"] = goals_collected(hapi)
     for name, model in (("hklspi", hapi), ("klspi", flat)):
         # Models 2-5 are noisy: the evaluation rollout is seeded per run, as the collection is.
-        result = goal_rollout(model, env_id, seed=seed)
+        result = goal_rollout(model, env(), seed=seed)
         record[f"{name}_success"] = bool(result.success)
         record[f"{name}_steps"] = int(result.steps) if result.success else None
     return record
@@ -133,7 +145,8 @@ def write_tables(records: list[dict[str, Any]], config: str, episodes: list[int]
                               "learn_s", "klspi_fit_s"])
     by_cell = {(r["model"], r["episodes"]): r for r in rows}
     lines = [f"# Mountain car, Tables I and II: KLSPI vs HKLSPI from the same samples (`{config}` settings)", "",
-             f"Settings: `{CONFIGS[config] or 'the library defaults'}`. Seeds "
+             f"Settings: `{CONFIGS[config] or 'the library defaults'}`"
+             + (f", env arguments `{ENV_KWARGS[config]}`" if config in ENV_KWARGS else "") + ". Seeds "
              f"{min(r['seed'] for r in records)}-{max(r['seed'] for r in records)}.", "",
              "Each cell: mean [95% interval] over the runs (Wilson for success rates, t for steps; steps average the "
              "successful runs only, as the paper's). Paper values in parentheses where the paper has the cell.", ""]

@@ -274,6 +274,33 @@ def test_mountain_car_left_wall_and_goal() -> None:
     assert obs[0] == pytest.approx(0.46) and reward == 100.0 and terminated and info["is_success"]
 
 
+@pytest.mark.parametrize("left_wall", ["reset", "inelastic"])
+def test_mountain_car_left_wall_traps_only_when_read_literally(left_wall: str) -> None:
+    """'reset' (the default): a car resting against the wall never leaves it; 'inelastic': it drives away."""
+    env = gym.make("MountainCar-HAPI-v0", left_wall=left_wall)
+    env.reset(options={"state": [-1.49, -0.05]})
+    obs, *_ = env.step(0)
+    assert obs.tolist() == [-1.5, 0.0]  # either way, a car driving into the wall stops there
+    positions = [float(env.step(1)[0][0]) for _ in range(50)]
+    if left_wall == "reset":
+        assert positions == [-1.5] * 50
+    else:
+        assert positions[0] == -1.5 and positions[-1] > -1.45 and np.all(np.diff(positions) >= 0)
+    params = MountainCarParams(left_wall=left_wall)
+    rng = np.random.default_rng(1)
+    p, v = rng.uniform(-1.5, -1.4, 500), rng.uniform(-0.07, 0.07, 500)
+    p[:100], v[:100] = -1.5, 0.0
+    a = rng.integers(0, 2, 500)
+    next_p, next_v, *_ = mountain_car_step(p, v, a, params)
+    raw = MountainCarEnv(left_wall=left_wall)
+    for i in range(0, 500, 7):  # the vectorised and the per-step paths agree
+        raw.reset(options={"state": [p[i], v[i]]})
+        obs, *_ = raw.step(int(a[i]))
+        np.testing.assert_allclose(obs, [next_p[i], next_v[i]], rtol=1e-6, atol=1e-9)
+    with pytest.raises(ValueError, match="left_wall"):
+        MountainCarParams(left_wall="elastic")
+
+
 @pytest.mark.parametrize(
     ("position_update", "plan", "optimal_steps"),
     [("old_velocity", [(0, 32), (1, 200)], 86), ("new_velocity", [(1, 14), (0, 38), (1, 200)], 100)],

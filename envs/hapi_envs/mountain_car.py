@@ -12,6 +12,10 @@ from gymnasium import spaces
 from hapi_envs.core import TemplateEnv
 
 POSITION_UPDATES = ("old_velocity", "new_velocity")
+#: "reset": v' = 0 whenever p' lies on the left bound (the paper's sentence read literally; with the old-velocity
+#: position update a car at rest against the wall then never leaves it, whatever it does); "inelastic": only a
+#: velocity into the wall is stopped (Sutton and Barto's and Gymnasium's rule), so the car can drive away.
+LEFT_WALLS = ("reset", "inelastic")
 
 MOUNTAIN_CAR_NOISE: dict[str, tuple[str, str, float]] = {
     # name: (perturbed term, distribution, paper's level: uniform half-width or Gaussian standard deviation)
@@ -34,6 +38,7 @@ class MountainCarParams:
     goal_position: float = 0.45
     start: tuple[float, float] = (-0.5, 0.0)
     position_update: str = "old_velocity"
+    left_wall: str = "reset"
     noise: str | None = None
     noise_level: float | None = None
     """Overrides the paper's level of ``noise`` (uniform half-width or Gaussian standard deviation)."""
@@ -43,6 +48,8 @@ class MountainCarParams:
     def __post_init__(self) -> None:
         if self.position_update not in POSITION_UPDATES:
             raise ValueError(f"position_update must be one of {POSITION_UPDATES}, got {self.position_update!r}")
+        if self.left_wall not in LEFT_WALLS:
+            raise ValueError(f"left_wall must be one of {LEFT_WALLS}, got {self.left_wall!r}")
         if self.noise is not None and self.noise not in MOUNTAIN_CAR_NOISE:
             raise ValueError(f"noise must be None or one of {sorted(MOUNTAIN_CAR_NOISE)}, got {self.noise!r}")
 
@@ -68,7 +75,8 @@ def mountain_car_transition(
 
     ``v' = bound(v + force * a + g * cos(3 p))`` with ``a = -1`` for action 0 and ``+1`` for action 1, then
     ``p' = bound(p + v)`` (the paper as printed, ``position_update="old_velocity"``) or ``p' = bound(p + v')``
-    (Sutton and Barto, ``"new_velocity"``); ``v'`` is reset to 0 when ``p'`` hits the left bound. A noisy model
+    (Sutton and Barto, ``"new_velocity"``); ``v'`` is reset to 0 when ``p'`` hits the left bound (``left_wall``:
+    ``"reset"`` always, ``"inelastic"`` only when ``v' < 0``, see :data:`LEFT_WALLS`). A noisy model
     perturbs ``g`` or ``a`` with a fresh draw per transition.
 
     :param position: positions, any shape
@@ -90,8 +98,10 @@ def mountain_car_transition(
     next_velocity = np.clip(velocity + acceleration, -params.max_speed, params.max_speed)
     drive = velocity if params.position_update == "old_velocity" else next_velocity
     next_position = np.clip(position + drive, params.min_position, params.max_position)
-    # inelastic left wall
-    next_velocity = np.where(next_position <= params.min_position, 0.0, next_velocity)
+    at_wall = next_position <= params.min_position
+    if params.left_wall == "inelastic":
+        at_wall &= next_velocity < 0.0
+    next_velocity = np.where(at_wall, 0.0, next_velocity)
     return next_position, next_velocity
 
 
@@ -119,7 +129,8 @@ def _scalar_transition(position: float, velocity: float, action: int, params: Mo
                         params.max_speed)
     drive = velocity if params.position_update == "old_velocity" else next_velocity
     next_position = min(max(position + drive, params.min_position), params.max_position)
-    return next_position, 0.0 if next_position <= params.min_position else next_velocity
+    at_wall = next_position <= params.min_position and (params.left_wall == "reset" or next_velocity < 0.0)
+    return next_position, 0.0 if at_wall else next_velocity
 
 
 def mountain_car_terminal(next_position: np.ndarray, params: MountainCarParams) -> np.ndarray:
@@ -193,7 +204,9 @@ class MountainCarEnv(TemplateEnv[np.ndarray]):
     ## Arguments
 
     ``noise``: None (Model 1) or a key of ``MOUNTAIN_CAR_NOISE``; ``noise_level`` overrides its level;
-    ``position_update``: ``"old_velocity"`` (default) or ``"new_velocity"``; ``render_mode``: ``"rgb_array"``.
+    ``position_update``: ``"old_velocity"`` (default) or ``"new_velocity"``; ``left_wall``: ``"reset"`` (default, the
+    paper read literally: a car resting against the left wall stays there for good) or ``"inelastic"`` (only a
+    velocity into the wall is stopped); ``render_mode``: ``"rgb_array"``.
     Registered as ``MountainCar-HAPI-v0`` and ``MountainCar{GravityUniform,GravityGaussian,ActionUniform,
     ActionGaussian}-HAPI-v0``. ``mountain_car_step`` is the same dynamics on arrays.
     """
@@ -207,10 +220,12 @@ class MountainCarEnv(TemplateEnv[np.ndarray]):
         position_update: str = "old_velocity",
         noise_level: float | None = None,
         render_mode: str | None = None,
+        left_wall: str = "reset",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.params = MountainCarParams(noise=noise, position_update=position_update, noise_level=noise_level)
+        self.params = MountainCarParams(noise=noise, position_update=position_update, noise_level=noise_level,
+                                        left_wall=left_wall)
         self.render_mode = render_mode
         self.observation_space = spaces.Box(self.params.low.astype(np.float32), self.params.high.astype(np.float32))
         self.action_space = spaces.Discrete(2)
