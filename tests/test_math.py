@@ -56,6 +56,14 @@ def tabular_batch(nxt: np.ndarray, reward: np.ndarray) -> SampleBatch:
     return SampleBatch.from_arrays(s[:, None], a, reward[s, a], s2[:, None], s2 == 0)
 
 
+def goal_batch(rng: np.random.Generator, n: int = 2000) -> SampleBatch:
+    """Mountain-car-like samples: position moves by the velocity, reward 100 and termination past 0.3."""
+    obs = np.column_stack([rng.uniform(-1.5, 0.5, n), rng.uniform(-0.07, 0.07, n)])
+    nxt = obs + np.column_stack([obs[:, 1], rng.normal(0, 0.002, n)])
+    term = nxt[:, 0] >= 0.3
+    return SampleBatch.from_arrays(obs, rng.integers(0, 2, n), np.where(term, 100.0, -1.0), nxt, term)
+
+
 def test_gaussian_kernel_matches_definition() -> None:
     x = np.array([[0.0, 0.0], [1.0, 0.1]])
     y = np.array([[0.5, 0.05]])
@@ -361,12 +369,7 @@ def test_trees_grown_from_one_root_equal_separate_decompositions() -> None:
     from sb3_hapi.api import AldKernelSpec
     from sb3_hapi.tree import fit_root
 
-    rng = np.random.default_rng(9)
-    obs = np.column_stack([rng.uniform(-1.5, 0.5, 2000), rng.uniform(-0.07, 0.07, 2000)])
-    nxt = obs + np.column_stack([obs[:, 1], rng.normal(0, 0.002, 2000)])
-    acts = rng.integers(0, 2, 2000)
-    term = nxt[:, 0] >= 0.3
-    batch = SampleBatch.from_arrays(obs, acts, np.where(term, 100.0, -1.0), nxt, term)
+    batch = goal_batch(np.random.default_rng(9))
     solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
     root = fit_root(batch, solver, np.random.default_rng(1))
     before = root.system.matrix().copy()
@@ -389,11 +392,7 @@ def test_stacked_node_features_give_the_node_by_node_q_values() -> None:
     from sb3_hapi.api import AldKernelSpec
 
     rng = np.random.default_rng(11)
-    obs = np.column_stack([rng.uniform(-1.5, 0.5, 2000), rng.uniform(-0.07, 0.07, 2000)])
-    nxt = obs + np.column_stack([obs[:, 1], rng.normal(0, 0.002, 2000)])
-    acts = rng.integers(0, 2, 2000)
-    term = nxt[:, 0] >= 0.3
-    batch = SampleBatch.from_arrays(obs, acts, np.where(term, 100.0, -1.0), nxt, term)
+    batch = goal_batch(rng)
     tree = decompose(batch, ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9), np.random.default_rng(1),
                      shared_features=False)
     assert len(tree) > 2 and len({id(n.q_function.features) for n in tree.nodes}) == len(tree)
