@@ -10,6 +10,7 @@ from (-0.5, 0). Runs are resumable records (``sb3_hapi.sweep``): a killed sweep 
     python benchmarks/mountain_car_tables.py --config paper --figures --runs 100  # + N = 1..30 curves
     python benchmarks/mountain_car_tables.py --config paper_tree_collection --runs 100  # collecting with HAPI
     python benchmarks/mountain_car_tables.py --config paper_inelastic_wall --runs 100   # env: left_wall="inelastic"
+    python benchmarks/mountain_car_tables.py --config default_inelastic_wall --runs 100 --episodes 10
 
 Writes ``docs/results/mountain_car_tables_<config>.md`` (and ``.png`` with ``--figures``); the records
 are kept in ``benchmarks/records/``.
@@ -53,7 +54,9 @@ CONFIGS["paper_tree_collection"] = {**CONFIGS["paper"], "collection_policy": "tr
 # is stopped). MountainCar-HAPI-v0 reads "v is reset to zero when p reaches the left bound" literally, and with the
 # printed old-velocity update p' = p + v a car resting against the wall then stays there for good.
 CONFIGS["paper_inelastic_wall"] = dict(CONFIGS["paper"])
-ENV_KWARGS: dict[str, dict[str, Any]] = {"paper_inelastic_wall": {"left_wall": "inelastic"}}
+CONFIGS["default_inelastic_wall"] = {}
+ENV_KWARGS: dict[str, dict[str, Any]] = {"paper_inelastic_wall": {"left_wall": "inelastic"},
+                                         "default_inelastic_wall": {"left_wall": "inelastic"}}
 
 PAPER_SR = {1: (0.10, 0.71, 0.10, 0.76, 0.12, 0.89), 2: (0.11, 0.85, 0.12, 0.84, 0.09, 0.89),
             3: (0.13, 0.71, 0.20, 0.82, 0.16, 0.86), 4: (0.10, 0.83, 0.12, 0.84, 0.13, 0.86),
