@@ -55,8 +55,9 @@ CONFIGS["paper_tree_collection"] = {**CONFIGS["paper"], "collection_policy": "tr
 # printed old-velocity update p' = p + v a car resting against the wall then stays there for good.
 CONFIGS["paper_inelastic_wall"] = dict(CONFIGS["paper"])
 CONFIGS["default_inelastic_wall"] = {}
-ENV_KWARGS: dict[str, dict[str, Any]] = {"paper_inelastic_wall": {"left_wall": "inelastic"},
-                                         "default_inelastic_wall": {"left_wall": "inelastic"}}
+#: Env arguments of the configs that do not run the registered env as is.
+ENV_KWARGS: dict[str, dict[str, Any]] = {name: {"left_wall": "inelastic"}
+                                         for name in ("paper_inelastic_wall", "default_inelastic_wall")}
 
 PAPER_SR = {1: (0.10, 0.71, 0.10, 0.76, 0.12, 0.89), 2: (0.11, 0.85, 0.12, 0.84, 0.09, 0.89),
             3: (0.13, 0.71, 0.20, 0.82, 0.16, 0.86), 4: (0.10, 0.83, 0.12, 0.84, 0.13, 0.86),

@@ -97,24 +97,22 @@ class _FeaturePlan:
 
     @classmethod
     def of(cls, maps: tuple[FeatureMap, ...]) -> _FeaturePlan:
-        groups: dict[object, list[FeatureMap]] = {}
-        placed: dict[int, tuple[object, int, int]] = {}
+        groups: dict[object, list[FeatureMap]] = {}  # group key -> its distinct maps, in order
+        start: dict[int, tuple[object, int]] = {}  # id(map) -> (its group's key, its first column there)
         for fmap in maps:
-            if id(fmap) in placed:
-                continue
-            key: object = ("kernel", np.asarray(fmap.widths).tobytes()) if isinstance(fmap, KernelFeatures) else id(fmap)
-            members = groups.setdefault(key, [])
-            lo = sum(m.n_features for m in members)
-            members.append(fmap)
-            placed[id(fmap)] = (key, lo, lo + fmap.n_features)
-        keys = list(groups)
+            if id(fmap) not in start:
+                key: object = (np.asarray(fmap.widths).tobytes() if isinstance(fmap, KernelFeatures) else id(fmap))
+                members = groups.setdefault(key, [])
+                start[id(fmap)] = (key, sum(m.n_features for m in members))
+                members.append(fmap)
+        index = {key: i for i, key in enumerate(groups)}
         stacked = tuple(
             members[0] if len(members) == 1 else
             KernelFeatures(np.concatenate([m.centres for m in members]), members[0].widths)  # type: ignore[attr-defined]
             for members in groups.values()
         )
-        columns = tuple((keys.index(placed[id(f)][0]), *placed[id(f)][1:]) for f in maps)
-        return cls(maps, stacked, columns)  # type: ignore[arg-type]
+        columns = tuple((index[key], lo, lo + f.n_features) for f in maps for key, lo in [start[id(f)]])
+        return cls(maps, stacked, columns)
 
 
 @dataclass
