@@ -25,10 +25,10 @@ from typing import Any
 
 from mountain_car_tables import CONFIGS, FEW_GOALS, goals_collected  # a sibling script: benchmarks/ is on sys.path
 
-# The base of the paper ablations: the paper's settings with ridge 1e-6 (its `paper_ridge_1e-8` variant is what
-# `benchmarks/mountain_car_tables.py --config paper` now runs, `paper_ridge_1e-8_tree` its `paper_tree_collection`).
-# Variant names identify the records: keep them fixed.
-PAPER_SETTINGS: dict[str, Any] = CONFIGS["paper_ridge_1e-6"]
+# The base of the paper ablations: `benchmarks/mountain_car_tables.py --config paper`. Variant names identify the
+# records: keep them fixed (the records of the ridge-1e-6 base, measured on the literal left wall, were retired when
+# MountainCar-HAPI-v0 moved to the inelastic wall).
+PAPER_SETTINGS: dict[str, Any] = CONFIGS["paper"]
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "benchmarks" / "records"
 OUT = ROOT / "docs" / "results"
@@ -54,29 +54,28 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "narrow_widths": ("kernel widths (0.15, 0.015)", {"kernel_widths": (0.15, 0.015)}),
     "tree_collection": ("collect with the combined policy once a goal was reached (collection_policy='tree')",
                         {"collection_policy": "tree"}),
-    "paper_all": ("all of the paper's settings, ridge 1e-6 (mountain_car_tables.py --config paper_ridge_1e-6)",
-                  PAPER_SETTINGS),
+    "paper_all": ("all of the paper's settings (mountain_car_tables.py --config paper)", PAPER_SETTINGS),
 }
 
 
 #: The paper's settings with one choice changed that the paper does not state (section IV-B gives gamma, the widths,
 #: beta, N_min, epsilon-greedy collection with "a small positive" eta and an online API re-solved "in every time step").
 PAPER_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
-    "paper": ("the paper's settings (eta 0.1, ridge 1e-6, ALD 0.05, re-solve every 50 steps, a dictionary per node)",
+    "paper": ("the paper's settings (eta 0.1, ridge 1e-8, ALD 0.05, re-solve every 50 steps, a dictionary per node)",
               PAPER_SETTINGS),
     "paper_eta_0.2": ("eta 0.2", {**PAPER_SETTINGS, "exploration_rate": 0.2}),
     "paper_eta_0.3": ("eta 0.3", {**PAPER_SETTINGS, "exploration_rate": 0.3}),
-    "paper_ridge_1e-8": ("ridge 1e-8 (mountain_car_tables.py --config paper)", {**PAPER_SETTINGS, "ridge": 1e-8}),
+    "paper_ridge_1e-6": ("ridge 1e-6", {**PAPER_SETTINGS, "ridge": 1e-6}),
     "paper_ridge_1e-4": ("ridge 1e-4", {**PAPER_SETTINGS, "ridge": 1e-4}),
-    "paper_ald_0.01": ("ALD threshold 0.01", {**PAPER_SETTINGS, "ald_threshold": 0.01}),
+    "paper_ald_0.01": ("ALD threshold 0.01 (the paper's for the robot, the only one it states)",
+                       {**PAPER_SETTINGS, "ald_threshold": 0.01}),
     "paper_every_10": ("online re-solve every 10 steps", {**PAPER_SETTINGS, "train_freq": 10}),
     "paper_every_step": ("online re-solve every step, as the paper words it", {**PAPER_SETTINGS, "train_freq": 1}),
     "paper_shared": ("one dictionary for all nodes (shared_features=True)", {**PAPER_SETTINGS, "shared_features": True}),
     "paper_tree": ("beyond the paper: the collection's online API is HAPI, epsilon-greedy on the combined policy once "
-                   "a goal was reached, refitted every 250 steps",
+                   "a goal was reached, refitted every 250 steps (mountain_car_tables.py --config "
+                   "paper_tree_collection, there on the literal wall)",
                    {**PAPER_SETTINGS, "collection_policy": "tree", "tree_refit_freq": 250}),
-    "paper_ridge_1e-8_tree": ("ridge 1e-8 and the combined policy collects (mountain_car_tables.py --config "
-                              "paper_tree_collection)", CONFIGS["paper_tree_collection"]),
 }
 ALL_VARIANTS = {**VARIANTS, **PAPER_VARIANTS}
 

@@ -9,8 +9,8 @@ from (-0.5, 0). Runs are resumable records (``sb3_hapi.sweep``): a killed sweep 
     python benchmarks/mountain_car_tables.py --config default --runs 100 --episodes 10
     python benchmarks/mountain_car_tables.py --config paper --figures --runs 100  # + N = 1..30 curves
     python benchmarks/mountain_car_tables.py --config paper_tree_collection --runs 100  # collecting with HAPI
-    python benchmarks/mountain_car_tables.py --config paper_inelastic_wall --runs 100   # env: left_wall="inelastic"
-    python benchmarks/mountain_car_tables.py --config default_inelastic_wall --runs 100 --episodes 10
+    python benchmarks/mountain_car_tables.py --config paper_literal_wall --runs 100   # env: left_wall="reset"
+    python benchmarks/mountain_car_tables.py --config default_literal_wall --runs 100 --episodes 10
 
 Writes ``docs/results/mountain_car_tables_<config>.md`` (and ``.png`` with ``--figures``); the records
 are kept in ``benchmarks/records/``.
@@ -36,7 +36,7 @@ MODELS = {
 # plain epsilon-greedy, a KLSPI (own ALD dictionary, random initial policy) per sub-MDP, an (almost) unregularised
 # LSTDQ: the paper has no ridge. 1e-8 came out best of the unstated choices in `benchmarks/ablation.py --base paper`
 # (Model 1, N = 10, seeds 0-49: 0.84 success against 0.66 at 1e-6) and then raised the success rate in 13 of the 15
-# cells at 100 runs each; `paper_ridge_1e-6` keeps the earlier choice for comparison.
+# cells at 100 runs each, both on the literal left wall; `paper_ridge_1e-6` keeps the earlier choice for comparison.
 # The online re-solve every 50 steps stands for the paper's "every time step" (REFERENCE: 50-250 steps are equivalent).
 # One tree, as the paper (selection=None: no model-based choice among candidate trees).
 CONFIGS: dict[str, dict[str, Any]] = {
@@ -48,16 +48,19 @@ CONFIGS: dict[str, dict[str, Any]] = {
 CONFIGS["paper_ridge_1e-6"] = {**CONFIGS["paper"], "ridge": 1e-6}
 # Beyond the paper (REFERENCE lists it so): the collection's online API is HAPI itself once a goal was reached,
 # epsilon-greedy on the combined policy of Algorithms 1-2, refitted every 250 steps, instead of the flat online
-# KLSPI estimate that stalls at the bottom in 8-29% of the `paper` collections. The final fits are the paper's.
+# KLSPI estimate that stalls at the bottom in 8-29% of the `paper_literal_wall` collections. The final fits are the
+# paper's.
 CONFIGS["paper_tree_collection"] = {**CONFIGS["paper"], "collection_policy": "tree", "tree_refit_freq": 250}
-# The paper's settings on the env with an inelastic left wall (left_wall="inelastic": only a velocity into the wall
-# is stopped). MountainCar-HAPI-v0 reads "v is reset to zero when p reaches the left bound" literally, and with the
-# printed old-velocity update p' = p + v a car resting against the wall then stays there for good.
-CONFIGS["paper_inelastic_wall"] = dict(CONFIGS["paper"])
-CONFIGS["default_inelastic_wall"] = {}
-#: Env arguments of the configs that do not run the registered env as is.
-ENV_KWARGS: dict[str, dict[str, Any]] = {name: {"left_wall": "inelastic"}
-                                         for name in ("paper_inelastic_wall", "default_inelastic_wall")}
+# The paper's settings and the defaults on the env with the left wall read literally (left_wall="reset": v is reset
+# whenever p' lies on the bound, so with the printed old-velocity update a car resting against the wall stays there
+# for good), MountainCar-HAPI-v0's default until the registered env moved to the inelastic wall.
+CONFIGS["paper_literal_wall"] = dict(CONFIGS["paper"])
+CONFIGS["default_literal_wall"] = {}
+#: Env arguments of the configs that do not run the registered env as is. `paper_ridge_1e-6` and
+#: `paper_tree_collection` were measured on the literal wall and are kept there (not rerun on the new default).
+ENV_KWARGS: dict[str, dict[str, Any]] = {
+    name: {"left_wall": "reset"}
+    for name in ("paper_literal_wall", "default_literal_wall", "paper_ridge_1e-6", "paper_tree_collection")}
 
 PAPER_SR = {1: (0.10, 0.71, 0.10, 0.76, 0.12, 0.89), 2: (0.11, 0.85, 0.12, 0.84, 0.09, 0.89),
             3: (0.13, 0.71, 0.20, 0.82, 0.16, 0.86), 4: (0.10, 0.83, 0.12, 0.84, 0.13, 0.86),

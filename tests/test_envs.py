@@ -265,6 +265,7 @@ def test_mountain_car_new_velocity_ordering_by_hand() -> None:
 
 
 def test_mountain_car_left_wall_and_goal() -> None:
+    assert gym.make("MountainCar-HAPI-v0").unwrapped.params.left_wall == "inelastic"
     env = gym.make("MountainCar-HAPI-v0")
     env.reset(options={"state": [-1.49, -0.05]})
     obs, *_ = env.step(0)
@@ -276,7 +277,7 @@ def test_mountain_car_left_wall_and_goal() -> None:
 
 @pytest.mark.parametrize("left_wall", ["reset", "inelastic"])
 def test_mountain_car_left_wall_traps_only_when_read_literally(left_wall: str) -> None:
-    """'reset' (the default): a car resting against the wall never leaves it; 'inelastic': it drives away."""
+    """'inelastic' (the default): a car resting against the wall drives away; 'reset': it never leaves it."""
     env = gym.make("MountainCar-HAPI-v0", left_wall=left_wall)
     env.reset(options={"state": [-1.49, -0.05]})
     obs, *_ = env.step(0)

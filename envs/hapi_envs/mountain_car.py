@@ -12,10 +12,11 @@ from gymnasium import spaces
 from hapi_envs.core import TemplateEnv
 
 POSITION_UPDATES = ("old_velocity", "new_velocity")
-#: "reset": v' = 0 whenever p' lies on the left bound (the paper's sentence read literally; with the old-velocity
-#: position update a car at rest against the wall then never leaves it, whatever it does); "inelastic": only a
-#: velocity into the wall is stopped (Sutton and Barto's and Gymnasium's rule), so the car can drive away.
-LEFT_WALLS = ("reset", "inelastic")
+#: "inelastic" (default): only a velocity into the wall is stopped, so a car resting against it can drive away
+#: (Sutton and Barto's rule, from whom the paper's sentence comes: with their new-velocity position update, "v is reset
+#: when p reaches the left bound" stops only a car moving left); "reset": v' = 0 whenever p' lies on the left bound
+#: (the sentence read literally: with the printed old-velocity update a car at rest against the wall never leaves it).
+LEFT_WALLS = ("inelastic", "reset")
 
 MOUNTAIN_CAR_NOISE: dict[str, tuple[str, str, float]] = {
     # name: (perturbed term, distribution, paper's level: uniform half-width or Gaussian standard deviation)
@@ -38,7 +39,7 @@ class MountainCarParams:
     goal_position: float = 0.45
     start: tuple[float, float] = (-0.5, 0.0)
     position_update: str = "old_velocity"
-    left_wall: str = "reset"
+    left_wall: str = "inelastic"
     noise: str | None = None
     noise_level: float | None = None
     """Overrides the paper's level of ``noise`` (uniform half-width or Gaussian standard deviation)."""
@@ -204,9 +205,9 @@ class MountainCarEnv(TemplateEnv[np.ndarray]):
     ## Arguments
 
     ``noise``: None (Model 1) or a key of ``MOUNTAIN_CAR_NOISE``; ``noise_level`` overrides its level;
-    ``position_update``: ``"old_velocity"`` (default) or ``"new_velocity"``; ``left_wall``: ``"reset"`` (default, the
-    paper read literally: a car resting against the left wall stays there for good) or ``"inelastic"`` (only a
-    velocity into the wall is stopped); ``render_mode``: ``"rgb_array"``.
+    ``position_update``: ``"old_velocity"`` (default) or ``"new_velocity"``; ``left_wall``: ``"inelastic"`` (default:
+    only a velocity into the wall is stopped) or ``"reset"`` (the paper's sentence read literally: with the old-velocity
+    update a car resting against the left wall stays there for good); ``render_mode``: ``"rgb_array"``.
     Registered as ``MountainCar-HAPI-v0`` and ``MountainCar{GravityUniform,GravityGaussian,ActionUniform,
     ActionGaussian}-HAPI-v0``. ``mountain_car_step`` is the same dynamics on arrays.
     """
@@ -220,7 +221,7 @@ class MountainCarEnv(TemplateEnv[np.ndarray]):
         position_update: str = "old_velocity",
         noise_level: float | None = None,
         render_mode: str | None = None,
-        left_wall: str = "reset",
+        left_wall: str = "inelastic",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
