@@ -61,20 +61,19 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
 #: The paper's settings with one choice changed that the paper does not state (section IV-B gives gamma, the widths,
 #: beta, N_min, epsilon-greedy collection with "a small positive" eta and an online API re-solved "in every time step").
 PAPER_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
-    "paper": ("the paper's settings (eta 0.1, ridge 1e-8, ALD 0.05, re-solve every 50 steps, a dictionary per node)",
+    "paper": ("the paper's settings (eta 0.1, ridge 1e-8, ALD 0.01, re-solve every 50 steps, a dictionary per node)",
               PAPER_SETTINGS),
     "paper_eta_0.2": ("eta 0.2", {**PAPER_SETTINGS, "exploration_rate": 0.2}),
     "paper_eta_0.3": ("eta 0.3", {**PAPER_SETTINGS, "exploration_rate": 0.3}),
     "paper_ridge_1e-6": ("ridge 1e-6", {**PAPER_SETTINGS, "ridge": 1e-6}),
     "paper_ridge_1e-4": ("ridge 1e-4", {**PAPER_SETTINGS, "ridge": 1e-4}),
-    "paper_ald_0.01": ("ALD threshold 0.01 (the paper's for the robot, the only one it states)",
-                       {**PAPER_SETTINGS, "ald_threshold": 0.01}),
+    "paper_ald_0.05": ("ALD threshold 0.05, the library's (mountain_car_tables.py --config paper_ald_0.05)",
+                       {**PAPER_SETTINGS, "ald_threshold": 0.05}),
     "paper_every_10": ("online re-solve every 10 steps", {**PAPER_SETTINGS, "train_freq": 10}),
     "paper_every_step": ("online re-solve every step, as the paper words it", {**PAPER_SETTINGS, "train_freq": 1}),
     "paper_shared": ("one dictionary for all nodes (shared_features=True)", {**PAPER_SETTINGS, "shared_features": True}),
     "paper_tree": ("beyond the paper: the collection's online API is HAPI, epsilon-greedy on the combined policy once "
-                   "a goal was reached, refitted every 250 steps (mountain_car_tables.py --config "
-                   "paper_tree_collection, there on the literal wall)",
+                   "a goal was reached, refitted every 250 steps",
                    {**PAPER_SETTINGS, "collection_policy": "tree", "tree_refit_freq": 250}),
 }
 ALL_VARIANTS = {**VARIANTS, **PAPER_VARIANTS}

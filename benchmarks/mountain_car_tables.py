@@ -9,6 +9,7 @@ from (-0.5, 0). Runs are resumable records (``sb3_hapi.sweep``): a killed sweep 
     python benchmarks/mountain_car_tables.py --config default --runs 100 --episodes 10
     python benchmarks/mountain_car_tables.py --config paper --figures --runs 100  # + N = 1..30 curves
     python benchmarks/mountain_car_tables.py --config paper_tree_collection --runs 100  # collecting with HAPI
+    python benchmarks/mountain_car_tables.py --config paper_ald_0.05 --runs 100   # the library's ALD threshold
     python benchmarks/mountain_car_tables.py --config paper_literal_wall --runs 100   # env: left_wall="reset"
     python benchmarks/mountain_car_tables.py --config default_literal_wall --runs 100 --episodes 10
 
@@ -37,24 +38,28 @@ MODELS = {
 # LSTDQ: the paper has no ridge. 1e-8 came out best of the unstated choices in `benchmarks/ablation.py --base paper`
 # (Model 1, N = 10, seeds 0-49: 0.84 success against 0.66 at 1e-6) and then raised the success rate in 13 of the 15
 # cells at 100 runs each, both on the literal left wall; `paper_ridge_1e-6` keeps the earlier choice for comparison.
-# The online re-solve every 50 steps stands for the paper's "every time step" (REFERENCE: 50-250 steps are equivalent).
-# One tree, as the paper (selection=None: no model-based choice among candidate trees).
+# The ALD threshold 0.01 is the paper's one stated value (section IV-C, the robot; IV-B gives none); the library's
+# 0.05, used before, is `paper_ald_0.05`. The online re-solve every 50 steps stands for the paper's "every time step"
+# (REFERENCE: 50-250 steps are equivalent). One tree, as the paper (selection=None: no model-based choice among
+# candidate trees).
 CONFIGS: dict[str, dict[str, Any]] = {
     "paper": dict(kernel_widths=(0.5, 0.05), gamma=0.9, beta=0.3, n_min=100, exploration_rate=0.1, sticky_steps=1,
                   train_freq=50, resolve_growth=0.0, shared_features=False, node_init="random", ridge=1e-8,
-                  selection=None),
+                  ald_threshold=0.01, selection=None),
     "default": {},
 }
-CONFIGS["paper_ridge_1e-6"] = {**CONFIGS["paper"], "ridge": 1e-6}
+# The configs below keep the records they were measured with: the paper's settings at the library's ALD threshold.
+CONFIGS["paper_ald_0.05"] = {**CONFIGS["paper"], "ald_threshold": 0.05}
+CONFIGS["paper_ridge_1e-6"] = {**CONFIGS["paper_ald_0.05"], "ridge": 1e-6}
 # Beyond the paper (REFERENCE lists it so): the collection's online API is HAPI itself once a goal was reached,
 # epsilon-greedy on the combined policy of Algorithms 1-2, refitted every 250 steps, instead of the flat online
 # KLSPI estimate that stalls at the bottom in 8-29% of the `paper_literal_wall` collections. The final fits are the
 # paper's.
-CONFIGS["paper_tree_collection"] = {**CONFIGS["paper"], "collection_policy": "tree", "tree_refit_freq": 250}
+CONFIGS["paper_tree_collection"] = {**CONFIGS["paper_ald_0.05"], "collection_policy": "tree", "tree_refit_freq": 250}
 # The paper's settings and the defaults on the env with the left wall read literally (left_wall="reset": v is reset
 # whenever p' lies on the bound, so with the printed old-velocity update a car resting against the wall stays there
 # for good), MountainCar-HAPI-v0's default until the registered env moved to the inelastic wall.
-CONFIGS["paper_literal_wall"] = dict(CONFIGS["paper"])
+CONFIGS["paper_literal_wall"] = dict(CONFIGS["paper_ald_0.05"])
 CONFIGS["default_literal_wall"] = {}
 #: Env arguments of the configs that do not run the registered env as is. `paper_ridge_1e-6` and
 #: `paper_tree_collection` were measured on the literal wall and are kept there (not rerun on the new default).
