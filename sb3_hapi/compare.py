@@ -18,7 +18,8 @@ Every run is an rl-zoo3 run (:class:`~sb3_hapi.zoo.HapiExperimentManager`) with 
   evaluated on P3ATTrackerEval-HAPI-v0). A run records success, steps to goal, environment steps used and
   training wall time. Tables give 95% intervals: Wilson for success rates, Student t for mean steps to goal.
 - **Steps to 0.9 success**: the first evaluation step at which the success rate across seeds reaches 0.9
-  (baselines: along the zoo-budget learning curve; HAPI: the first scale that reaches it).
+  (baselines: along the zoo-budget learning curve, and for the multiples of HAPI's also at the smaller budget's
+  runs; HAPI: the first scale that reaches it).
 
 Writes ``<out>/results.md``, ``<out>/success_vs_env_steps.png``, ``<out>/steps_to_goal_vs_env_steps.png`` and
 ``<out>/records.jsonl`` (one line per run, :func:`sb3_hapi.sweep.run_sweep`: an interrupted comparison resumes
@@ -324,6 +325,8 @@ def _summaries(records: Sequence[Mapping[str, Any]], algos: Sequence[str]) -> tu
         algo, display = parse_algo(name)[0], _display(name)
         variants = list(dict.fromkeys(r["variant"] for r in records if _name(r) == name))
         hapi_points, hapi_rows = [], []
+        evidence: list[dict[str, Any]] = []  # a baseline's curve points and its smaller budgets' final points
+        zoo_row: dict[str, Any] | None = None
         for variant in variants:
             every_run = [r for r in records if _name(r) == name and r.get("variant") == variant]
             # a failed run (an exception, listed in the report) produced no policy: it counts as unsuccessful
@@ -344,12 +347,17 @@ def _summaries(records: Sequence[Mapping[str, Any]], algos: Sequence[str]) -> tu
             elif variant == "zoo":
                 curve = _curve(ok)
                 row["to_target"] = _reaching(curve)
+                evidence += curve
+                zoo_row = row
                 series.append({"name": name, "label": f"{display} ({row['label']}, learning curve)", "rows": curve,
                                "curve": True})
             else:
                 row["to_target"] = _reaching([final])
+                evidence.append(final)
                 series.append({"name": name, "label": f"{display} ({row['label']})", "rows": [final], "curve": False,
                                "marker": "s"})
+        if zoo_row is not None:  # a separately trained smaller budget may reach the target before the curve shows it
+            zoo_row["to_target_any"] = _reaching(sorted(evidence, key=lambda point: point["env_steps"]))
         if hapi_points:
             for row in hapi_rows:
                 row["to_target"] = _reaching(hapi_points)
@@ -369,20 +377,28 @@ def _target_cell(row: Mapping[str, Any]) -> str:
 
 
 def _efficiency_lines(table_rows: Rows, reference: str) -> list[str]:
-    """Each baseline's env steps to the success target as a multiple of the reference (HAPI) algorithm's."""
+    """Each baseline's env steps to the success target as a multiple of the reference (HAPI) algorithm's.
+
+    A baseline's steps count its zoo-budget learning curve and its runs at smaller budgets (``to_target_any``):
+    the curve is evaluated every ``budget / --curve-points`` steps, so a smaller budget can show the target earlier.
+    """
     ref = next((r["to_target"] for r in table_rows if r["name"] == reference and r["to_target"][0] is not None), None)
     if ref is None:
         return []
     lines = []
     for row in table_rows:
-        first, held = row["to_target"]
+        first, held = row.get("to_target_any") or row["to_target"]
         if row["name"] == reference or first is None or not str(row["label"]).startswith("zoo budget"):
             continue
         ratios = [f"{first / ref[0]:.1f} times {reference}'s by the first crossing"]
         if held is not None and ref[1] is not None:
             ratios.append(f"{held / ref[1]:.1f} times by the crossing it holds")
-        lines.append(f"- {row['name']} ({row['label']}): {_fmt_steps(first)} env steps to success >= {SUCCESS_TARGET} "
-                     f"({_fmt_steps(held)} held), {' and '.join(ratios)} ({_fmt_steps(ref[0])} / {_fmt_steps(ref[1])}).")
+        curve_first = row["to_target"][0]
+        source = ("" if first == curve_first else
+                  f", at a smaller budget's runs (its learning curve: {_fmt_steps(curve_first)})")
+        lines.append(f"- {row['name']} ({row['label']}): {_fmt_steps(first)} env steps to success >= {SUCCESS_TARGET}"
+                     f"{source} ({_fmt_steps(held)} held), {' and '.join(ratios)} ({_fmt_steps(ref[0])} / "
+                     f"{_fmt_steps(ref[1])}).")
     return [f"Environment steps to a success rate of {SUCCESS_TARGET}, against {reference}:", "", *lines, ""] if lines else []
 
 
@@ -424,7 +440,8 @@ def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Seque
         f"a Student-t 95% interval. *Env steps to success >= {SUCCESS_TARGET}*: baselines, the first evaluation "
         "along the zoo-budget learning curve where the success rate across seeds reaches it, and in brackets the "
         "first from which it stays there to the end of the budget; HAPI algorithms, the same over their budgets "
-        "(`--hapi-scales`, at each budget's mean env steps); `-` where it is not reached.",
+        "(`--hapi-scales`, at each budget's mean env steps); `-` where it is not reached. The multiples below also "
+        "count each baseline's runs at the smaller budget as a point of its curve.",
         "",
     ]
     if matched is not None:

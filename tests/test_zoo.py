@@ -164,6 +164,10 @@ def test_efficiency_lines_give_each_baselines_steps_to_target_as_a_multiple_of_h
     body = [line for line in lines if line.startswith("- ")]
     assert len(body) == 1 and "8.0 times HKLSPI's by the first crossing" in body[0] and "40.0 times" in body[0]
     assert _efficiency_lines([{**rows[0], "to_target": (None, None)}, rows[2]], "HKLSPI") == []
+    # a smaller budget's runs that reach the target before the curve's first evaluation count
+    earlier = {**rows[2], "to_target_any": (6000.0, 6000.0)}
+    line = next(x for x in _efficiency_lines([rows[0], earlier], "HKLSPI") if x.startswith("- "))
+    assert "6,000 env steps" in line and "its learning curve: 24,000" in line and "2.0 times HKLSPI's" in line
 
 
 @pytest.mark.parametrize("path", sorted(CONFIGS.glob("*lspi*.yml")), ids=lambda p: p.stem)
