@@ -108,7 +108,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
 
 def write_report(records: list[dict[str, Any]], env_id: str, runs: int, path: Path, wall: float, command: str,
                  workers: int, base_name: str = "defaults") -> None:
-    from sb3_hapi.sweep import format_interval, markdown_table, summarise
+    from sb3_hapi.experiments.sweep import format_interval, markdown_table, summarise
 
     rows = summarise(records, by=["variant"], metrics=["success", "steps", "optimal_within_10pct", "samples", "seconds",
                                                        "nodes", "few_goals"])
@@ -167,7 +167,7 @@ def main() -> None:
                         help="a subset of the base's variants (default: all of them)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    from sb3_hapi.sweep import run_sweep
+    from sb3_hapi.experiments.sweep import run_sweep
 
     variants = args.variants or list(VARIANTS if args.base == "defaults" else PAPER_VARIANTS)
     tasks = [{"variant": v, "env_id": args.env, "seed": s} for s in range(args.runs) for v in variants]

@@ -134,7 +134,7 @@ def goals_collected(model: Any) -> int:
 def collection_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (model, N): the share of runs whose collection reached the goal at most ``FEW_GOALS`` times, and
     HKLSPI's success rate in those runs and in the others (the collection caps what any fit can reach)."""
-    from sb3_hapi.sweep import summarise
+    from sb3_hapi.experiments.sweep import summarise
 
     marked = [{**r, "few_goals": r["goals_collected"] <= FEW_GOALS} for r in records
               if r.get("status") == "ok" and "goals_collected" in r]
@@ -150,7 +150,7 @@ def collection_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def write_tables(records: list[dict[str, Any]], config: str, episodes: list[int], path: Path, wall: float) -> None:
-    from sb3_hapi.sweep import format_interval, markdown_table, summarise
+    from sb3_hapi.experiments.sweep import format_interval, markdown_table, summarise
 
     rows = summarise(records, by=["model", "episodes"],
                      metrics=["klspi_success", "hklspi_success", "klspi_steps", "hklspi_steps", "samples", "tree_nodes",
@@ -212,7 +212,7 @@ def plot_curves(records: list[dict[str, Any]], config: str, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sb3_hapi.sweep import summarise
+    from sb3_hapi.experiments.sweep import summarise
 
     rows = [r for r in summarise(records, by=["model", "episodes"], metrics=["klspi_success", "hklspi_success",
                                                                            "klspi_steps", "hklspi_steps"])
@@ -251,7 +251,7 @@ def main() -> None:
                         help="seeds first-seed .. first-seed + runs - 1 (default 0; otherwise the files are suffixed "
                              "_seeds<first>-<last>: fresh seeds for a check out of the sample settings were chosen on)")
     args = parser.parse_args()
-    from sb3_hapi.sweep import run_sweep
+    from sb3_hapi.experiments.sweep import run_sweep
 
     tasks = tasks_for(args.config, args.models, args.episodes, args.runs, args.first_seed)
     curve_episodes = sorted(set(args.episodes) | {1, 2, 5, 15, 25}) if args.figures else []

@@ -127,11 +127,11 @@ class StageTimer:
 
 def fit_stages(timer: StageTimer) -> None:
     """Wrap the stages of a fit / an online re-solve (the library is not edited: module attributes are patched)."""
-    import sb3_hapi.api as api
     import sb3_hapi.common as common
-    import sb3_hapi.online as online
-    from sb3_hapi.features import KernelFeatures
-    from sb3_hapi.lstdq import LSTDQSystem
+    import sb3_hapi.core.online as online
+    import sb3_hapi.core.solver as api
+    from sb3_hapi.core.features import KernelFeatures
+    from sb3_hapi.core.lstdq import LSTDQSystem
 
     timer.wrap(common, "batch_from_buffer", "replay buffer -> batch")
     timer.wrap(api, "ald_dictionary", "ALD dictionary")
@@ -189,7 +189,7 @@ def mountain_car_transitions(m: int, seed: int) -> dict[str, np.ndarray]:
 # ------------------------------------------------------------------------------------ 1. LSTDQ efficiency
 def part_lstdq(quick: bool) -> dict[str, Any]:
     """Throughput of one LSTDQ policy evaluation against a plain ``F^T F'`` of the same shapes."""
-    from sb3_hapi.lstdq import LSTDQSystem, greedy_actions
+    from sb3_hapi.core.lstdq import LSTDQSystem, greedy_actions
 
     if quick:
         grid = [(10_000, 20), (10_000, 100), (30_000, 100)]
@@ -266,8 +266,8 @@ def part_backends(quick: bool) -> dict[str, Any]:
     """numpy and torch (CPU) policy iteration on the same problem: same weights, time ratio."""
     import torch
 
-    from sb3_hapi.backends import torch_policy_iteration
-    from sb3_hapi.lstdq import LSTDQSystem, policy_iteration
+    from sb3_hapi.core.backends import torch_policy_iteration
+    from sb3_hapi.core.lstdq import LSTDQSystem, policy_iteration
 
     m, k = (20_000, 50) if quick else (200_000, 100)
     rng = np.random.default_rng(0)
@@ -381,8 +381,8 @@ def dense_lspi(features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, n
 
 def part_mushroom(quick: bool, install: bool) -> dict[str, Any]:
     """Our LSPI against mushroom-rl 1.10.2's on identical samples and features."""
-    from sb3_hapi.features import KernelFeatures
-    from sb3_hapi.lstdq import LSTDQSystem, policy_iteration
+    from sb3_hapi.core.features import KernelFeatures
+    from sb3_hapi.core.lstdq import LSTDQSystem, policy_iteration
 
     python, versions = ensure_mushroom(install)
     if python is None:

@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from sb3_hapi.api import AldKernelSpec, ApiSolver, FeatureSpec, FixedFeatureSpec
 from sb3_hapi.common import ApiAlgorithm, HierarchyConfig, check_integer, check_real
-from sb3_hapi.features import KernelFeatures, PolynomialFeatures
+from sb3_hapi.core.features import KernelFeatures, PolynomialFeatures
+from sb3_hapi.core.solver import AldKernelSpec, ApiSolver, FeatureSpec, FixedFeatureSpec
 
 __all__ = ["HIERARCHY_ARGUMENTS", "HKLSPI", "HLSPI", "KERNEL_CANDIDATES", "KLSPI", "LINEAR_CANDIDATES", "LSPI"]
 
@@ -275,7 +275,7 @@ _HIER_DOC = """
     :param node_init: initial policy of each node's policy iteration: ``"parent"`` (the parent's final policy, a warm
         start; default) or ``"random"`` (a fresh seeded random policy, as the root's).
 
-    Choice of the final tree (beyond the paper; **model-based**, :mod:`sb3_hapi.selection`):
+    Choice of the final tree (beyond the paper; **model-based**, :mod:`sb3_hapi.core.selection`):
 
     :param selection: ``"model"`` (default): fit one tree per candidate on the same samples, roll each tree's policy out
         in a k-nearest-neighbour local-linear model of the samples from the collected episodes' start states, and keep

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EventCallback
 
-from sb3_hapi.tree import DecompositionTree, TreeNode
+from sb3_hapi.core.tree import DecompositionTree, TreeNode
 
 __all__ = ["HAPICallback", "TreeRecorder", "dispatch_tree_event"]
 

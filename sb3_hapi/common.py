@@ -1,8 +1,8 @@
 """The shared Stable-Baselines3 plumbing of LSPI, KLSPI, HLSPI and HKLSPI.
 
-An algorithm here is composed of a base API solver (:class:`~sb3_hapi.api.ApiSolver`, with the
+An algorithm here is composed of a base API solver (:class:`~sb3_hapi.core.solver.ApiSolver`, with the
 features each subclass chooses) and, for the hierarchical algorithms, the HAPI decomposition
-(:func:`~sb3_hapi.tree.decompose`). SB3 supplies the environment handling, the replay buffer,
+(:func:`~sb3_hapi.core.tree.decompose`). SB3 supplies the environment handling, the replay buffer,
 callbacks, logging, ``save``/``load`` and ``predict``.
 """
 
@@ -38,14 +38,14 @@ from stable_baselines3.common.vec_env import VecEnv
 from threadpoolctl import threadpool_limits
 
 import hapi_envs  # noqa: F401  (registers the paper's environments)
-from sb3_hapi.api import ApiSolver, FeatureSpec, SampleBatch
 from sb3_hapi.callbacks import dispatch_tree_event
-from sb3_hapi.features import FeatureMap, KernelFeatures, gaussian_kernel
-from sb3_hapi.lstdq import NumericalError, q_values
-from sb3_hapi.online import OnlineApi
+from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
+from sb3_hapi.core.lstdq import NumericalError, q_values
+from sb3_hapi.core.online import OnlineApi
+from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, predicted_steps
+from sb3_hapi.core.solver import ApiSolver, FeatureSpec, SampleBatch
+from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, combine_policies, decompose, fit_root
 from sb3_hapi.policies import HAPIPolicy
-from sb3_hapi.selection import TransitionModel, choose, episode_starts, jittered, predicted_steps
-from sb3_hapi.tree import DecompositionTree, RootFit, TreeNode, combine_policies, decompose, fit_root
 from sb3_hapi.vec_env import wrap_env
 
 __all__ = ["ApiAlgorithm", "HAPIWarning", "HierarchyConfig", "batch_from_buffer", "replay_buffer_from_arrays"]
@@ -59,7 +59,7 @@ ILL_CONDITIONED = 1e12  # condition number above which a fit's feature matrix is
 
 @dataclass(frozen=True)
 class HierarchyConfig:
-    """Hyperparameters of Algorithm 1 (see :func:`sb3_hapi.tree.decompose`)."""
+    """Hyperparameters of Algorithm 1 (see :func:`sb3_hapi.core.tree.decompose`)."""
 
     beta: float = 0.3
     n_min: int = 100
@@ -68,7 +68,7 @@ class HierarchyConfig:
     shared_features: bool = True
     node_init: str = "parent"
     #: ``"model"``: fit one tree per candidate and keep the one with the fewest steps to the goal predicted in a
-    #: model of the samples (:mod:`sb3_hapi.selection`); ``None``: one tree with the settings above.
+    #: model of the samples (:mod:`sb3_hapi.core.selection`); ``None``: one tree with the settings above.
     selection: str | None = None
     #: Candidates as ``(beta, width_scale)``; the first should be ``(beta, 1.0)``, the settings above.
     candidates: tuple[tuple[float, float], ...] = ()
@@ -581,7 +581,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     def _fit_candidates(self, batch: SampleBatch, candidates: list[tuple[float, float]]) -> list[DecompositionTree]:
         """One tree per ``(beta, width_scale)`` candidate on ``batch``.
 
-        Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.tree.fit_root`); the first
+        Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.core.tree.fit_root`); the first
         candidate (the model's own settings) draws from the fit generator exactly as a single fit would, so it is
         the tree ``selection=None`` gives. Fits run on ``selection_threads`` threads (1: inline).
         """

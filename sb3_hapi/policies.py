@@ -9,13 +9,13 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 
-from sb3_hapi.tree import DecompositionTree
+from sb3_hapi.core.tree import DecompositionTree
 
 __all__ = ["HAPIPolicy"]
 
 
 class HAPIPolicy(BasePolicy):
-    """Greedy policy of a :class:`~sb3_hapi.tree.DecompositionTree` (a single node for flat LSPI/KLSPI).
+    """Greedy policy of a :class:`~sb3_hapi.core.tree.DecompositionTree` (a single node for flat LSPI/KLSPI).
 
     It has no torch parameters: the tree (weights, thresholds, dictionaries) is numpy data owned by
     the algorithm and saved with it. ``predict`` is deterministic and vectorised over a batch.

@@ -43,7 +43,7 @@ def flaky_run(task: dict[str, Any]) -> dict[str, Any]:
 if __name__ == "__main__":
     from sweep_helpers import toy_run as importable_toy_run  # not __main__.toy_run: workers unpickle it by name
 
-    from sb3_hapi.sweep import run_sweep
+    from sb3_hapi.experiments.sweep import run_sweep
 
     records_path, n_tasks, workers = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
     run_sweep(toy_tasks(n_tasks), importable_toy_run, records_path, workers=workers, progress=False)

@@ -22,8 +22,8 @@ from stable_baselines3.common.monitor import Monitor
 from hapi_envs.chain import chain_transitions
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, HAPIPolicy, TreeRecorder, replay_buffer_from_arrays
 from sb3_hapi.common import HAPIWarning
+from sb3_hapi.core.tree import DecompositionTree
 from sb3_hapi.evaluation import goal_rollout
-from sb3_hapi.tree import DecompositionTree
 
 MC = "MountainCar-HAPI-v0"
 START = {"state": [-0.5, 0.0]}
@@ -134,7 +134,7 @@ def test_default_budget_is_collection_episodes(mountain_car_models) -> None:
 @pytest.mark.parametrize("growth", [0.0, 0.2])
 def test_online_resolve_schedule(growth: float, monkeypatch: pytest.MonkeyPatch) -> None:
     """resolve_growth=0 re-solves every train_freq steps; 0.2 only once the buffer grew by a fifth (geometric)."""
-    from sb3_hapi.online import OnlineApi
+    from sb3_hapi.core.online import OnlineApi
 
     sizes: list[tuple[int, int]] = []
     solve = OnlineApi.solve

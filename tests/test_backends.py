@@ -11,10 +11,10 @@ import torch
 from threadpoolctl import threadpool_limits
 
 from hapi_envs.mountain_car import MountainCarParams, mountain_car_step
-from sb3_hapi.api import AldKernelSpec, ApiSolver, SampleBatch
-from sb3_hapi.backends import resolve_device, torch_policy_iteration
-from sb3_hapi.features import ald_dictionary
-from sb3_hapi.lstdq import LSTDQSystem, NumericalError, policy_iteration
+from sb3_hapi.core.backends import resolve_device, torch_policy_iteration
+from sb3_hapi.core.features import ald_dictionary
+from sb3_hapi.core.lstdq import LSTDQSystem, NumericalError, policy_iteration
+from sb3_hapi.core.solver import AldKernelSpec, ApiSolver, SampleBatch
 
 RTOL = 1e-8
 

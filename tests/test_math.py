@@ -7,16 +7,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sb3_hapi.api import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
-from sb3_hapi.features import (
+from sb3_hapi.core.features import (
     KernelFeatures,
     PolynomialFeatures,
     ald_dictionary,
     ald_residuals,
     gaussian_kernel,
 )
-from sb3_hapi.lstdq import LSTDQSystem, lstdq, policy_iteration
-from sb3_hapi.tree import combine_policies, decompose, split_samples
+from sb3_hapi.core.lstdq import LSTDQSystem, lstdq, policy_iteration
+from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
+from sb3_hapi.core.tree import combine_policies, decompose, split_samples
 
 
 class OneHot:
@@ -249,8 +249,8 @@ def test_non_finite_samples_are_rejected_with_the_row() -> None:
 
 def test_online_api_incremental_blocks_equal_a_fresh_build() -> None:
     """Appending samples and ALD centres must give the same normal equations as building from scratch."""
-    from sb3_hapi.api import AldKernelSpec
-    from sb3_hapi.online import OnlineApi
+    from sb3_hapi.core.online import OnlineApi
+    from sb3_hapi.core.solver import AldKernelSpec
 
     rng = np.random.default_rng(7)
     obs = np.column_stack([rng.uniform(-1.5, 0.5, 3000), rng.uniform(-0.07, 0.07, 3000)])
@@ -366,8 +366,8 @@ def test_property_ald_residuals_at_most_threshold(seed: int, threshold: float, m
 
 def test_trees_grown_from_one_root_equal_separate_decompositions() -> None:
     """fit_root + decompose(root=) is decompose; one root serves several betas and is left unchanged."""
-    from sb3_hapi.api import AldKernelSpec
-    from sb3_hapi.tree import fit_root
+    from sb3_hapi.core.solver import AldKernelSpec
+    from sb3_hapi.core.tree import fit_root
 
     batch = goal_batch(np.random.default_rng(9))
     solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
@@ -389,7 +389,7 @@ def test_stacked_node_features_give_the_node_by_node_q_values() -> None:
     """A dictionary per node: _q featurises once over the stacked centres, with the same numbers as each node alone."""
     import pickle
 
-    from sb3_hapi.api import AldKernelSpec
+    from sb3_hapi.core.solver import AldKernelSpec
 
     rng = np.random.default_rng(11)
     batch = goal_batch(rng)
@@ -407,8 +407,8 @@ def test_stacked_node_features_give_the_node_by_node_q_values() -> None:
 
 
 def test_online_api_extend_grows_the_batch_and_then_refuses_to_solve() -> None:
-    from sb3_hapi.api import AldKernelSpec
-    from sb3_hapi.online import OnlineApi
+    from sb3_hapi.core.online import OnlineApi
+    from sb3_hapi.core.solver import AldKernelSpec
 
     rng = np.random.default_rng(3)
     obs = rng.uniform(-1, 1, (200, 2))

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from hapi_envs.chain import chain_optimal_actions, chain_states, chain_transitions  # noqa: E402
 from hapi_envs.mountain_car import MountainCarParams, mountain_car_step  # noqa: E402
 from sb3_hapi import HKLSPI, DecompositionTree, replay_buffer_from_arrays  # noqa: E402
-from sb3_hapi.plotting import (  # noqa: E402
+from sb3_hapi.experiments.plotting import (  # noqa: E402
     plot_local_policies_1d,
     plot_node_values_1d,
     plot_policy,

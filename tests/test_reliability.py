@@ -29,10 +29,10 @@ from stable_baselines3.common.logger import configure
 
 from hapi_envs.chain import chain_transitions
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, replay_buffer_from_arrays
-from sb3_hapi.api import ApiSolver, QFunction
 from sb3_hapi.common import HAPIWarning
-from sb3_hapi.lstdq import NumericalError, PolicyIterationInfo
-from sb3_hapi.tree import DecompositionTree, TreeNode
+from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo
+from sb3_hapi.core.solver import ApiSolver, QFunction
+from sb3_hapi.core.tree import DecompositionTree, TreeNode
 
 MC = "MountainCar-HAPI-v0"
 CHAIN = "Chain-HAPI-v0"
@@ -294,7 +294,7 @@ def test_loading_something_that_is_not_a_model(saved_model: Path, tmp_path: Path
             content = source.read(name)
             if name == "data":
                 data = json.loads(content)
-                data["tree"][":serialized:"] = base64.b64encode(b"\x80\x04csb3_hapi.tree\nRenamedTree\n.").decode()
+                data["tree"][":serialized:"] = base64.b64encode(b"\x80\x04csb3_hapi.core.tree\nRenamedTree\n.").decode()
                 content = json.dumps(data).encode()
             target.writestr(name, content)
     with pytest.raises(ValueError, match=r"its 'tree' cannot be unpickled \(.*RenamedTree.*incompatible version"):

@@ -1,4 +1,4 @@
-"""The model-based choice of the final tree (sb3_hapi.selection): the model, the rollouts, the choice, the wiring.
+"""The model-based choice of the final tree (sb3_hapi.core.selection): the model, the rollouts, the choice, the wiring.
 
 One default 10-episode mountain-car collection (seed 0, about 2 s) is learned once per module; the
 candidate fits then reuse its replay buffer.
@@ -16,10 +16,10 @@ from stable_baselines3.common.callbacks import CallbackList
 
 from hapi_envs.chain import chain_transitions
 from sb3_hapi import HKLSPI, HLSPI, TreeRecorder
-from sb3_hapi.api import SampleBatch
 from sb3_hapi.common import HAPIWarning, batch_from_buffer
+from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, local_linear_predict, predicted_steps
+from sb3_hapi.core.solver import SampleBatch
 from sb3_hapi.evaluation import goal_rollout
-from sb3_hapi.selection import TransitionModel, choose, episode_starts, jittered, local_linear_predict, predicted_steps
 
 MC = "MountainCar-HAPI-v0"
 

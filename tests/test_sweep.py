@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from sweep_helpers import SLEEP_ENV, flaky_run, toy_run, toy_tasks
 
-from sb3_hapi.sweep import (
+from sb3_hapi.experiments.sweep import (
     TIMING_FIELDS,
     format_interval,
     load_records,

@@ -18,9 +18,9 @@ optuna = pytest.importorskip("optuna")
 from rl_zoo3.exp_manager import ExperimentManager  # noqa: E402
 
 from sb3_hapi import HKLSPI  # noqa: E402
-from sb3_hapi.compare import _efficiency_lines, _reaching, load_config, scale_budget  # noqa: E402
-from sb3_hapi.lstdq import NumericalError  # noqa: E402
-from sb3_hapi.zoo import HapiExperimentManager, main, pruning_objective, sample_hapi_params  # noqa: E402
+from sb3_hapi.core.lstdq import NumericalError  # noqa: E402
+from sb3_hapi.experiments.compare import _efficiency_lines, _reaching, load_config, scale_budget  # noqa: E402
+from sb3_hapi.experiments.zoo import HapiExperimentManager, main, pruning_objective, sample_hapi_params  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "zoo_configs"
@@ -173,7 +173,7 @@ def test_efficiency_lines_give_each_baselines_steps_to_target_as_a_multiple_of_h
 @pytest.mark.parametrize("path", sorted(CONFIGS.glob("*lspi*.yml")), ids=lambda p: p.stem)
 def test_every_hapi_zoo_config_builds_its_algorithm(path: Path) -> None:
     """Each entry's keys (but rl-zoo3's own) are keyword arguments of the file's algorithm, and valid."""
-    from sb3_hapi.zoo import HAPI_ALGOS
+    from sb3_hapi.experiments.zoo import HAPI_ALGOS
 
     algo = HAPI_ALGOS[path.stem.split("_")[0]]
     for env_id, entry in yaml.safe_load(path.read_text()).items():
@@ -183,7 +183,7 @@ def test_every_hapi_zoo_config_builds_its_algorithm(path: Path) -> None:
 
 
 def test_baseline_seeds_take_a_count_per_baseline() -> None:
-    from sb3_hapi.compare import parse_baseline_seeds
+    from sb3_hapi.experiments.compare import parse_baseline_seeds
 
     assert parse_baseline_seeds(None, 30) == {"": 30}
     assert parse_baseline_seeds(["10", "dqn=20"], 30) == {"": 10, "dqn": 20}
@@ -193,7 +193,7 @@ def test_baseline_seeds_take_a_count_per_baseline() -> None:
 
 
 def test_baseline_seeds_must_name_a_baseline_of_the_comparison() -> None:
-    from sb3_hapi.compare import main as compare_main
+    from sb3_hapi.experiments.compare import main as compare_main
 
     with pytest.raises(SystemExit, match="ppo, which is not a baseline"):
         compare_main(["--env", "Chain-HAPI-v0", "--algos", "hklspi", "dqn", "--baseline-seeds", "ppo=3"])

@@ -1,7 +1,10 @@
 """Environments of Xu et al., "Hierarchical approximate policy iteration with binary-tree state space decomposition".
 
-Importing the package registers the gymnasium ids listed in ``ENV_IDS``.
+Importing the package registers the gymnasium ids listed in ``ENV_IDS`` by entry-point strings, so nothing heavy
+is imported until an env is made: highway-env (and pygame) load only with the P3-AT tracker.
 """
+
+from typing import Any
 
 from hapi_envs.chain import (
     ChainEnv,
@@ -24,10 +27,21 @@ from hapi_envs.mountain_car import (
     mountain_car_terminal,
     mountain_car_transition,
 )
-from hapi_envs.p3at import P3ATParams, P3ATTrackerEnv, pd_turn_rate, unicycle_step
 from hapi_envs.registration import ENV_IDS, register_envs
 
 register_envs()
+
+_P3AT_NAMES = ("P3ATParams", "P3ATTrackerEnv", "pd_turn_rate", "unicycle_step")
+
+
+def __getattr__(name: str) -> Any:
+    """The P3-AT names, imported on first use (they need highway-env)."""
+    if name in _P3AT_NAMES:
+        from hapi_envs import p3at
+
+        return getattr(p3at, name)
+    raise AttributeError(f"module 'hapi_envs' has no attribute {name!r}")
+
 
 __all__ = [
     "ENV_IDS",

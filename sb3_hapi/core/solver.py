@@ -11,8 +11,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sb3_hapi.features import FeatureMap, ald_dictionary, as_states
-from sb3_hapi.lstdq import LSTDQSystem, PolicyIterationInfo, policy_iteration, q_values
+from sb3_hapi.core.features import FeatureMap, ald_dictionary, as_states
+from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, policy_iteration, q_values
 
 __all__ = [
     "AldKernelSpec",
@@ -144,7 +144,7 @@ class ApiSolver:
     :param ridge: relative ridge of the LSTDQ solve.
     :param max_iterations: cap on policy iterations.
     :param tol: relative weight-change tolerance.
-    :param backend: ``"numpy"`` (default) or ``"torch"`` (:mod:`sb3_hapi.backends`, on ``device``) for batch fits.
+    :param backend: ``"numpy"`` (default) or ``"torch"`` (:mod:`sb3_hapi.core.backends`, on ``device``) for batch fits.
     :param device: torch device of the torch backend (``"cuda"`` or ``"cpu"``).
     """
 
@@ -167,7 +167,7 @@ class ApiSolver:
         """Fit a Q-function on ``batch`` from a random initial policy (seeded by ``rng``) or ``initial_weights``."""
         fmap = self.feature_spec.build(batch) if feature_map is None else feature_map
         if self.backend == "torch":
-            from sb3_hapi.backends import torch_policy_iteration
+            from sb3_hapi.core.backends import torch_policy_iteration
 
             features, next_features = fmap(batch.obs), fmap(batch.next_obs)
             next_features[batch.terminated] = 0.0

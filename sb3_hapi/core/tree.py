@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sb3_hapi.api import ApiSolver, QFunction, SampleBatch
-from sb3_hapi.features import FeatureMap, KernelFeatures, as_states
-from sb3_hapi.lstdq import LSTDQSystem, PolicyIterationInfo, q_values
+from sb3_hapi.core.features import FeatureMap, KernelFeatures, as_states
+from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, q_values
+from sb3_hapi.core.solver import ApiSolver, QFunction, SampleBatch
 
 __all__ = [
     "DecompositionTree",

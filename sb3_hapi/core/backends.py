@@ -1,7 +1,7 @@
 """A torch backend for batch LSTDQ policy iteration (eq. 8), on a GPU when one is present.
 
-:func:`torch_policy_iteration` is :func:`sb3_hapi.lstdq.policy_iteration` over an
-:class:`sb3_hapi.lstdq.LSTDQSystem`, step for step, on torch tensors: the same per-action blocks
+:func:`torch_policy_iteration` is :func:`sb3_hapi.core.lstdq.policy_iteration` over an
+:class:`sb3_hapi.core.lstdq.LSTDQSystem`, step for step, on torch tensors: the same per-action blocks
 ``G_a = F_a^T F_a``, ``b_a = F_a^T r_a`` and ``C[a, a'] = sum_{i: a_i = a, pi(x'_i) = a'} f(x_i) f(x'_i)^T``
 (updated only for the samples whose greedy next action changed), the same relative ridge
 ``ridge * mean(diag(G_a))``, the same stopping rules (unchanged policy, weight change, cycling, cap) and
@@ -17,7 +17,7 @@ import warnings
 import numpy as np
 import torch
 
-from sb3_hapi.lstdq import NumericalError, PolicyIterationInfo, policy_iteration
+from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo, policy_iteration
 
 __all__ = ["resolve_device", "torch_policy_iteration"]
 
@@ -37,7 +37,7 @@ def resolve_device(device: str | torch.device) -> torch.device:
 
 
 class _TorchSystem:
-    """The per-action block normal equations of :class:`~sb3_hapi.lstdq.LSTDQSystem` on torch tensors."""
+    """The per-action block normal equations of :class:`~sb3_hapi.core.lstdq.LSTDQSystem` on torch tensors."""
 
     def __init__(self, features: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, next_features: torch.Tensor,
                  n_actions: int, gamma: float):
@@ -139,7 +139,7 @@ def torch_policy_iteration(
 ) -> tuple[np.ndarray, PolicyIterationInfo]:
     """Final weights ``(n_actions, k)`` of LSTDQ policy iteration (eq. 8) run in torch on ``device``, and its info.
 
-    Mirrors :func:`sb3_hapi.lstdq.policy_iteration` on an :class:`~sb3_hapi.lstdq.LSTDQSystem`: greedy next actions
+    Mirrors :func:`sb3_hapi.core.lstdq.policy_iteration` on an :class:`~sb3_hapi.core.lstdq.LSTDQSystem`: greedy next actions
     of the current weights (ties to the lowest action), delta updates of the cross blocks, a relative ridge, and the
     stop reasons ``"converged"``, ``"weights"``, ``"cycled"`` and ``"max_iterations"``.
 

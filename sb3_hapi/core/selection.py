@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from sb3_hapi.api import SampleBatch
+from sb3_hapi.core.solver import SampleBatch
 
 __all__ = ["TransitionModel", "choose", "episode_starts", "jittered", "local_linear_predict", "predicted_steps"]
 

@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sb3_hapi.api import AldKernelSpec, ApiSolver, QFunction, SampleBatch
-from sb3_hapi.features import AldDictionary, FeatureMap, KernelFeatures, ald_dictionary
-from sb3_hapi.lstdq import LSTDQSystem, PolicyIterationInfo, policy_iteration
+from sb3_hapi.core.features import AldDictionary, FeatureMap, KernelFeatures, ald_dictionary
+from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, policy_iteration
+from sb3_hapi.core.solver import AldKernelSpec, ApiSolver, QFunction, SampleBatch
 
 __all__ = ["OnlineApi"]
 

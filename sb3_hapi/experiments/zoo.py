@@ -1,0 +1,264 @@
+"""rl-baselines3-zoo (rl-zoo3) with LSPI, KLSPI, HLSPI and HKLSPI registered, so the zoo trains, tunes and replays them.
+
+    python -m sb3_hapi.zoo train --algo hklspi --env MountainCar-HAPI-v0 --conf-file zoo_configs/hklspi.yml -f logs
+    python -m sb3_hapi.zoo train --algo hklspi --env MountainCar-HAPI-v0 --conf-file zoo_configs/hklspi.yml -f logs \\
+        -optimize --n-trials 50 --pruner none
+    python -m sb3_hapi.zoo enjoy --algo hklspi --env MountainCar-HAPI-v0 -f logs --no-render --deterministic -n 1000
+
+Every rl-zoo3 flag passes through; ``--num-threads`` defaults to 1 (torch on a small CPU machine: the
+DQN/PPO baselines run about 40 times faster than with the default threading). Runs land in rl-zoo3's
+layout, ``logs/<algo>/<env>_<n>/<env>.zip`` beside ``<env>/config.yml``. What this module adds to rl-zoo3:
+
+- the four algorithms in ``rl_zoo3.utils.ALGOS`` and Optuna samplers for them in
+  ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` (:func:`sample_hapi_params`);
+- a trial whose solve is singular (:class:`~sb3_hapi.core.lstdq.NumericalError`) or whose sampled
+  hyperparameters are rejected (``ValueError``) is pruned instead of ending the study (:func:`pruning_objective`);
+- evaluation callbacks that score a HAPI model on its final policy: that policy is fitted at the end of
+  ``learn()``, so the zoo's periodic evaluations during collection would only see the online estimate.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import optuna
+import rl_zoo3.exp_manager
+import rl_zoo3.train
+import yaml
+from rl_zoo3.callbacks import TrialEvalCallback
+from rl_zoo3.exp_manager import ExperimentManager
+from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+from rl_zoo3.utils import ALGOS
+from stable_baselines3.common.callbacks import EvalCallback
+
+import sb3_hapi  # noqa: F401  (registers the HAPI environments with gymnasium)
+from sb3_hapi.algorithms import HKLSPI, HLSPI, KLSPI, LSPI
+from sb3_hapi.common import ApiAlgorithm
+from sb3_hapi.experiments.configs import config_dir, config_file
+
+__all__ = [
+    "HAPI_ALGOS",
+    "HapiEvalCallback",
+    "HapiExperimentManager",
+    "HapiTrialEvalCallback",
+    "convert_hapi_params",
+    "main",
+    "pruning_objective",
+    "register",
+    "sample_hapi_params",
+]
+
+HAPI_ALGOS: dict[str, type[ApiAlgorithm]] = {"lspi": LSPI, "klspi": KLSPI, "hlspi": HLSPI, "hklspi": HKLSPI}
+
+# Errors that mean "these hyperparameters do not work here", not "the code is broken":
+# ``NumericalError`` (a singular LSTDQ system) is an ArithmeticError, ``LinAlgError`` a ValueError.
+PRUNED_ERRORS: tuple[type[Exception], ...] = (ArithmeticError, ValueError)
+
+
+# ------------------------------------------------------------------ Optuna samplers
+def convert_hapi_params(params: dict[str, Any], *, algo: str = "hklspi",
+                        defaults: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Constructor keyword arguments from sampled Optuna parameters (``trial.params``).
+
+    ``kernel_width_scale`` multiplies the configured ``kernel_widths`` (from ``defaults``, the YAML entry);
+    every other parameter is already a constructor keyword argument.
+    """
+    hyperparams = dict(params)
+    scale = hyperparams.pop("kernel_width_scale", None)
+    base = (defaults or {}).get("kernel_widths")
+    if scale is not None and base is not None:
+        hyperparams["kernel_widths"] = [float(width) * float(scale) for width in base]
+    return hyperparams
+
+
+def sample_hapi_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any], *,
+                       algo: str = "hklspi", defaults: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Sample the hyperparameters of ``algo`` for one Optuna trial (rl-zoo3's sampler signature).
+
+    Ranges follow what the paper and the ablations in ``REFERENCE.md`` found sensitive: the ridge,
+    exploration (eta, sticky steps), the online re-solve interval and growth, the features (kernel width scale and
+    ALD threshold, or polynomial degree) and, for the hierarchy, ``beta``, ``n_min`` and the collection policy.
+
+    :param defaults: the configured hyperparameters (the widths to scale); ``None`` keeps the default widths.
+    """
+    cls = HAPI_ALGOS[algo]
+    params: dict[str, Any] = {
+        "ridge": trial.suggest_float("ridge", 1e-6, 1e-1, log=True),
+        "exploration_rate": trial.suggest_float("exploration_rate", 0.0, 0.3),
+        "sticky_steps": trial.suggest_categorical("sticky_steps", [1, 5, 10, 20]),
+        "train_freq": trial.suggest_categorical("train_freq", [25, 50, 100, 250]),
+        "resolve_growth": trial.suggest_categorical("resolve_growth", [0.0, 0.1, 0.2, 0.5]),
+    }
+    if issubclass(cls, KLSPI):
+        if (defaults or {}).get("kernel_widths") is not None:
+            params["kernel_width_scale"] = trial.suggest_float("kernel_width_scale", 0.25, 4.0, log=True)
+        params["ald_threshold"] = trial.suggest_float("ald_threshold", 1e-3, 0.3, log=True)
+    else:
+        params["degree"] = trial.suggest_int("degree", 2, 6)
+    if cls.hierarchical:
+        params["beta"] = trial.suggest_float("beta", 0.1, 0.6)
+        params["n_min"] = trial.suggest_int("n_min", 10, 400, log=True)
+        params["collection_policy"] = trial.suggest_categorical("collection_policy", ["online", "tree"])
+    return convert_hapi_params(params, algo=algo, defaults=defaults)
+
+
+# ------------------------------------------------------------ pruning and evaluation
+def pruning_objective(objective: Callable[[optuna.Trial], float]) -> Callable[[optuna.Trial], float]:
+    """Wrap an Optuna objective so a trial raising NumericalError (any ArithmeticError) or ValueError is pruned.
+
+    rl-zoo3 prunes ``ValueError``/``AssertionError`` raised inside ``learn()`` only; a rejected
+    hyperparameter raises in the constructor and a singular solve raises ``NumericalError``, either of
+    which would otherwise end the whole study.
+    """
+
+    @functools.wraps(objective)
+    def wrapped(trial: optuna.Trial) -> float:
+        try:
+            return objective(trial)
+        except PRUNED_ERRORS as error:
+            reason = f"{type(error).__name__}: {error}"
+            print(f"Trial {trial.number} pruned ({reason})")
+            trial.set_user_attr("pruned_reason", reason)
+            raise optuna.TrialPruned(reason) from error
+
+    return wrapped
+
+
+class _FinalPolicyEvaluation(EvalCallback):
+    """For a HAPI model: no evaluation during collection, one of the final policy at the end of ``learn()``.
+
+    During collection a HAPI model acts with its online flat estimate; the policy worth scoring
+    (and saving as ``best_model.zip``) is the one fitted after the last sample. Other models are
+    evaluated as rl-zoo3 does.
+    """
+
+    _final_evaluated_at: int | None = None
+
+    def _on_step(self) -> bool:
+        if isinstance(self.model, ApiAlgorithm):
+            return True
+        return super()._on_step()
+
+    def _on_training_end(self) -> None:
+        # rl-zoo3 calls on_training_end of its first callback a second time: evaluate once per model state.
+        if isinstance(self.model, ApiAlgorithm) and self.eval_freq > 0 and self._final_evaluated_at != self.num_timesteps:
+            self._final_evaluated_at = self.num_timesteps
+            eval_freq, self.eval_freq = self.eval_freq, 1  # EvalCallback evaluates when n_calls % eval_freq == 0
+            try:
+                EvalCallback._on_step(self)
+            finally:
+                self.eval_freq = eval_freq
+            self._on_final_evaluation()
+        super()._on_training_end()
+
+    def _on_final_evaluation(self) -> None:
+        """Called after the final policy's evaluation (``last_mean_reward`` holds its mean reward)."""
+
+
+class HapiEvalCallback(_FinalPolicyEvaluation):
+    """rl-zoo3's evaluation callback (``--eval-freq``); a HAPI model is evaluated once, on its final policy."""
+
+
+class HapiTrialEvalCallback(_FinalPolicyEvaluation, TrialEvalCallback):
+    """rl-zoo3's Optuna trial callback; a HAPI model reports one value to the trial, its final policy's mean reward."""
+
+    def _on_final_evaluation(self) -> None:
+        self.eval_idx += 1
+        self.trial.report(self.last_mean_reward, self.eval_idx)
+
+
+class HapiExperimentManager(ExperimentManager):
+    """rl-zoo3's ExperimentManager with pruning on numerical failures and HAPI-aware samplers."""
+
+    def objective(self, trial: optuna.Trial) -> float:
+        return pruning_objective(super().objective)(trial)
+
+    def hyperparameters_optimization(self) -> None:
+        if self.algo in HAPI_ALGOS:
+            # The sampler scales the configured kernel widths, so it needs this experiment's hyperparameters.
+            HYPERPARAMS_SAMPLER[self.algo] = functools.partial(sample_hapi_params, algo=self.algo,
+                                                               defaults=dict(self._hyperparams))
+        super().hyperparameters_optimization()
+
+    def load_trial(self, storage: str, study_name: str, trial_id: int | None = None, convert: bool = True) -> dict[str, Any]:
+        if self.algo not in HAPI_ALGOS or not convert:
+            return super().load_trial(storage, study_name, trial_id, convert)
+        params = super().load_trial(storage, study_name, trial_id, convert=False)
+        return convert_hapi_params(params, algo=self.algo, defaults=self._config_entry())
+
+    def _config_entry(self) -> dict[str, Any] | None:
+        """This env's entry of the YAML config (``None`` for a Python config)."""
+        if not self.config.endswith((".yml", ".yaml")):
+            return None
+        entries = yaml.safe_load(Path(self.config).read_text())
+        return entries.get(self.env_name.gym_id, entries.get("default"))
+
+
+# ------------------------------------------------------------------ registration
+def register() -> None:
+    """Make rl-zoo3 know the HAPI algorithms, their samplers and callbacks (idempotent)."""
+    ALGOS.update(HAPI_ALGOS)
+    for name in HAPI_ALGOS:
+        HYPERPARAMS_SAMPLER.setdefault(name, functools.partial(sample_hapi_params, algo=name))
+        HYPERPARAMS_CONVERTER.setdefault(name, functools.partial(convert_hapi_params, algo=name))
+    # rl-zoo3 builds these by their module-level names inside ExperimentManager and train().
+    setattr(rl_zoo3.exp_manager, "EvalCallback", HapiEvalCallback)  # noqa: B010
+    setattr(rl_zoo3.exp_manager, "TrialEvalCallback", HapiTrialEvalCallback)  # noqa: B010
+    setattr(rl_zoo3.train, "ExperimentManager", HapiExperimentManager)  # noqa: B010
+
+
+# rl-zoo3's scripts (as its own ``rl_zoo3.cli``), imported on use: the plot scripts need seaborn and pandas.
+SCRIPTS: dict[str, tuple[str, str]] = {
+    "train": ("rl_zoo3.train", "train"),
+    "enjoy": ("rl_zoo3.enjoy", "enjoy"),
+    "plot_train": ("rl_zoo3.plots", "plot_train"),
+    "plot_from_file": ("rl_zoo3.plots", "plot_from_file"),
+    "all_plots": ("rl_zoo3.plots", "all_plots"),
+}
+
+
+def _with_config(args: list[str]) -> list[str]:
+    """``train`` flags with the packaged ``zoo_configs/<algo>.yml`` as ``--conf-file`` unless one is given.
+
+    A ``--conf-file`` that names no existing path but a packaged file (``hklspi_paper`` or ``hklspi_paper.yml``)
+    resolves to that file, so the shipped configs work from any folder after ``pip install``.
+    """
+    args = list(args)
+    for flag in ("--conf-file", "-conf", "--conf"):
+        if flag in args and args.index(flag) + 1 < len(args):
+            i = args.index(flag) + 1
+            args[i] = str(config_file(args[i]))
+            return args
+    algo = next((args[i + 1] for i, a in enumerate(args[:-1]) if a == "--algo"), None)
+    if algo is not None and (config_dir() / f"{algo}.yml").is_file():
+        args += ["--conf-file", str(config_dir() / f"{algo}.yml")]
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m sb3_hapi.zoo SCRIPT [rl-zoo3 flags]``: register, then run rl-zoo3's own SCRIPT."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in SCRIPTS:
+        raise SystemExit(f"usage: python -m sb3_hapi.zoo {{{','.join(SCRIPTS)}}} [rl-zoo3 flags]\n\n{__doc__}")
+    script, rest = argv[0], argv[1:]
+    if script == "train":
+        rest = _with_config(rest)
+    if script in ("train", "enjoy") and "--num-threads" not in rest:
+        rest = ["--num-threads", "1", *rest]
+    register()
+    saved_argv = sys.argv
+    sys.argv = [f"python -m sb3_hapi.zoo {script}", *rest]
+    module, function = SCRIPTS[script]
+    try:
+        getattr(importlib.import_module(module), function)()
+    finally:
+        sys.argv = saved_argv
+
+
+if __name__ == "__main__":
+    main()
