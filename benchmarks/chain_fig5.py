@@ -43,7 +43,7 @@ from hapi_envs.chain import (  # noqa: E402
 )
 from hapi_envs.core import Transitions  # noqa: E402
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, DecompositionTree, replay_buffer_from_arrays  # noqa: E402
-from sb3_hapi.common import ApiAlgorithm  # noqa: E402
+from sb3_hapi.base import ApiAlgorithm  # noqa: E402
 from sb3_hapi.experiments.plotting import plot_local_policies_1d, plot_node_values_1d  # noqa: E402
 
 GAMMA = 0.9

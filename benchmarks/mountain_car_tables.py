@@ -83,7 +83,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     import torch
 
     from sb3_hapi import HKLSPI, KLSPI
-    from sb3_hapi.algorithms import HIERARCHY_ARGUMENTS
+    from sb3_hapi.base import HIERARCHY_ARGUMENTS
     from sb3_hapi.evaluation import goal_rollout
 
     torch.set_num_threads(1)
@@ -126,7 +126,7 @@ FEW_GOALS = 2  # a collection that reached the goal at most this often
 
 def goals_collected(model: Any) -> int:
     """How often the model's collection reached the goal: the terminated (not timed-out) transitions of its buffer."""
-    from sb3_hapi.common import batch_from_buffer
+    from sb3_hapi import batch_from_buffer
 
     return int(batch_from_buffer(model.replay_buffer).terminated.sum())
 

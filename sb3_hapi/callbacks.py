@@ -12,7 +12,7 @@ __all__ = ["HAPICallback", "TreeRecorder", "dispatch_tree_event"]
 class HAPICallback(BaseCallback):
     """Base class for callbacks that want the decomposition tree.
 
-    Override :meth:`on_decomposition` (called once per fitted node, in order, as Algorithm 1 runs)
+    Override :meth:`on_decomposition` (called once per node of the fitted tree, in order)
     and :meth:`on_tree` (called with the finished tree at the end of every fit). The hooks reach
     callbacks nested in :class:`CallbackList` and :class:`EventCallback` (rl-zoo3 passes lists),
     ``EvalCallback``'s ``callback_on_new_best`` and ``callback_after_eval`` included; each callback
@@ -20,7 +20,7 @@ class HAPICallback(BaseCallback):
     """
 
     def on_decomposition(self, node: TreeNode) -> None:
-        """Called for each node of the tree as soon as it is fitted."""
+        """Called for each node of the fitted tree, root first."""
 
     def on_tree(self, tree: DecompositionTree) -> None:
         """Called with the complete tree."""

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -18,7 +18,7 @@ class GoalRollout:
     success: bool
     steps: int
     tracking_error: float
-    trajectory: np.ndarray
+    trajectory: np.ndarray = field(repr=False)
 
 
 def goal_rollout(model: Any, env: gym.Env | str, seed: int = 0, options: dict[str, Any] | None = None,

@@ -27,11 +27,15 @@ class HAPIPolicy(BasePolicy):
 
     def _predict(self, observation: th.Tensor | dict[str, th.Tensor], deterministic: bool = True) -> th.Tensor:
         assert isinstance(observation, th.Tensor), "HAPIPolicy needs flat observations"
-        obs = observation.detach().cpu().numpy().astype(np.float64).reshape(observation.shape[0], -1)
+        # The row width from the shape, not -1: an empty batch (0, d) must stay (0, d), not fail to reshape.
+        width = int(np.prod(observation.shape[1:]))
+        obs = observation.detach().cpu().numpy().astype(np.float64).reshape(observation.shape[0], width)
         return th.as_tensor(self.predict_numpy(obs), device=observation.device)
 
     def predict_numpy(self, obs: np.ndarray) -> np.ndarray:
-        """Actions ``(m,)`` for states ``(m, d)``; action 0 everywhere before any fit."""
+        """Actions ``(m,)`` for states ``(m, d)``; action 0 everywhere before any fit; ``(0,)`` for an empty batch."""
+        if len(obs) == 0:
+            return np.zeros(0, dtype=np.int64)
         finite = np.isfinite(obs).reshape(len(obs), -1).all(axis=1)
         if not finite.all():
             # A NaN makes every Q-value NaN and argmax silently returns action 0.

@@ -20,8 +20,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 
 from hapi_envs.chain import chain_transitions
-from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, HAPIPolicy, TreeRecorder, replay_buffer_from_arrays
-from sb3_hapi.common import HAPIWarning
+from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, HAPIPolicy, HAPIWarning, TreeRecorder, replay_buffer_from_arrays
 from sb3_hapi.core.tree import DecompositionTree
 from sb3_hapi.evaluation import goal_rollout
 

@@ -28,8 +28,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 
 from hapi_envs.chain import chain_transitions
-from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, replay_buffer_from_arrays
-from sb3_hapi.common import HAPIWarning
+from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, HAPIWarning, replay_buffer_from_arrays
 from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo
 from sb3_hapi.core.solver import ApiSolver, QFunction
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
@@ -83,7 +82,7 @@ BAD_ARGUMENTS = [
     (HKLSPI, dict(gamma=1.0), ValueError, r"gamma must be a finite number in \(0, 1\), got 1.0; pass .*gamma=0.9"),
     (HKLSPI, dict(gamma=0.0), ValueError, r"gamma must be .*\(0, 1\)"),
     (LSPI, dict(gamma=float("nan")), ValueError, r"gamma must be a finite number"),
-    (KLSPI, dict(gamma="0.9"), TypeError, r"gamma must be a real number, got str"),
+    (KLSPI, dict(gamma="high"), TypeError, r"gamma must be a real number, got str"),
     (HKLSPI, dict(beta=1.0), ValueError, r"beta must be a finite number in \(0, 1\).*beta=0.3"),
     (HLSPI, dict(beta=-0.1), ValueError, r"beta must be"),
     (HKLSPI, dict(kernel_widths=(0.5, 0.0)), ValueError, r"kernel_widths must be positive and finite.*one Gaussian width"),
@@ -171,9 +170,8 @@ def test_non_finite_samples_in_fit_name_the_sample() -> None:
     obs, actions, rewards, next_obs, terminated = chain_transitions()
     rewards = rewards.copy()
     rewards[17] = np.nan
-    env, buffer = chain_buffer((obs, actions, rewards, next_obs, terminated))
     with pytest.raises(ValueError, match=r"non-finite rewards in the samples \(first at sample 17\)"):
-        HKLSPI("HAPIPolicy", env, **CHAIN_KERNEL).fit(buffer)
+        chain_buffer((obs, actions, rewards, next_obs, terminated))
 
 
 def test_predict_rejects_non_finite_observations() -> None:
@@ -194,7 +192,7 @@ def test_no_terminal_transition_learn_falls_back_to_a_flat_node_fit_raises(tmp_p
     assert model.predict(np.zeros((4, 1), np.float32))[0].shape == (4,)
     assert (tmp_path / "progress.csv").read_text().splitlines()[0].count("hapi/flat_fallback") == 1
     with pytest.raises(ValueError, match=r"none of the 60 samples is terminal, so HAPI cannot decompose them.*"
-                                         r"pass terminal_reward= explicitly, or use the flat KLSPI"):
+                                         r"pass terminal_reward= explicitly, or use the flat algorithm \(LSPI/KLSPI\)"):
         model.fit(model.replay_buffer)
 
 
@@ -359,7 +357,7 @@ class InterruptAt(BaseCallback):
         return True
 
 
-@pytest.mark.filterwarnings("ignore::sb3_hapi.common.HAPIWarning")  # 100 steps reach no goal: a flat fit, as tested above
+@pytest.mark.filterwarnings("ignore::sb3_hapi.HAPIWarning")  # 100 steps reach no goal: a flat fit, as tested above
 def test_keyboard_interrupt_during_learn_leaves_a_usable_model(tmp_path: Path) -> None:
     model = HKLSPI(MC, seed=0)
     with pytest.raises(KeyboardInterrupt):

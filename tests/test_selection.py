@@ -15,8 +15,7 @@ import pytest
 from stable_baselines3.common.callbacks import CallbackList
 
 from hapi_envs.chain import chain_transitions
-from sb3_hapi import HKLSPI, HLSPI, TreeRecorder
-from sb3_hapi.common import HAPIWarning, batch_from_buffer
+from sb3_hapi import HKLSPI, HLSPI, HAPIWarning, TreeRecorder, batch_from_buffer
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, local_linear_predict, predicted_steps
 from sb3_hapi.core.solver import SampleBatch
 from sb3_hapi.evaluation import goal_rollout

@@ -37,8 +37,8 @@ from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.callbacks import EvalCallback
 
 import sb3_hapi  # noqa: F401  (registers the HAPI environments with gymnasium)
-from sb3_hapi.algorithms import HKLSPI, HLSPI, KLSPI, LSPI
-from sb3_hapi.common import ApiAlgorithm
+from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI
+from sb3_hapi.base import ApiAlgorithm
 from sb3_hapi.experiments.configs import config_dir, config_file
 
 __all__ = [

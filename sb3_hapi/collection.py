@@ -1,0 +1,94 @@
+"""Sample collection of section III-B-1: the collection settings and the (sticky) epsilon-greedy exploration."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from sb3_hapi.core.validation import check_choice, check_integer, check_real
+
+__all__ = ["CollectionConfig", "StickyEpsilonGreedy"]
+
+
+def _set(config: object, name: str, value: object) -> None:
+    object.__setattr__(config, name, value)
+
+
+@dataclass(frozen=True)
+class CollectionConfig:
+    """How ``learn()`` collects: exploration, budget, the online re-solve schedule, buffer and BLAS threads."""
+
+    exploration_rate: float = 0.1
+    sticky_steps: int = 10
+    collection_episodes: int = 10
+    collection_policy: str = "online"
+    tree_refit_freq: int = 250
+    train_freq: int | tuple[int, str] = 100
+    resolve_growth: float = 0.2
+    learning_starts: int = 0
+    buffer_size: int = 1_000_000
+    blas_threads: int | None = 1
+
+    def __post_init__(self) -> None:
+        _set(self, "exploration_rate", check_real("exploration_rate", self.exploration_rate, 0.0, 1.0, closed_low=True,
+                                                  hint="pass eta such as exploration_rate=0.1 (the paper's)"))
+        _set(self, "sticky_steps", check_integer("sticky_steps", self.sticky_steps,
+                                                 hint="pass e.g. sticky_steps=10, or 1 for the paper's plain epsilon-greedy"))
+        _set(self, "collection_episodes", check_integer("collection_episodes", self.collection_episodes,
+                                                        hint="pass a number of episodes, e.g. the paper's 10"))
+        check_choice("collection_policy", self.collection_policy, ("online", "tree"),
+                     hint="'online' is the paper's online flat API, 'tree' the combined policy (hierarchical algorithms)")
+        _set(self, "tree_refit_freq", check_integer("tree_refit_freq", self.tree_refit_freq,
+                                                    hint="pass a number of steps, e.g. 250"))
+        _set(self, "train_freq", _check_train_freq(self.train_freq))
+        _set(self, "resolve_growth", check_real("resolve_growth", self.resolve_growth, 0.0, closed_low=True,
+                                                hint="pass e.g. resolve_growth=0.2, or 0 to re-solve every train_freq steps"))
+        _set(self, "learning_starts", check_integer("learning_starts", self.learning_starts, 0, hint="pass 0 (the "
+                                                    "default) or a number of random steps before the first solve"))
+        _set(self, "buffer_size", check_integer("buffer_size", self.buffer_size,
+                                                hint="pass a capacity that holds every collected sample, e.g. 1_000_000"))
+        if self.blas_threads is not None:
+            _set(self, "blas_threads", check_integer("blas_threads", self.blas_threads,
+                                                     hint="pass e.g. blas_threads=1, or None for the BLAS default"))
+
+
+def _check_train_freq(train_freq: object) -> int | tuple[int, str]:
+    hint = "pass a number of steps such as 100, or a tuple (n, 'step') / (n, 'episode')"
+    if isinstance(train_freq, tuple | list):
+        if len(train_freq) != 2 or train_freq[1] not in ("step", "episode"):
+            raise ValueError(f"train_freq must be an int or a tuple (n, 'step' | 'episode'), got {train_freq!r}; {hint}")
+        return check_integer("train_freq", train_freq[0], hint=hint), str(train_freq[1])
+    return check_integer("train_freq", train_freq, hint=hint)
+
+
+class StickyEpsilonGreedy:
+    """Epsilon-greedy actions (eta = ``rate``); a random exploratory action is held ``sticky_steps`` steps."""
+
+    def __init__(self, n_envs: int, n_actions: int, rate: float, sticky_steps: int, rng: np.random.Generator):
+        self.n_actions, self.rate, self.sticky_steps, self.rng = n_actions, rate, sticky_steps, rng
+        self.left = np.zeros(n_envs, dtype=np.int64)
+        self.action = np.zeros(n_envs, dtype=np.int64)
+
+    def reset(self) -> None:
+        """Drop the held actions (at an episode's end)."""
+        self.left[:] = 0
+
+    def __call__(self, obs: np.ndarray, greedy: Callable[[np.ndarray], np.ndarray] | None) -> np.ndarray:
+        """Actions ``(n_envs,)`` for observations ``(n_envs, d)``; uniformly random while ``greedy`` is None."""
+        n_envs = len(obs)
+        explore = self.rng.random(n_envs) < self.rate
+        random_actions = self.rng.integers(0, self.n_actions, n_envs)
+        new = explore & (self.left == 0)
+        self.action[new] = random_actions[new]
+        self.left[new] = self.sticky_steps
+        holding = self.left > 0
+        if greedy is None:  # nothing solved yet
+            actions = random_actions
+        elif holding.all():  # every env holds an exploratory action: the greedy one is not needed (it draws nothing)
+            actions = self.action.copy()
+        else:
+            actions = np.where(holding, self.action, greedy(np.asarray(obs, dtype=np.float64).reshape(n_envs, -1)))
+        self.left[holding] -= 1
+        return actions.astype(np.int64)

@@ -1,0 +1,215 @@
+"""Validated hyperparameters of the fit, each default in one place.
+
+A config checks its values when it is built (a TypeError/ValueError that names the argument and the fix), so every
+way a hyperparameter enters a model (constructor, ``load(**kwargs)``, rl-zoo3 YAML) goes through the same checks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sb3_hapi.core.features import KernelFeatures, PolynomialFeatures
+from sb3_hapi.core.solver import AldKernelSpec, ApiSolver, FeatureSpec, FixedFeatureSpec
+from sb3_hapi.core.validation import check_choice, check_integer, check_real
+
+__all__ = ["HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig", "config_fields"]
+
+#: Default Gaussian width per state dimension as a fraction of the observation range: (0.2, 0.014) on mountain car.
+DEFAULT_WIDTH_FRACTION = 0.1
+#: Candidate trees of the model-based choice, as ``{}`` (the model's own settings) or changes of ``beta`` and, with
+#: kernel features, ``width_scale`` (a factor on the kernel widths).
+KERNEL_CANDIDATES: tuple[dict[str, float], ...] = ({}, {"beta": 0.4}, {"beta": 0.5}, {"width_scale": 1.25})
+LINEAR_CANDIDATES: tuple[dict[str, float], ...] = ({}, {"beta": 0.4}, {"beta": 0.5})
+
+
+def _set(config: Any, name: str, value: Any) -> None:
+    object.__setattr__(config, name, value)
+
+
+def config_fields(config_class: type) -> tuple[str, ...]:
+    """The hyperparameter names a config class owns (its constructor keywords)."""
+    return tuple(f.name for f in dataclasses.fields(config_class) if f.init and not f.name.startswith("_"))
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Policy iteration over LSTDQ (eq. 8): discount, relative ridge, iteration cap and weight tolerance."""
+
+    gamma: float = 0.9
+    ridge: float = 1e-3
+    max_iterations: int = 30
+    tol: float = 1e-6
+
+    def __post_init__(self) -> None:
+        _set(self, "gamma", check_real("gamma", self.gamma, 0.0, 1.0, hint="pass a discount factor such as gamma=0.9 "
+                                       "(the paper's)"))
+        _set(self, "ridge", check_real("ridge", self.ridge, 0.0, closed_low=True,
+                                       hint="pass a small relative ridge such as ridge=1e-3 (in YAML: 1.0e-3)"))
+        _set(self, "max_iterations", check_integer("max_iterations", self.max_iterations,
+                                                   hint="pass a cap on policy iterations, e.g. max_iterations=30"))
+        _set(self, "tol", check_real("tol", self.tol, 0.0, closed_low=True, hint="pass a small tolerance such as tol=1e-6"))
+
+    def solver(self, feature_spec: FeatureSpec, n_actions: int) -> ApiSolver:
+        """The API solver with these settings over ``feature_spec``."""
+        return ApiSolver(feature_spec, n_actions, self.gamma, self.ridge, self.max_iterations, self.tol)
+
+
+@dataclass(frozen=True)
+class PolynomialConfig:
+    """The polynomial basis of eq. (46): degree per state dimension and state scale ``s`` (``None``: 1 / max|bound|)."""
+
+    degree: int = 4
+    feature_scale: float | tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        _set(self, "degree", check_integer("degree", self.degree,
+                                           hint="pass the polynomial degree of eq. (46), e.g. the paper's degree=4"))
+        if self.feature_scale is not None:
+            scale = np.atleast_1d(np.asarray(self.feature_scale, dtype=float))
+            if scale.ndim != 1 or not np.all(np.isfinite(scale)) or not np.all(scale > 0):
+                raise ValueError(f"feature_scale must be a positive finite number or one per observation dimension, got "
+                                 f"{self.feature_scale!r}; pass e.g. feature_scale=10/201 (the paper's chain) or None")
+
+    def feature_spec(self, low: np.ndarray, high: np.ndarray, width_scale: float = 1.0) -> FeatureSpec:
+        """Fixed polynomial features for observations bounded by ``low``/``high``."""
+        obs_dim = len(low)
+        if self.feature_scale is None:
+            scale: Any = tuple(1.0 / np.maximum(np.maximum(np.abs(low), np.abs(high)), 1e-12))
+        elif np.ndim(self.feature_scale) == 0:
+            scale = self.feature_scale
+        else:
+            scale = tuple(float(x) for x in self.feature_scale)  # type: ignore[union-attr]
+            if len(scale) not in (1, obs_dim):
+                raise ValueError(f"feature_scale has {len(scale)} entries but observations have {obs_dim} dimensions; "
+                                 "give one scale per observation dimension, or a single number")
+        return FixedFeatureSpec(PolynomialFeatures(self.degree, scale, obs_dim))
+
+
+@dataclass(frozen=True)
+class KernelConfig:
+    """Gaussian kernel features (eqs. 47, 50) over an ALD-sparsified dictionary (or a fixed one)."""
+
+    kernel_widths: float | tuple[float, ...] | None = None
+    dictionary: np.ndarray | None = field(default=None, compare=False)
+    ald_threshold: float = 0.05
+    max_dictionary_size: int = 500
+
+    def __post_init__(self) -> None:
+        _set(self, "ald_threshold", check_real("ald_threshold", self.ald_threshold, 0.0, 1.0,
+                                               hint="pass the ALD threshold delta, e.g. ald_threshold=0.05"))
+        _set(self, "max_dictionary_size", check_integer("max_dictionary_size", self.max_dictionary_size,
+                                                        hint="pass a cap on the ALD dictionary, e.g. 500"))
+        if self.kernel_widths is not None:
+            widths = np.atleast_1d(np.asarray(self.kernel_widths, dtype=float))
+            if widths.ndim != 1 or not np.all(np.isfinite(widths)) or not np.all(widths > 0):
+                raise ValueError(f"kernel_widths must be positive and finite, got {self.kernel_widths!r}; give one Gaussian "
+                                 "width per observation dimension, e.g. kernel_widths=(0.5, 0.05) on mountain car")
+            _set(self, "kernel_widths", float(widths[0]) if np.ndim(self.kernel_widths) == 0
+                 else tuple(float(w) for w in widths))
+        if self.dictionary is not None:
+            centres = np.asarray(self.dictionary, dtype=np.float64)
+            centres = centres.reshape(-1, 1) if centres.ndim == 1 else centres
+            if centres.ndim != 2 or len(centres) == 0 or not np.all(np.isfinite(centres)):
+                raise ValueError(f"dictionary must be a non-empty finite array of states (n, d), got shape "
+                                 f"{centres.shape}; pass the centres of eq. (47), or None for an ALD dictionary")
+            _set(self, "dictionary", centres)
+
+    def check_dimension(self, obs_dim: int) -> None:
+        """Raise a ValueError when the widths or the dictionary do not match ``obs_dim``."""
+        if isinstance(self.kernel_widths, tuple) and len(self.kernel_widths) != obs_dim:
+            raise ValueError(f"kernel_widths has {len(self.kernel_widths)} entries but observations have {obs_dim} "
+                             "dimensions; give one width per observation dimension (or a single number for all)")
+        if self.dictionary is not None and self.dictionary.shape[1] != obs_dim:
+            raise ValueError(f"dictionary has states of dimension {self.dictionary.shape[1]}, observations have {obs_dim}; "
+                             "pass centres of shape (n, observation dimension)")
+
+    def widths(self, low: np.ndarray, high: np.ndarray) -> tuple[float, ...]:
+        """One width per dimension: the given ones, or a tenth of each observation range."""
+        if self.kernel_widths is None:
+            return tuple(float(w) for w in np.maximum(DEFAULT_WIDTH_FRACTION * (high - low), 1e-12))
+        return tuple(float(w) for w in np.broadcast_to(np.asarray(self.kernel_widths, dtype=float), low.shape))
+
+    def feature_spec(self, low: np.ndarray, high: np.ndarray, width_scale: float = 1.0) -> FeatureSpec:
+        """ALD kernel features (or fixed centres) with the widths scaled by ``width_scale``."""
+        self.check_dimension(len(low))
+        widths = tuple(w * width_scale for w in self.widths(low, high))
+        if self.dictionary is not None:
+            return FixedFeatureSpec(KernelFeatures(self.dictionary, np.asarray(widths)))
+        return AldKernelSpec(widths, self.ald_threshold, self.max_dictionary_size)
+
+
+def candidate_pairs(candidates: Sequence[Mapping[str, float]] | Sequence[tuple[float, float]], beta: float,
+                    allowed: tuple[str, ...] = ("beta", "width_scale")) -> tuple[tuple[float, float], ...]:
+    """``(beta, width_scale)`` per candidate, the model's own settings first, duplicates dropped."""
+    if isinstance(candidates, Mapping | str) or not isinstance(candidates, Sequence) or not candidates:
+        raise ValueError(f"candidates must be a non-empty list of dicts, got {candidates!r}; pass e.g. "
+                         "candidates=[{}, {'beta': 0.4}] ({} is the model's own settings)")
+    out = [(beta, 1.0)]
+    for candidate in candidates:
+        if isinstance(candidate, tuple) and len(candidate) == 2:  # already a (beta, width_scale) pair
+            candidate = {"beta": candidate[0], "width_scale": candidate[1]}
+        if not isinstance(candidate, Mapping) or set(candidate) - set(allowed):
+            raise ValueError(f"each candidate must be a dict with keys from {allowed}, got {candidate!r}"
+                             + ("" if "width_scale" in allowed else " (width_scale needs kernel features: HKLSPI)"))
+        b = check_real("candidate beta", candidate.get("beta", beta), 0.0, 1.0, hint="pass e.g. {'beta': 0.4}")
+        w = check_real("candidate width_scale", candidate.get("width_scale", 1.0), 0.0,
+                       hint="pass a positive factor on the kernel widths, e.g. {'width_scale': 1.25}")
+        if "width_scale" not in allowed and w != 1.0:
+            raise ValueError(f"candidate width_scale={w:g} needs kernel features: use HKLSPI, or drop width_scale")
+        out.append((float(b), float(w)))
+    return tuple(dict.fromkeys(out))
+
+
+@dataclass(frozen=True)
+class HierarchyConfig:
+    """Algorithm 1 (decomposition, eqs. 19-23) and the model-based choice of the final tree (beyond the paper)."""
+
+    beta: float = 0.3
+    n_min: int = 100
+    max_depth: int = 50
+    terminal_reward: float | str = "auto"
+    shared_features: bool = True
+    node_init: str = "parent"
+    #: ``"model"``: fit one tree per candidate and keep the one with the fewest steps to the goal predicted in a
+    #: model of the samples (:mod:`sb3_hapi.core.selection`); ``None``: one tree with the settings above.
+    selection: str | None = "model"
+    #: Candidates as dicts (``{}``: the settings above) or ``(beta, width_scale)`` pairs; stored as pairs.
+    candidates: Any = KERNEL_CANDIDATES
+    model_neighbours: int = 8
+    selection_threads: int | None = None
+
+    def __post_init__(self) -> None:
+        _set(self, "beta", check_real("beta", self.beta, 0.0, 1.0,
+                                      hint="pass the threshold factor of eq. (19), e.g. the paper's beta=0.3"))
+        _set(self, "n_min", check_integer("n_min", self.n_min,
+                                          hint="pass N_min of Algorithm 1, e.g. the paper's n_min=100 (20 on the chain)"))
+        _set(self, "max_depth", check_integer("max_depth", self.max_depth,
+                                              hint="pass a cap on the number of tree nodes, e.g. max_depth=50"))
+        if isinstance(self.terminal_reward, str) and self.terminal_reward != "auto":
+            raise ValueError(f"terminal_reward must be a float or 'auto', got {self.terminal_reward!r}; pass the goal "
+                             "reward, e.g. terminal_reward=100.0, or 'auto' (the largest terminal reward seen)")
+        if not isinstance(self.terminal_reward, str):
+            _set(self, "terminal_reward", check_real("terminal_reward", self.terminal_reward, -np.inf,
+                                                     hint="pass the goal reward, e.g. terminal_reward=100.0, or 'auto'"))
+        _set(self, "shared_features", bool(self.shared_features))
+        check_choice("node_init", self.node_init, ("parent", "random"), hint="'parent' warm-starts from the parent "
+                     "node's policy (the default), 'random' draws a fresh random policy per node")
+        check_choice("selection", self.selection, ("model", None), hint="'model' chooses among the candidate trees by "
+                     "steps to the goal predicted in a model of the samples, None fits one tree")
+        _set(self, "model_neighbours", check_integer("model_neighbours", self.model_neighbours, 2,
+                                                     hint="pass the neighbours of the selection's local-linear model, e.g. 8"))
+        if self.selection_threads is not None:
+            _set(self, "selection_threads", check_integer("selection_threads", self.selection_threads,
+                                                          hint="pass e.g. selection_threads=2, or None for one per core"))
+        _set(self, "candidates", candidate_pairs(self.candidates, self.beta))
+
+    def replace(self, **changes: Any) -> HierarchyConfig:
+        """A checked copy with ``changes``; a new ``beta`` keeps the candidates' other betas."""
+        if "beta" in changes and "candidates" not in changes:
+            changes["candidates"] = self.candidates[1:] or ({},)
+        return dataclasses.replace(self, **changes)

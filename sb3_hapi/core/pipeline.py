@@ -1,0 +1,243 @@
+"""The fitting pipeline: a batch of samples in, the final tree out (Algorithm 1, or one flat API fit).
+
+:func:`fit_tree` is a pure function of the batch and the settings (and a seeded generator): the SB3 algorithms call
+it from ``learn``/``fit``, and it runs without an environment. What the fit had to work around comes back as
+messages in :attr:`FitResult.warnings`, for the caller to warn with.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sb3_hapi.core.config import HierarchyConfig
+from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
+from sb3_hapi.core.lstdq import NumericalError, q_values
+from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, predicted_steps
+from sb3_hapi.core.solver import ApiSolver, SampleBatch
+from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, combine_policies, decompose, fit_root
+
+__all__ = ["FitResult", "NoTerminalSamples", "diagnose", "fit_tree", "grow_tree"]
+
+SELECTION_HORIZON = 1_000  # longest model rollout of a candidate tree (or the env's time limit, if shorter)
+ILL_CONDITIONED = 1e12  # condition number above which a fit's feature matrix is reported as near-singular
+
+
+class NoTerminalSamples(ValueError):
+    """HAPI cannot decompose a batch without a terminal transition (eq. 16 needs a terminal reward)."""
+
+
+@dataclass
+class FitResult:
+    """A fitted tree with what the fit measured and reported."""
+
+    tree: DecompositionTree
+    #: One dict per candidate of the model-based choice (``None`` when one tree was fitted).
+    selection_report: list[dict[str, Any]] | None = None
+    #: Logger values (``hapi/...``).
+    diagnostics: dict[str, float | str] = field(default_factory=dict)
+    #: Messages for a :class:`~sb3_hapi.core.validation.HAPIWarning`.
+    warnings: list[str] = field(default_factory=list)
+    #: Messages for the log only (not warnings).
+    notes: list[str] = field(default_factory=list)
+    #: Wall time of each stage in seconds (``candidates_s``, ``selection_s``, ``diagnostics_s``, ``total_s``).
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def grow_tree(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator, config: HierarchyConfig, beta: float,
+              on_node: Callable[[TreeNode], None] | None = None, root: RootFit | None = None) -> DecompositionTree:
+    """Algorithm 1 on ``batch`` with the settings of ``config`` and threshold factor ``beta``."""
+    return decompose(batch, solver, rng, beta=beta, n_min=config.n_min, max_depth=config.max_depth,
+                     terminal_reward=config.terminal_reward, shared_features=config.shared_features,
+                     node_init=config.node_init, on_node=on_node, root=root)
+
+
+def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: HierarchyConfig,
+                   rngs: list[np.random.Generator]) -> list[DecompositionTree]:
+    """One tree per ``(beta, width_scale)`` candidate of ``config`` on ``batch``.
+
+    Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.core.tree.fit_root`); the first
+    candidate draws from ``rngs[0]`` exactly as a single fit would, so it is the tree ``selection=None`` gives.
+    """
+    candidates = list(config.candidates)
+    scales = list(dict.fromkeys(scale for _, scale in candidates))
+    root_rngs = {scale: rngs[next(i for i, c in enumerate(candidates) if c[1] == scale)] for scale in scales}
+    threads = config.selection_threads or min(len(candidates), os.cpu_count() or 1)
+    with ThreadPoolExecutor(max_workers=threads) if threads > 1 else nullcontext() as pool:
+        run: Callable[..., Any] = pool.map if pool is not None else map
+        roots: dict[float, RootFit | None] = {scale: None for scale in scales}
+        if config.shared_features:
+            roots = dict(zip(scales, run(lambda sc: fit_root(batch, solvers[sc], root_rngs[sc]), scales), strict=True))
+        return list(run(lambda i: grow_tree(batch, solvers[candidates[i][1]], rngs[i], config, candidates[i][0], None,
+                                             roots[candidates[i][1]]), range(len(candidates))))
+
+
+def select_tree(batch: SampleBatch, trees: list[DecompositionTree], config: HierarchyConfig, n_actions: int,
+                horizon: int) -> tuple[int, list[dict[str, Any]]]:
+    """The index of the tree with the fewest predicted failures and steps to the goal, and the per-candidate report."""
+    starts = episode_starts(batch)
+    span = batch.obs.max(axis=0) - batch.obs.min(axis=0)
+    span = np.where(span > 0, span, 1.0)
+    model = TransitionModel.fit(batch, n_actions, 1.0 / span, config.model_neighbours)
+    steps, exact = predicted_steps(model, [tree.predict for tree in trees], jittered(starts, span), horizon)
+    chosen = choose(steps, horizon)
+    # predicted_steps: mean over the (jittered) starts that reach the goal in the model; a lower bound where not exact
+    report = [
+        {"beta": beta, "width_scale": scale, "nodes": len(tree), "chosen": i == chosen,
+         "predicted_failures": int((row > horizon).sum()), "exact": bool(ok.all()),
+         "predicted_steps": float(row[row <= horizon].mean()) if (row <= horizon).any() else None,
+         "first_start_steps": int(row[0]) if row[0] <= horizon else None, "first_start_exact": bool(ok[0])}
+        for i, ((beta, scale), tree, row, ok) in enumerate(zip(config.candidates, trees, steps, exact, strict=True))
+    ]
+    return chosen, report
+
+
+def fit_tree(
+    batch: SampleBatch,
+    solver: ApiSolver,
+    hierarchy: HierarchyConfig | None,
+    rng: np.random.Generator,
+    *,
+    width_solver: Callable[[float], ApiSolver] | None = None,
+    seed: int = 0,
+    horizon: int = SELECTION_HORIZON,
+    on_node: Callable[[TreeNode], None] | None = None,
+    flat_fallback: bool = False,
+) -> FitResult:
+    """Fit the final tree on ``batch``: HAPI's decomposition when ``hierarchy`` is given, else one flat API fit.
+
+    :param width_solver: the solver of a candidate whose kernel widths are scaled by a factor (model-based choice).
+    :param seed: seeds the generators of the candidates after the first (the first draws from ``rng``).
+    :param horizon: the longest model rollout of the model-based choice.
+    :param on_node: called with each node of the returned tree, in order.
+    :param flat_fallback: without a terminal sample, fit one flat node (with a warning) instead of raising
+        :class:`NoTerminalSamples`.
+    """
+    start = time.perf_counter()
+    if len(batch) == 0:
+        raise ValueError("no samples to fit: collect some (learn) or pass a non-empty replay buffer")
+    result = FitResult(DecompositionTree())
+    undecomposable = hierarchy is not None and isinstance(hierarchy.terminal_reward, str) and not batch.terminated.any()
+    if undecomposable and not flat_fallback:
+        raise NoTerminalSamples(
+            f"none of the {len(batch)} samples is terminal, so HAPI cannot decompose them (eq. 16 needs a terminal "
+            "reward): fit with samples that reach the goal at least once, pass terminal_reward= explicitly, or use "
+            "the flat algorithm (LSPI/KLSPI)"
+        )
+    if undecomposable:
+        result.warnings.append(
+            f"none of the {len(batch)} collected transitions is terminal (the goal was never reached), so HAPI cannot "
+            "decompose (eq. 16 needs a terminal reward): a single flat node was fitted instead. Collect more (raise "
+            "collection_episodes or total_timesteps) or pass terminal_reward= explicitly")
+    n_actions = solver.n_actions
+    if hierarchy is None or undecomposable:
+        q_function, info = solver.solve(batch, rng)
+        tree = DecompositionTree([TreeNode(0, 0, -np.inf, len(batch), 0, float(q_function.value(batch.obs).max()),
+                                           q_function, info)])
+    elif hierarchy.selection == "model" and len(hierarchy.candidates) > 1 and batch.terminated.any() \
+            and len(episode_starts(batch)):
+        solvers = {scale: solver if scale == 1.0 or width_solver is None else width_solver(scale)
+                   for _, scale in hierarchy.candidates}
+        rngs = [rng] + [np.random.default_rng([seed, 4, i]) for i in range(1, len(hierarchy.candidates))]
+        trees = fit_candidates(batch, solvers, hierarchy, rngs)
+        result.timings["candidates_s"] = time.perf_counter() - start
+        chosen, result.selection_report = select_tree(batch, trees, hierarchy, n_actions, horizon)
+        result.timings["selection_s"] = time.perf_counter() - start - result.timings["candidates_s"]
+        tree = trees[chosen]
+    else:  # one tree, or nothing to choose between (no start or goal to count steps between)
+        tree = grow_tree(batch, solver, rng, hierarchy, hierarchy.beta, None)
+    if on_node is not None:
+        for node in tree.nodes:
+            on_node(node)
+    result.tree = tree
+    mark = time.perf_counter()
+    diagnose(result, batch, solver.ridge, hierarchical=hierarchy is not None, fallback=undecomposable)
+    result.timings["diagnostics_s"] = time.perf_counter() - mark
+    result.timings["total_s"] = time.perf_counter() - start
+    return result
+
+
+def diagnose(result: FitResult, batch: SampleBatch, ridge: float, *, hierarchical: bool, fallback: bool) -> None:
+    """Check ``result.tree`` (finite weights) and add what the fit worked around to ``result`` (messages, logger values)."""
+    tree = result.tree
+    for position, node in enumerate(tree.nodes):
+        if not np.all(np.isfinite(node.q_function.weights)):
+            raise NumericalError(f"node {position} of the fit has non-finite weights: the LSTDQ system is degenerate; "
+                                 f"raise ridge (now {ridge:g}) or check the samples' rewards")
+    n_actions = int(tree.nodes[0].q_function.weights.shape[0])
+    # D_i holds the samples that no earlier node claims (eqs. 20-21): region(x) >= i. Nodes usually share one feature
+    # map, so the features are computed once per map rather than through tree.region.
+    features: dict[int, np.ndarray] = {}
+    q_per_node = []
+    for node in tree.nodes:
+        fmap = node.q_function.features
+        if id(fmap) not in features:
+            features[id(fmap)] = fmap(batch.obs)
+        q_per_node.append(q_values(features[id(fmap)], node.q_function.weights))
+    region = combine_policies(q_per_node, tree.thresholds)[0]
+    missing: dict[int, list[int]] = {}
+    for position in range(len(tree)):
+        in_node = region >= position
+        counts = np.bincount(batch.actions[in_node], minlength=n_actions)
+        if in_node.any() and (counts == 0).any():
+            missing[position] = np.flatnonzero(counts == 0).tolist()
+    if missing:
+        nodes = ", ".join(f"node {i}: action(s) {acts}" for i, acts in missing.items())
+        result.warnings.append(
+            f"some actions never occur in a node's samples ({nodes}); the ridge (ridge={ridge:g}) keeps the solve finite "
+            "and sets their Q-values to 0 there. Collect more varied samples (raise exploration_rate or "
+            "collection_episodes)" + (" or raise n_min" if hierarchical else ""))
+    root = tree.nodes[0]
+    if hierarchical and not fallback and len(tree) == 1 and root.max_value <= 0.0:
+        fix = ("none of the samples is terminal (the goal was never reached): collect more (raise collection_episodes "
+               "or total_timesteps)" if not batch.terminated.any() else "HAPI needs a positive terminal reward (a goal "
+               "reward): check the env's rewards, wrap the env with sb3_hapi.wrappers.GoalReward (-1 per step, +100 at "
+               "the goal) or pass a positive terminal_reward=")
+        result.warnings.append(
+            f"the value function's maximum over the samples is {root.max_value:.4g} <= 0, so HAPI has no threshold "
+            f"mu = beta * max V to split at (eq. 19) and the tree is a single flat node. {fix[0].upper()}{fix[1:]}")
+    cycled = [i for i, node in enumerate(tree.nodes) if node.info.stop_reason == "cycled"]
+    if cycled:
+        result.notes.append(f"policy iteration cycled (a greedy policy came back) in node(s) {cycled} and stopped there "
+                            "with the last weights; if the policy is poor, raise ridge or collect more samples")
+    maps = {id(n.q_function.features): n.q_function.features for n in tree.nodes}
+    condition = max(feature_condition(fmap, batch.obs) for fmap in maps.values())
+    if condition > ILL_CONDITIONED:
+        kernel = isinstance(root.q_function.features, KernelFeatures)
+        regularised = (f"the relative ridge (ridge={ridge:g}) regularises every solve" if ridge > 0 else
+                       "ridge=0 leaves the solves unregularised: pass ridge > 0 (default 1e-3)")
+        cause = "the ALD dictionary's kernel matrix" if kernel else "the feature Gram matrix"
+        fix = "raise ald_threshold or the kernel widths" if kernel else "lower degree or set feature_scale"
+        result.warnings.append(f"{cause} is near-singular (condition number {condition:.2e}); {regularised}. For a "
+                               f"better-conditioned basis, {fix}")
+    reasons: dict[str, int] = {}
+    for node in tree.nodes:
+        reasons[node.info.stop_reason] = reasons.get(node.info.stop_reason, 0) + 1
+    result.diagnostics.update({
+        "hapi/cycled_nodes": len(cycled),
+        "hapi/stop_reasons": " ".join(f"{reason}={count}" for reason, count in sorted(reasons.items())),
+        "hapi/nodes_missing_actions": len(missing),
+        "hapi/feature_condition": condition,
+        "hapi/flat_fallback": int(fallback),
+    })
+
+
+def feature_condition(feature_map: FeatureMap, obs: np.ndarray) -> float:
+    """Condition number of a dictionary's kernel matrix (kernel features) or of the feature Gram matrix on ``obs``."""
+    if isinstance(feature_map, KernelFeatures):
+        gram = gaussian_kernel(feature_map.centres, feature_map.centres, feature_map.widths)
+    else:
+        features = feature_map(obs[:: max(1, len(obs) // 2000)])
+        gram = features.T @ features
+    if gram.size == 0:
+        return 1.0
+    eigenvalues = np.linalg.eigvalsh(gram)
+    top = float(eigenvalues[-1])
+    return top / max(float(eigenvalues[0]), top * 1e-17) if top > 0 else float("inf")

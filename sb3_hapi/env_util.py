@@ -1,0 +1,92 @@
+"""Environment checks of the SB3 layer: ids to envs, supported spaces, observation bounds, VecNormalize."""
+
+from __future__ import annotations
+
+import difflib
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_wrapper
+
+__all__ = ["check_spaces", "check_vec_normalize", "make_env", "observation_bounds", "observation_dim"]
+
+
+def make_env(env_id: str) -> gym.Env:
+    """``gym.make`` with a helpful error for an unknown id."""
+    try:
+        return gym.make(env_id)
+    except gym.error.Error as error:
+        if env_id in gym.envs.registry:
+            raise
+        close = difflib.get_close_matches(env_id, list(gym.envs.registry), n=3, cutoff=0.5)
+        hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+        raise ValueError(f"unknown environment id {env_id!r}{hint}; pass env= a registered id or an environment instance") \
+            from error
+
+
+def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    """Raise a ValueError naming the unsupported space of an env and how to wrap it."""
+    if not isinstance(action_space, spaces.Discrete):
+        if isinstance(action_space, spaces.MultiDiscrete | spaces.MultiBinary):
+            fix = ("flatten the joint action into one Discrete(n) space with a gymnasium.ActionWrapper "
+                   "(n = the product of the sizes)")
+        elif isinstance(action_space, spaces.Box):
+            fix = ("discretise the continuous actions into a Discrete space with a gymnasium.ActionWrapper, "
+                   "or use SB3's SAC/TD3 for continuous control")
+        else:
+            fix = "wrap the env so that its action space is a gymnasium.spaces.Discrete"
+        raise ValueError(f"env has action space {action_space}, but only Discrete action spaces are supported; {fix}")
+    if isinstance(observation_space, spaces.Box):
+        if len(observation_space.shape) != 1:
+            raise ValueError(f"env has observations of shape {observation_space.shape}, but only flat (1-D) Box "
+                             "observations are supported; wrap the env with gymnasium.wrappers.FlattenObservation")
+    elif not isinstance(observation_space, spaces.Discrete):
+        raise ValueError(f"env has a {type(observation_space).__name__} observation space, but only Box or Discrete "
+                         "observations are supported; flatten Dict/Tuple observations with "
+                         "gymnasium.wrappers.FlattenObservation")
+
+
+def check_vec_normalize(env: VecEnv | None) -> None:
+    """Raise a ValueError for ``VecNormalize(norm_obs=True)``: the fit reads raw observations, ``predict`` normalised ones."""
+    wrapper = unwrap_vec_wrapper(env, VecNormalize) if env is not None else None
+    if isinstance(wrapper, VecNormalize) and wrapper.norm_obs:
+        raise ValueError(
+            "env is wrapped in VecNormalize(norm_obs=True): SB3 stores raw observations in the replay buffer, which the "
+            "HAPI fit reads, while predict would get normalised ones. Pass VecNormalize(env, norm_obs=False) "
+            "(reward normalisation is fine: the buffer keeps the raw rewards), or rescale the observations with a "
+            "gymnasium wrapper (gymnasium.wrappers.TransformObservation) so both see the same values"
+        )
+
+
+def observation_dim(space: spaces.Space) -> int:
+    """Dimension of the (flat) observations."""
+    return 1 if isinstance(space, spaces.Discrete) else int(np.prod(space.shape or (1,)))
+
+
+def observation_bounds(space: spaces.Space) -> tuple[np.ndarray, np.ndarray]:
+    """Finite lower/upper bounds of an observation space (infinite bounds become -1 / 1)."""
+    if isinstance(space, spaces.Discrete):
+        return np.array([float(space.start)]), np.array([float(space.start + space.n - 1)])
+    assert isinstance(space, spaces.Box)
+    low = np.where(np.isfinite(space.low), space.low, -1.0).astype(np.float64).reshape(-1)
+    high = np.where(np.isfinite(space.high), space.high, 1.0).astype(np.float64).reshape(-1)
+    return low, high
+
+
+def outside_fraction(obs: np.ndarray, space: spaces.Space, margin: float = 0.5) -> tuple[float, float]:
+    """The fraction of rows of ``obs`` further than ``margin`` ranges outside a bounded Box, and the largest excess.
+
+    The excess is in units of the dimension's range (0: inside). Unbounded dimensions count as inside.
+    """
+    if not isinstance(space, spaces.Box) or len(obs) == 0:
+        return 0.0, 0.0
+    low, high = space.low.astype(np.float64).reshape(-1), space.high.astype(np.float64).reshape(-1)
+    bounded = np.isfinite(low) & np.isfinite(high) & (high > low)
+    if not bounded.any():
+        return 0.0, 0.0
+    span = (high - low)[bounded]
+    values = obs[:, bounded]
+    excess = np.maximum(low[bounded] - values, values - high[bounded]).clip(min=0.0) / span
+    far = (excess > margin).any(axis=1)
+    return float(far.mean()), float(excess.max())

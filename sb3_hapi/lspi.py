@@ -1,0 +1,43 @@
+"""LSPI and HLSPI: policy iteration over the polynomial basis of eq. (46), flat and with HAPI's decomposition."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from typing_extensions import Unpack
+
+from sb3_hapi._docs import COMMON_DOC, HIERARCHY_DOC
+from sb3_hapi.arguments import HLSPIArguments, LSPIArguments
+from sb3_hapi.base import ApiAlgorithm
+from sb3_hapi.core.config import LINEAR_CANDIDATES, PolynomialConfig
+
+__all__ = ["HLSPI", "LSPI"]
+
+
+class LSPI(ApiAlgorithm):
+    """Least-squares policy iteration (Lagoudakis and Parr) with the polynomial basis of eq. (46).
+
+    :param policy: ``"HAPIPolicy"``, or an environment id when it is the only positional argument.
+    :param env: the environment (an instance or a registered id).
+    :param degree: polynomial degree per state dimension (paper: 4).
+    :param feature_scale: state scale ``s`` of eq. (46) (paper, chain: 10/201); ``None``: ``1 / max|bound|``
+        per dimension, so the scaled state lies in [-1, 1].
+    """
+
+    __doc__ = (__doc__ or "") + COMMON_DOC
+    feature_config = PolynomialConfig
+    _saved_attributes = (*ApiAlgorithm._saved_attributes, "degree", "feature_scale")
+
+    def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, **kwargs: Unpack[LSPIArguments]) -> None:
+        super().__init__(policy, env, **kwargs)
+
+
+class HLSPI(LSPI):
+    """Hierarchical LSPI: HAPI's binary-tree decomposition over LSPI with polynomial features."""
+
+    __doc__ = (__doc__ or "") + HIERARCHY_DOC + (LSPI.__doc__ or "")
+    hierarchical = True
+    default_candidates = LINEAR_CANDIDATES
+
+    def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, **kwargs: Unpack[HLSPIArguments]) -> None:
+        super().__init__(policy, env, **kwargs)  # type: ignore[misc]
