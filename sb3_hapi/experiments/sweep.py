@@ -5,7 +5,8 @@ and a picklable module-level function ``fn(task) -> dict`` whose record depends 
 :func:`run_sweep` runs the tasks on a process pool (or on Ray) and appends each finished run to a
 JSONL file as soon as it finishes, from the parent process only, flushed and fsynced. A ``kill -9``
 therefore loses only the runs still in flight; rerunning the same call skips every task already
-recorded, so each finished run is kept exactly once.
+recorded, so each finished run is kept exactly once. The process pool's workers exit when their parent
+dies, so a killed sweep leaves no worker running.
 
 Each line of the records file is one flat dict::
 
@@ -22,6 +23,7 @@ interval per group: Wilson for success rates, Student t for means), :func:`forma
 
 from __future__ import annotations
 
+import copy
 import datetime
 import hashlib
 import itertools
@@ -31,6 +33,7 @@ import multiprocessing
 import os
 import pickle
 import sys
+import threading
 import time
 import traceback
 import warnings
@@ -133,7 +136,8 @@ def _execute(fn: Callable[[Record], Mapping[str, Any]], task: Record) -> Record:
     """
     start = time.perf_counter()
     try:
-        record = fn(dict(task))
+        # a deep copy: inline, fn would otherwise edit the task the record stores (a pool worker gets a pickled copy)
+        record = fn(copy.deepcopy(task))
         if not isinstance(record, Mapping):
             raise TypeError(f"fn must return a dict (a mapping), got {type(record).__name__}")
         record = json.loads(_dumps(dict(record)))
@@ -259,6 +263,25 @@ def _fsync_dir(directory: Path) -> None:
 
 Outcomes = Generator[tuple[str, Record], None, None]
 
+#: Seconds between a pool worker's checks that the sweep's parent process is still alive.
+PARENT_POLL_S = 0.25
+
+
+def _exit_with_parent(parent_pid: int, poll_s: float = PARENT_POLL_S) -> None:
+    """Start a daemon thread that ends this process (``os._exit``) once its parent ``parent_pid`` is gone.
+
+    The pool's initializer: a ``kill -9`` of the sweep skips the pool's shutdown, and its workers would
+    otherwise finish their tasks (whose results nobody records) and linger. Polling ``os.getppid()``
+    works on every platform with ``fork``/``spawn``: an orphan is re-parented, so its parent pid changes.
+    """
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)  # no cleanup to run: the task's result could not be delivered anyway
+
+    threading.Thread(target=watch, name="sweep-parent-watch", daemon=True).start()
+
 
 def _run_inline(fn: Callable[[Record], Mapping[str, Any]], pending: dict[str, Record]) -> Outcomes:
     for key, task in pending.items():
@@ -273,7 +296,8 @@ def _run_processes(fn: Callable[[Record], Mapping[str, Any]], pending: dict[str,
             f"fn must be picklable for the process backend (a module-level function, not a lambda or closure): {exc}"
         ) from exc
     # spawn: fresh interpreters, safe with torch's threads (fork is not), and the same on every platform
-    executor = ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=multiprocessing.get_context("spawn"))
+    executor = ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_exit_with_parent, initargs=(os.getpid(),))
     futures: dict[Future[Record], str] = {executor.submit(_execute, fn, task): key for key, task in pending.items()}
     try:
         not_done = set(futures)
@@ -372,8 +396,9 @@ def run_sweep(
     :param tasks: JSON-able dicts of settings; a task's identity is :func:`task_key`. Task settings
         must not use :data:`RESERVED_FIELDS`.
     :param fn: ``fn(task) -> record``, a JSON-able dict that depends only on the task (seed it from the
-        task). Numpy scalars and arrays are stored as Python numbers and lists. Record fields may
-        repeat a task setting only with the same value. For ``backend="process"`` fn must be picklable:
+        task); it gets a deep copy of the task, so editing it changes nothing stored. Numpy scalars and
+        arrays are stored as Python numbers and lists. Record fields may repeat a task setting only with
+        the same value. For ``backend="process"`` fn must be picklable:
         a function defined at module level in an importable module (in a script run as ``__main__``,
         call ``run_sweep`` under ``if __name__ == "__main__":``).
     :param records_path: the JSONL file (created with its directory if missing). Only one sweep may
