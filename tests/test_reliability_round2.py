@@ -7,19 +7,25 @@ PyYAML reads as strings (``1e-3``) reach the HAPI algorithms as numbers.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
+import gymnasium as gym
+import numpy as np
 import pytest
 from reliability_helpers import popping_run
 
 from sb3_hapi.experiments.sweep import run_sweep
 
 HELPER_SCRIPT = Path(__file__).with_name("reliability_helpers.py")
+CHAIN = "Chain-HAPI-v0"
+MC = "MountainCar-HAPI-v0"
 
 
 # ----------------------------------------------------------------------------------- case 2: sweeps
@@ -84,3 +90,42 @@ def test_kill_9_of_the_sweep_parent_ends_its_pool_workers(tmp_path: Path) -> Non
         except ProcessLookupError:
             pass
         sweep.wait()
+
+
+# ----------------------------------------------------------------------------------- case 6: start states
+
+
+@pytest.mark.parametrize(("env_id", "state", "problem"), [
+    (MC, [math.nan, 0.0], "finite"),
+    (MC, [0.0, math.inf], "finite"),
+    (MC, "abc", "numbers"),
+    (MC, ["a", 0.0], "numbers"),
+    (MC, [-0.5], "2 numbers"),
+    (MC, [1.0, 0.0], "within"),
+    (CHAIN, math.nan, "finite"),
+    (CHAIN, math.inf, "finite"),
+    (CHAIN, "abc", "integer"),
+    (CHAIN, 2.5, "integer"),
+    (CHAIN, 0, "non-zero"),
+    (CHAIN, 101, "[-100, 100]"),
+    (CHAIN, [1, 2], "one"),
+])
+def test_reset_validates_options_state(env_id: str, state: Any, problem: str) -> None:
+    """A NaN, infinite, non-numeric, misshapen or out-of-range start state is a ValueError naming options['state']."""
+    env = gym.make(env_id)
+    with pytest.raises(ValueError, match=r"options\['state'\]") as raised:
+        env.reset(seed=0, options={"state": state})
+    message = str(raised.value)
+    assert problem in message and "pass" in message and repr(state) in message, message
+
+
+@pytest.mark.parametrize(("env_id", "state", "expected"), [
+    (MC, [-0.5, 0.0], [-0.5, 0.0]),
+    (MC, np.array([0.1, -0.01], dtype=np.float32), [0.1, -0.01]),
+    (CHAIN, -50, [-50.0]),
+    (CHAIN, 7.0, [7.0]),
+    (CHAIN, np.array([3.0], dtype=np.float32), [3.0]),  # an observation passed back
+])
+def test_reset_still_accepts_a_valid_start_state(env_id: str, state: Any, expected: list[float]) -> None:
+    obs, _ = gym.make(env_id).reset(seed=0, options={"state": state})
+    np.testing.assert_allclose(obs, expected, rtol=1e-6)

@@ -107,6 +107,27 @@ def chain_uniform_samples(n: int, slip: float, rng: np.random.Generator) -> Tran
     return _samples(states, actions, ChainParams(slip=slip), rng)
 
 
+def _start_state_problem(value: Any) -> str:
+    """Return what is wrong with ``value`` as a start state of the chain, or ``""`` if nothing is."""
+    if isinstance(value, str | bytes):
+        return f"it is a {type(value).__name__}, not an integer"
+    given = np.asarray(value, dtype=object)  # dtype=object: a ragged list or a string inside is inspected, not converted
+    if given.size != 1:
+        return f"it holds {given.size} values, not one"
+    item: Any = given.item()
+    if isinstance(item, bool | np.bool_) or not isinstance(item, int | float | np.integer | np.floating):
+        return f"it is a {type(item).__name__}, not an integer"
+    if isinstance(item, float | np.floating) and not np.isfinite(item):
+        return "it is not finite"
+    if item != int(item):
+        return "it is not an integer"
+    if item == 0:
+        return "0 is the absorbing goal, so the start must be non-zero"
+    if abs(int(item)) > CHAIN_HALF_LENGTH:
+        return f"it lies outside [-{CHAIN_HALF_LENGTH}, {CHAIN_HALF_LENGTH}]"
+    return ""
+
+
 class ChainEnv(TemplateEnv[int]):
     """Chain MDP of Section IV-A (Fig. 4): 201 states, the middle one absorbing.
 
@@ -133,7 +154,8 @@ class ChainEnv(TemplateEnv[int]):
 
     ## Start
 
-    Uniform over the 200 non-absorbing states; ``reset(options={"state": k})`` starts at integer ``k != 0``.
+    Uniform over the 200 non-absorbing states; ``reset(options={"state": k})`` starts at integer ``k != 0``
+    (a number or a one-element array, such as an observation; anything else is a ``ValueError`` saying what was wrong).
 
     ## Episode end
 
@@ -164,11 +186,12 @@ class ChainEnv(TemplateEnv[int]):
         return int(self.np_random.choice(chain_states()))
 
     def _parse_state(self, value: Any) -> int:
-        given = np.asarray(value)
-        state = int(given.item()) if given.size == 1 else 0
-        if given.size != 1 or state != given.item() or state == 0 or abs(state) > CHAIN_HALF_LENGTH:
-            raise ValueError(f"start state must be a non-zero integer in [-100, 100], got {value!r}")
-        return state
+        problem = _start_state_problem(value)
+        if problem:
+            raise ValueError(f"options['state'] must be a non-zero integer in [-{CHAIN_HALF_LENGTH}, {CHAIN_HALF_LENGTH}] "
+                             f"(a number or a one-element array), got {value!r}: {problem}; pass e.g. "
+                             "reset(options={'state': -50})")
+        return int(np.asarray(value).item())
 
     def _transition(self, state: int, action: int) -> int:
         return int(chain_next_states(np.array(state), np.array(action), self.params, self.np_random))

@@ -164,6 +164,26 @@ def mountain_car_step(
     )
 
 
+def _start_state_problem(value: Any, params: MountainCarParams) -> str:
+    """Return what is wrong with ``value`` as a start state ``(p, v)``, or ``""`` if nothing is."""
+    if isinstance(value, str | bytes):
+        return f"it is a {type(value).__name__}, not 2 numbers"
+    given = np.asarray(value, dtype=object).reshape(-1)  # dtype=object: strings are inspected, not converted
+    if given.size != 2:
+        return f"it holds {given.size} value{'s' if given.size != 1 else ''}, not 2 numbers"
+    if not all(isinstance(x, int | float | np.integer | np.floating) and not isinstance(x, bool | np.bool_) for x in given):
+        return f"its values are {[type(x).__name__ for x in given]}, not numbers"
+    try:
+        state = given.astype(np.float64)
+    except OverflowError:  # a Python integer beyond float64
+        return "it lies outside the bounds"
+    if not np.all(np.isfinite(state)):
+        return "it is not finite"
+    if np.any(state < params.low) or np.any(state > params.high):
+        return "it lies outside the bounds"
+    return ""
+
+
 class MountainCarEnv(TemplateEnv[np.ndarray]):
     """Mountain car of Section IV-B (Fig. 6), the paper's five dynamics models in one class.
 
@@ -196,7 +216,8 @@ class MountainCarEnv(TemplateEnv[np.ndarray]):
 
     ## Start
 
-    (-0.5, 0), deterministic as in the paper; ``reset(options={"state": [p, v]})`` starts elsewhere.
+    (-0.5, 0), deterministic as in the paper; ``reset(options={"state": [p, v]})`` starts elsewhere (2 finite
+    numbers within the bounds; anything else is a ``ValueError`` saying what was wrong).
 
     ## Episode end
 
@@ -236,10 +257,12 @@ class MountainCarEnv(TemplateEnv[np.ndarray]):
         return np.array(self.params.start, dtype=np.float64)
 
     def _parse_state(self, value: Any) -> np.ndarray:
-        state = np.asarray(value, dtype=np.float64).reshape(-1)
-        if state.shape != (2,) or np.any(state < self.params.low) or np.any(state > self.params.high):
-            raise ValueError(f"start state must be (p, v) within {self.params.low} and {self.params.high}, got {value!r}")
-        return state
+        problem = _start_state_problem(value, self.params)
+        if problem:
+            low, high = self.params.low.tolist(), self.params.high.tolist()
+            raise ValueError(f"options['state'] must be (position, velocity), 2 finite numbers within {low} and {high}, "
+                             f"got {value!r}: {problem}; pass e.g. reset(options={{'state': {list(self.params.start)}}})")
+        return np.asarray(value, dtype=np.float64).reshape(-1)
 
     def _transition(self, state: np.ndarray, action: int) -> np.ndarray:
         position, velocity = _scalar_transition(float(state[0]), float(state[1]), action, self.params, self.np_random)
