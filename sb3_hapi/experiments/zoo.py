@@ -13,6 +13,12 @@ layout, ``logs/<algo>/<env>_<n>/<env>.zip`` beside ``<env>/config.yml``. What th
   ``rl_zoo3.hyperparams_opt.HYPERPARAMS_SAMPLER`` (:func:`sample_hapi_params`);
 - a trial whose solve is singular (:class:`~sb3_hapi.core.lstdq.NumericalError`) or whose sampled
   hyperparameters are rejected (``ValueError``) is pruned instead of ending the study (:func:`pruning_objective`);
+  the configured hyperparameters that ``-optimize`` does not sample are checked once before the first trial, so an
+  error of the YAML itself (``gamma: 1.0``) stops at once with its message instead of pruning every trial;
+- numbers that PyYAML reads as strings are numbers again: YAML 1.1, which PyYAML follows, makes ``1e-3`` and ``1e6``
+  strings (a float needs a dot, ``1.0e-3``), so a numeric hyperparameter of a HAPI algorithm (and ``n_timesteps``)
+  written as a numeric string is converted with ``float``/``int`` (:func:`hapi_numbers`); any other string is
+  passed on as written, for the algorithm's own check to reject;
 - evaluation callbacks that score a HAPI model on its final policy: that policy is fitted at the end of
   ``learn()``, so the zoo's periodic evaluations during collection would only see the online estimate.
 """
@@ -21,7 +27,10 @@ from __future__ import annotations
 
 import functools
 import importlib
+import inspect
+import re
 import sys
+from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -47,10 +56,13 @@ __all__ = [
     "HapiExperimentManager",
     "HapiTrialEvalCallback",
     "convert_hapi_params",
+    "hapi_numbers",
     "main",
     "pruning_objective",
+    "numeric_parameters",
     "register",
     "sample_hapi_params",
+    "sampled_names",
 ]
 
 HAPI_ALGOS: dict[str, type[ApiAlgorithm]] = {"lspi": LSPI, "klspi": KLSPI, "hlspi": HLSPI, "hklspi": HKLSPI}
@@ -58,6 +70,60 @@ HAPI_ALGOS: dict[str, type[ApiAlgorithm]] = {"lspi": LSPI, "klspi": KLSPI, "hlsp
 # Errors that mean "these hyperparameters do not work here", not "the code is broken":
 # ``NumericalError`` (a singular LSTDQ system) is an ArithmeticError, ``LinAlgError`` a ValueError.
 PRUNED_ERRORS: tuple[type[Exception], ...] = (ArithmeticError, ValueError)
+
+#: Numeric keys of a config entry that rl-zoo3 reads itself, beside the algorithm's keyword arguments.
+ZOO_NUMBERS: dict[str, type[int] | type[float]] = {"n_timesteps": int, "n_envs": int}
+_INTEGER = re.compile(r"[+-]?\d+")
+_DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")  # not "nan" or "inf": those stay strings
+
+
+# ------------------------------------------------------------------ YAML numbers
+def numeric_parameters(cls: type) -> dict[str, type[int] | type[float]]:
+    """Return the constructor keyword arguments of ``cls`` (over its MRO) that take a number, each ``int`` or ``float``.
+
+    Read from the annotations: one naming ``float`` (``float | Sequence[float] | None``) is a float, else one naming
+    ``int`` (``int | None``) an int; a subclass's annotation wins over its parents'.
+    """
+    kinds: dict[str, type[int] | type[float]] = {}
+    for klass in reversed(cls.__mro__):
+        init = vars(klass).get("__init__")
+        if init is None or klass is object:
+            continue
+        for parameter in inspect.signature(init).parameters.values():
+            annotation = parameter.annotation
+            text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
+            if re.search(r"\bfloat\b", text):
+                kinds[parameter.name] = float
+            elif re.search(r"\bint\b", text):
+                kinds[parameter.name] = int
+    return kinds
+
+
+def _number(value: Any, kind: type[int] | type[float]) -> Any:
+    """``value`` as a number if it is a numeric string (or a list of them), else unchanged."""
+    if isinstance(value, list):
+        return [_number(item, kind) for item in value]
+    if not isinstance(value, str):
+        return value
+    text = value.strip()
+    if _INTEGER.fullmatch(text):
+        return int(text) if kind is int else float(text)
+    if _DECIMAL.fullmatch(text):
+        number = float(text)
+        # an integer parameter given as 1e6 is the int 1000000; 2.5 stays a float for the model's own check
+        return int(number) if kind is int and number.is_integer() else number
+    return value
+
+
+def hapi_numbers(hyperparams: dict[str, Any], algo: str) -> dict[str, Any]:
+    """Return a config entry of ``algo`` with its numeric strings as numbers: ``{"ridge": "1e-3"}`` -> ``{"ridge": 0.001}``.
+
+    PyYAML implements YAML 1.1, where a float needs a dot: ``1e-3`` and ``1e6`` load as strings. A string that is a
+    decimal number (``_DECIMAL``: not ``nan``/``inf``) becomes a float, or an int for an integer parameter when it is
+    whole (``n_timesteps: 1e6`` -> 1000000); any other value, or a key that takes no number, is kept as written.
+    """
+    kinds = {**ZOO_NUMBERS, **numeric_parameters(HAPI_ALGOS[algo])}
+    return {key: _number(value, kinds[key]) if key in kinds else value for key, value in hyperparams.items()}
 
 
 # ------------------------------------------------------------------ Optuna samplers
@@ -113,7 +179,8 @@ def pruning_objective(objective: Callable[[optuna.Trial], float]) -> Callable[[o
 
     rl-zoo3 prunes ``ValueError``/``AssertionError`` raised inside ``learn()`` only; a rejected
     hyperparameter raises in the constructor and a singular solve raises ``NumericalError``, either of
-    which would otherwise end the whole study.
+    which would otherwise end the whole study. An error of the configured (not sampled) hyperparameters
+    never gets here: :class:`HapiExperimentManager` checks them before the first trial.
     """
 
     @functools.wraps(objective)
@@ -172,8 +239,28 @@ class HapiTrialEvalCallback(_FinalPolicyEvaluation, TrialEvalCallback):
         self.trial.report(self.last_mean_reward, self.eval_idx)
 
 
+def sampled_names(sampler: Callable[..., dict[str, Any]], n_actions: int) -> set[str]:
+    """Return the names of the Optuna parameters that ``sampler`` suggests (one throwaway in-memory trial)."""
+    verbosity = optuna.logging.get_verbosity()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)  # no "A new study created in memory" before the real one
+    try:
+        trial = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0)).ask()
+    finally:
+        optuna.logging.set_verbosity(verbosity)
+    sampler(trial, n_actions, 1, {})
+    return set(trial.params)
+
+
 class HapiExperimentManager(ExperimentManager):
-    """rl-zoo3's ExperimentManager with pruning on numerical failures and HAPI-aware samplers."""
+    """rl-zoo3's ExperimentManager with pruning on numerical failures, HAPI-aware samplers and YAML numbers."""
+
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        hyperparams, saved_hyperparams = super().read_hyperparameters()
+        if self.algo in HAPI_ALGOS:
+            # PyYAML reads 1e-3 and 1e6 as strings (YAML 1.1): give the algorithm and rl-zoo3's n_timesteps numbers
+            hyperparams = hapi_numbers(hyperparams, self.algo)
+            saved_hyperparams = OrderedDict((key, hyperparams[key]) for key in saved_hyperparams)
+        return hyperparams, saved_hyperparams
 
     def objective(self, trial: optuna.Trial) -> float:
         return pruning_objective(super().objective)(trial)
@@ -183,7 +270,29 @@ class HapiExperimentManager(ExperimentManager):
             # The sampler scales the configured kernel widths, so it needs this experiment's hyperparameters.
             HYPERPARAMS_SAMPLER[self.algo] = functools.partial(sample_hapi_params, algo=self.algo,
                                                                defaults=dict(self._hyperparams))
+            self._check_fixed_hyperparameters()
         super().hyperparameters_optimization()
+
+    def _check_fixed_hyperparameters(self) -> None:
+        """Build the model once (no ``learn()``) with the configured hyperparameters that the sampler does not tune.
+
+        Invalid on their own, they would make every trial raise the same error and be pruned, and the study end
+        with Optuna's unrelated "No trials are completed yet"; so that ``ValueError``/``TypeError`` is raised now,
+        naming the config file.
+        """
+        tuned = sampled_names(HYPERPARAMS_SAMPLER[self.algo], self.n_actions)
+        fixed = {key: value for key, value in self._hyperparams.items() if key not in tuned}
+        env = self.create_envs(1, no_log=True)
+        try:
+            ALGOS[self.algo](env=env, seed=None, verbose=0, device=self.device, **fixed)
+        except (ValueError, TypeError) as error:
+            kind = TypeError if isinstance(error, TypeError) else ValueError
+            raise kind(
+                f"{self.config}: the {self.env_name.gym_id} hyperparameters that -optimize does not sample are invalid "
+                f"on their own, so every trial would fail; fix them in the config file (or override with -params): {error}"
+            ) from error
+        finally:
+            env.close()
 
     def load_trial(self, storage: str, study_name: str, trial_id: int | None = None, convert: bool = True) -> dict[str, Any]:
         if self.algo not in HAPI_ALGOS or not convert:
@@ -196,7 +305,8 @@ class HapiExperimentManager(ExperimentManager):
         if not self.config.endswith((".yml", ".yaml")):
             return None
         entries = yaml.safe_load(Path(self.config).read_text())
-        return entries.get(self.env_name.gym_id, entries.get("default"))
+        entry = entries.get(self.env_name.gym_id, entries.get("default"))
+        return None if entry is None else hapi_numbers(entry, self.algo)
 
 
 # ------------------------------------------------------------------ registration
