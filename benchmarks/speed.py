@@ -7,7 +7,12 @@ Run from the repository root::
     python benchmarks/speed.py --parts 1,5
 
 Writes ``docs/results/speed.md`` (tables), ``speed_lstdq.png``, ``speed_collection.png``, ``speed_scale.png``
-and ``speed_end_to_end.png``; the raw numbers go to ``benchmarks/records/speed.json``.
+and ``speed_end_to_end.png``; the raw numbers go to ``benchmarks/records/speed.json``, rewritten atomically (a
+temporary file beside it, fsynced, then renamed) as soon as each part is measured, so that a failing report or a
+later part loses no measurement. The report is rendered from that file and can be rendered alone::
+
+    python benchmarks/speed.py --report-only            # speed.md and the plots again from benchmarks/records/speed.json
+    python benchmarks/speed.py --parts 3,4 --update     # rerun parts 3 and 4, keep the other parts' records
 
 1. **LSTDQ efficiency**: one full policy evaluation (block build, cross blocks of a policy, solve) against a plain
    numpy product ``F^T F'`` of the same shapes timed in alternation; the ratio is of throughputs (FLOP/s).
@@ -829,6 +834,39 @@ def save_figure(fig: Any, legend_axes: Any, path: Path) -> str:
     return path.name
 
 
+def render_report(records_path: Path, out_dir: Path) -> list[str]:
+    """Write ``speed.md`` and the plots into ``out_dir`` from the records file; returns the plots' file names."""
+    records = json.loads(records_path.read_text())
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plots = plot_all(records["results"], out_dir)
+    write_markdown(records["results"], records["meta"], plots, out_dir / "speed.md")
+    return plots
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write ``data`` as JSON to ``path`` so that a reader sees the old file or the new one, never a part of it.
+
+    A temporary file beside ``path`` (same file system) is written and fsynced, then ``os.replace``-d over it.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as file:
+            file.write(json.dumps(data, indent=1, default=str))
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    if hasattr(os, "O_DIRECTORY"):  # make the rename itself durable (POSIX)
+        directory = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(directory)
+        finally:
+            os.close(directory)
+
+
 def verdict(ok: bool) -> str:
     return "**met**" if ok else "**not met**"
 
@@ -1049,71 +1087,92 @@ def write_markdown(results: dict[str, Any], meta: dict[str, Any], plots: list[st
     path.write_text("\n".join(lines))
 
 
-def main() -> None:
+PART_TITLES = {"1": "LSTDQ efficiency", "2": "mushroom-rl", "3": "adaptive collection", "4": "end to end",
+               "5": "scale"}
+
+
+def measure_part(part: str, args: argparse.Namespace) -> dict[str, Any]:
+    """Return the results of one part (``"1"`` to ``"5"``) measured with the command line's settings."""
+    if part == "1":
+        return part_lstdq(args.quick)
+    if part == "2":
+        return part_mushroom(args.quick, install=args.install_mushroom or not args.quick)
+    if part == "3":
+        return part_collection(args.quick)
+    if part == "4":
+        return part_end_to_end(args.quick, 2_000 if args.quick else (args.dqn_steps or None))
+    if part == "5":
+        return part_scale(args.quick, args.memory_limit_gib)
+    raise ValueError(f"unknown part {part!r}: the parts are {', '.join(PART_TITLES)}")
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true",
                         help="smoke run: small sizes, written to benchmarks/records/speed_quick")
     parser.add_argument("--parts", default="1,2,3,4,5", help="comma-separated parts to run (1-5)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default docs/results)")
+    parser.add_argument("--records", type=Path, default=None,
+                        help="the records file (default benchmarks/records/speed.json, speed_quick.json with --quick)")
     parser.add_argument("--dqn-steps", type=int, default=20_000,
                         help="DQN steps to time before extrapolating to the zoo budget (0: the whole budget)")
     parser.add_argument("--memory-limit-gib", type=float, default=8.0, help="kill a scale point past this resident memory")
     parser.add_argument("--install-mushroom", action="store_true", help="create the mushroom venv even with --quick")
     parser.add_argument("--update", action="store_true",
-                        help="rerun only --parts and keep the other parts' results from benchmarks/records/speed.json")
+                        help="rerun only --parts and keep the other parts' results from the records file")
+    parser.add_argument("--report-only", action="store_true",
+                        help="measure nothing: render speed.md and the plots again from the records file")
     parser.add_argument("--scale-point", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--dictionary", type=int, default=0, help=argparse.SUPPRESS)
     parser.add_argument("--profile-to", default=None, help=argparse.SUPPRESS)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.scale_point is not None:
         with threadpool_limits(limits=1):
             scale_point(args.scale_point, args.dictionary or None, args.profile_to)
         return
+    out_dir = args.out or (ROOT / "benchmarks" / "records" / "speed_quick" if args.quick else ROOT / "docs" / "results")
+    records_path = args.records or ROOT / "benchmarks" / "records" / ("speed_quick.json" if args.quick else "speed.json")
+    if args.report_only:
+        if not records_path.is_file():
+            raise SystemExit(f"--report-only renders {records_path}, which does not exist: measure some --parts first")
+        plots = render_report(records_path, out_dir)
+        print(f"wrote {out_dir / 'speed.md'} and {', '.join(plots)} from {records_path}")
+        return
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    unknown = sorted(set(parts) - set(PART_TITLES))
+    if unknown or not parts:
+        raise SystemExit(f"--parts: unknown part(s) {', '.join(unknown)}; the parts are {', '.join(PART_TITLES)}")
     import torch
 
     torch.set_num_threads(1)
-    out_dir = args.out or (ROOT / "benchmarks" / "records" / "speed_quick" if args.quick else ROOT / "docs" / "results")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    parts = {p.strip() for p in args.parts.split(",") if p.strip()}
     meta: dict[str, Any] = {
-        "command": "python benchmarks/speed.py" + (" " + " ".join(sys.argv[1:]) if sys.argv[1:] else ""),
+        "command": "python benchmarks/speed.py" + "".join(f" {arg}" for arg in (sys.argv[1:] if argv is None else argv)),
         "date": time.strftime("%Y-%m-%d %H:%M"), "load_start": load_average(),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
         "numpy": np.__version__, "torch": torch.__version__,
     }
     start = now()
     results: dict[str, Any] = {}
-    records = ROOT / "benchmarks" / "records"
-    previous = records / ("speed_quick.json" if args.quick else "speed.json")
-    if args.update and previous.exists():
-        kept = json.loads(previous.read_text())
+    if args.update and records_path.exists():
+        kept = json.loads(records_path.read_text())
         results = {k: v for k, v in kept["results"].items() if k not in parts}
         meta["kept_parts"] = ", ".join(f"{k} ({kept['meta'].get('date', '?')})" for k in sorted(results))
     with threadpool_limits(limits=1):
-        if "1" in parts:
-            print("1. LSTDQ efficiency", flush=True)
-            results["1"] = part_lstdq(args.quick)
-        if "2" in parts:
-            print("2. mushroom-rl", flush=True)
-            results["2"] = part_mushroom(args.quick, install=args.install_mushroom or not args.quick)
-        if "3" in parts:
-            print("3. adaptive collection", flush=True)
-            results["3"] = part_collection(args.quick)
-        if "4" in parts:
-            print("4. end to end", flush=True)
-            dqn_steps = 2_000 if args.quick else (args.dqn_steps or None)
-            results["4"] = part_end_to_end(args.quick, dqn_steps)
-        if "5" in parts:
-            print("5. scale", flush=True)
-            results["5"] = part_scale(args.quick, args.memory_limit_gib)
-    meta["wall_s"] = now() - start
-    meta["load_end"] = load_average()
-    plots = plot_all(results, out_dir)
-    write_markdown(results, meta, plots, out_dir / "speed.md")
-    records.mkdir(parents=True, exist_ok=True)
-    previous.write_text(json.dumps({"meta": meta, "results": results},
-                                                                                         indent=1, default=str))
+        for part in sorted(set(parts)):
+            print(f"{part}. {PART_TITLES[part]}", flush=True)
+            results[part] = measure_part(part, args)
+            meta["wall_s"], meta["load_end"] = now() - start, load_average()
+            # recorded at once, atomically: a later part or the report failing loses nothing measured
+            write_json_atomic(records_path, {"meta": meta, "results": results})
+            print(f"   recorded part {part} in {records_path}", flush=True)
+    try:
+        plots = render_report(records_path, out_dir)
+    except Exception:
+        print(f"the report failed; every measured part is in {records_path}: fix the report and run "
+              "`python benchmarks/speed.py --report-only" + (" --quick" if args.quick else "") + "` to render it alone",
+              file=sys.stderr, flush=True)
+        raise
     print(f"wrote {out_dir / 'speed.md'} and {', '.join(plots)} in {meta['wall_s']:.0f} s")
 
 
