@@ -132,7 +132,7 @@ class StageTimer:
 
 def fit_stages(timer: StageTimer) -> None:
     """Wrap the stages of a fit / an online re-solve (the library is not edited: module attributes are patched)."""
-    import sb3_hapi.common as common
+    import sb3_hapi.common as common  # noqa: I001  (stages are being moved to model.timings)
     import sb3_hapi.core.online as online
     import sb3_hapi.core.solver as api
     from sb3_hapi.core.features import KernelFeatures

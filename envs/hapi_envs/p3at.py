@@ -8,6 +8,12 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
+
+try:
+    import highway_env  # noqa: F401
+except ImportError as error:  # the only env that needs it: an optional extra
+    raise ImportError("the P3-AT tracker (P3ATTracker-HAPI-v0) is built on highway-env, which is not installed: "
+                      "pip install 'sb3-hapi[p3at]' (or pip install highway-env)") from error
 from highway_env.road.graphics import LaneGraphics, RoadObjectGraphics, WorldSurface
 from highway_env.road.lane import AbstractLane, LineType, StraightLane
 from highway_env.road.road import Road, RoadNetwork
