@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import time
 
+from hapi_envs import ENV_IDS
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI
 from sb3_hapi.evaluation import goal_rollout
 
@@ -16,9 +17,11 @@ ALGOS = {"lspi": LSPI, "klspi": KLSPI, "hlspi": HLSPI, "hklspi": HKLSPI}
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    epilog = "environment ids (registered on import sb3_hapi):\n  " + "\n  ".join(ENV_IDS)
+    parser = argparse.ArgumentParser(prog="python -m sb3_hapi", description=__doc__, epilog=epilog,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", choices=sorted(ALGOS), default="hklspi")
-    parser.add_argument("--env", default="MountainCar-HAPI-v0")
+    parser.add_argument("--env", default="MountainCar-HAPI-v0", help="a registered id (listed below) or any Gymnasium id")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--episodes", type=int, default=10, help="collection episodes (the paper's N)")
     parser.add_argument("--save", default=None, help="save the trained model to this path")

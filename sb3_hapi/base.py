@@ -7,20 +7,17 @@ collection, and the final policy comes from :func:`sb3_hapi.core.pipeline.fit_tr
 
 from __future__ import annotations
 
-import difflib
 import io
 import pathlib
 import time
 import warnings
 from collections.abc import Iterable
 from contextlib import AbstractContextManager, nullcontext
-from dataclasses import asdict
 from typing import Any, ClassVar, TypeVar
 
-import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, StopTrainingOnMaxEpisodes
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.logger import Logger, configure
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -30,43 +27,34 @@ from stable_baselines3.common.utils import should_collect_more_steps
 from stable_baselines3.common.vec_env import VecEnv
 from threadpoolctl import threadpool_limits
 
-from sb3_hapi.arguments import explicit_signature
-from sb3_hapi.buffers import batch_from_buffer, buffer_rows
-from sb3_hapi.callbacks import dispatch_tree_event
-from sb3_hapi.collection import CollectionConfig, StickyEpsilonGreedy
+from sb3_hapi.arguments import explicit_signature, validate
+from sb3_hapi.buffers import batch_from_buffer, check_batch, newest_rows
+from sb3_hapi.callbacks import FinalFitCallback, dispatch_tree_event, prepend_callbacks
+from sb3_hapi.collection import OnlineCollection, StickyEpsilonGreedy
 from sb3_hapi.core.config import HierarchyConfig, SolverConfig, config_fields
-from sb3_hapi.core.online import OnlineApi
 from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_tree, grow_tree
 from sb3_hapi.core.solver import ApiSolver, FeatureSpec, SampleBatch
-from sb3_hapi.core.tree import DecompositionTree, TreeNode
-from sb3_hapi.core.validation import HAPIWarning, check_integer, numeric
+from sb3_hapi.core.tree import DecompositionTree
+from sb3_hapi.core.validation import HAPIWarning, check_integer
 from sb3_hapi.env_util import (
+    check_finite_step,
     check_spaces,
     check_vec_normalize,
     make_env,
     observation_bounds,
     observation_dim,
     outside_fraction,
+    resolve_policy_and_env,
 )
+from sb3_hapi.logging_util import record_fit
 from sb3_hapi.policies import HAPIPolicy
-from sb3_hapi.save_util import atomic_write, read_model_bytes, saved_data
+from sb3_hapi.save_util import atomic_write, check_same_spaces, read_model_bytes, saved_data
 from sb3_hapi.vec_env import wrap_env
 
 __all__ = ["ApiAlgorithm"]
 
 SelfApiAlgorithm = TypeVar("SelfApiAlgorithm", bound="ApiAlgorithm")
 DEFAULT_EPISODE_STEPS = 10_000  # step bound per collection episode when the env has no time limit
-HIERARCHY_ARGUMENTS = config_fields(HierarchyConfig)
-
-
-class _FinalFit(BaseCallback):
-    """Fits the final tree when training ends, before the user's callbacks see ``on_training_end``."""
-
-    def _on_step(self) -> bool:
-        return True
-
-    def _on_training_end(self) -> None:
-        self.model._refresh(final=True)  # type: ignore[attr-defined]
 
 
 class ApiAlgorithm(OffPolicyAlgorithm):
@@ -109,7 +97,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             raise ValueError(f"policy_kwargs {policy_kwargs!r} are not taken: HAPI's policy is the decomposition tree, "
                              "with no network; set the features with the algorithm's own arguments (kernel_widths, "
                              "degree, ...) and drop policy_kwargs")
-        policy, env = self._resolve_policy_and_env(policy, env)
+        policy, env = resolve_policy_and_env(type(self).__name__, self.policy_aliases, policy, env)
         if env is not None:
             check_spaces(env.observation_space, env.action_space)
         super().__init__(policy, env, learning_rate=0.0, buffer_size=values["buffer_size"],  # type: ignore[arg-type]
@@ -131,71 +119,12 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             cls.__init__.__signature__ = explicit_signature(  # type: ignore[attr-defined]
                 cls.feature_config, cls.hierarchical, cls.default_candidates)
 
-    # ------------------------------------------------------------------ hyperparameters
     @classmethod
     def validate_hyperparameters(cls, given: dict[str, Any], saved: dict[str, Any] | None = None) -> dict[str, Any]:
-        """The checked attribute values for the hyperparameters ``given`` (over ``saved`` ones, or the defaults).
-
-        Numeric strings count as the numbers they spell (``"1e-3"``: PyYAML reads ``1e-3`` without a dot as a string).
-
-        Raises a TypeError for an unknown or misplaced name and the config's TypeError/ValueError for a bad value.
-        """
-        given = {name: numeric(value) for name, value in given.items()}  # YAML 1.1 reads 1e-3 as the string "1e-3"
-        groups: list[type] = [SolverConfig, CollectionConfig, cls.feature_config]
-        known = {name for group in groups for name in config_fields(group)}
-        for name in given:
-            if name in known or (cls.hierarchical and name in HIERARCHY_ARGUMENTS):
-                continue
-            if name in HIERARCHY_ARGUMENTS:
-                raise TypeError(f"{cls.__name__} got {name}=, a hierarchy argument, but {cls.__name__} is flat: use "
-                                f"H{cls.__name__} for the HAPI decomposition, or drop {name}")
-            close = difflib.get_close_matches(name, sorted(known | set(HIERARCHY_ARGUMENTS)), n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise TypeError(f"{cls.__name__} got an unknown keyword argument {name!r}{hint}; "
-                            f"see help({cls.__name__}) for its hyperparameters")
-        values: dict[str, Any] = {}
-        for group in groups:  # each field is checked on its own, so a config over the given names checks them all
-            fields = {name: given[name] for name in config_fields(group) if name in given}
-            values.update({name: value for name, value in asdict(group(**fields)).items() if name in fields or not saved})
-        hierarchy = {k: v for k, v in given.items() if k in HIERARCHY_ARGUMENTS}
-        if hierarchy or not saved:
-            values["hierarchy"] = cls._hierarchy_config(hierarchy, (saved or {}).get("hierarchy"))
-        return values
-
-    @classmethod
-    def _hierarchy_config(cls, given: dict[str, Any], saved: HierarchyConfig | None) -> HierarchyConfig | None:
-        if not cls.hierarchical:
-            return None
-        from sb3_hapi.core.config import candidate_pairs
-
-        beta = given.get("beta", saved.beta if saved is not None else HierarchyConfig.beta)
-        if "candidates" in given:
-            given = {**given, "candidates": candidate_pairs(given["candidates"], beta, cls.candidate_keys)}
-        if saved is not None:
-            return saved.replace(**given)
-        return HierarchyConfig(**{"candidates": cls.default_candidates, **given})
+        """The checked attribute values for ``given`` (over ``saved`` ones): :func:`sb3_hapi.arguments.validate`."""
+        return validate(cls, given, saved)
 
     # ------------------------------------------------------------------ set-up
-    @classmethod
-    def _resolve_policy_and_env(cls, policy: Any, env: Any) -> tuple[str | type[HAPIPolicy], GymEnv | None]:
-        """The policy class or alias and the environment, accepting ``Algo(env_id)`` and ``Algo(env)`` as well."""
-        aliases = sorted(cls.policy_aliases)
-        if env is None and (isinstance(policy, gym.Env | VecEnv) or (isinstance(policy, str) and policy not in aliases)):
-            if isinstance(policy, str) and policy not in gym.envs.registry:
-                close = difflib.get_close_matches(policy, [*aliases, *gym.envs.registry], n=3, cutoff=0.6)
-                hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
-                raise ValueError(f"{policy!r} is neither a policy ({', '.join(aliases)}) nor a registered environment "
-                                 f"id{hint}; call {cls.__name__}(env_id) or {cls.__name__}('HAPIPolicy', env)")
-            policy, env = "HAPIPolicy", policy  # HKLSPI("MountainCar-HAPI-v0") or HKLSPI(env)
-        if isinstance(policy, str) and policy not in aliases:
-            close = difflib.get_close_matches(policy, aliases, n=2, cutoff=0.5)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ValueError(f"unknown policy {policy!r}{hint}; policy must be one of {aliases} or a HAPIPolicy subclass")
-        if not isinstance(policy, str) and not (isinstance(policy, type) and issubclass(policy, HAPIPolicy)):
-            raise TypeError(f"policy must be one of {aliases} or a HAPIPolicy subclass, got {policy!r}; "
-                            f"{cls.__name__} acts with its decomposition tree, not with a neural network policy")
-        return policy, make_env(env) if isinstance(env, str) else env
-
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
         """SB3's wrapping (Monitor, a single-process VecEnv), with :class:`~sb3_hapi.vec_env.LeanDummyVecEnv`."""
@@ -229,15 +158,13 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self._fit_rng = np.random.default_rng([self._rng_seed, 1])
         self._explore = StickyEpsilonGreedy(self.n_envs, int(self.action_space.n), self.exploration_rate,  # type: ignore
                                             self.sticky_steps, np.random.default_rng([self._rng_seed, 2]))
-        self._online: OnlineApi | None = None
-        self._online_tree: DecompositionTree | None = None
-        self._collect_tree: DecompositionTree | None = None
-        self._rows_seen = self._rows_added = self._last_tree_refit = self._tree_refit_samples = 0
+        self._collector: OnlineCollection | None = None
+        self._rows_seen = self._rows_added = 0
         self._fitted_at: int | None = getattr(self, "num_timesteps", 0)
         self.policy.tree = getattr(self, "tree", None)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_online", "_collect_tree", "solver", "_explore", "last_fit"]
+        return [*super()._excluded_save_params(), "_collector", "solver", "_explore", "last_fit"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy"], []
@@ -262,13 +189,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self.timings[stage] = self.timings.get(stage, 0.0) + seconds
 
     # ------------------------------------------------------------------ collection (SB3 hooks)
-    def _acting_tree(self) -> DecompositionTree | None:
-        """The tree that collects: the combined collection tree once there is one, else the online estimate."""
-        tree = self._collect_tree if self._collect_tree is not None else self._online_tree
-        return tree if tree is not None and len(tree) else None
-
     def _greedy(self, obs: np.ndarray) -> np.ndarray:
-        tree = self._acting_tree()
+        assert self._collector is not None
+        tree = self._collector.acting_tree()
         assert tree is not None
         if len(tree) == 1:  # the online flat estimate: skip Algorithm 2's bookkeeping on this per-step path
             return tree.nodes[0].q_function.greedy(obs)
@@ -278,7 +201,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                        n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """SB3's action hook: sticky epsilon-greedy on the online estimate (uniform before the first solve)."""
         assert self._last_obs is not None
-        acting = self._acting_tree() is not None and self.num_timesteps >= learning_starts
+        acting = self._collector is not None and self._collector.acting_tree() is not None
+        acting = acting and self.num_timesteps >= learning_starts
         actions = self._explore(np.asarray(self._last_obs), self._greedy if acting else None)
         return actions, actions
 
@@ -297,7 +221,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             while should_collect_more_steps(train_freq, n_steps, n_episodes):
                 actions, buffer_actions = self._sample_action(learning_starts, action_noise, env.num_envs)
                 new_obs, rewards, dones, infos = env.step(actions)
-                self._check_finite(new_obs, rewards, infos)
+                check_finite_step(new_obs, rewards, infos, f"step {self.num_timesteps // env.num_envs + 1}",
+                                  self._episode_num + 1)
                 self.num_timesteps += env.num_envs
                 n_steps += 1
                 self._update_info_buffer(infos, dones)
@@ -319,73 +244,30 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         callback.on_rollout_end()
         return RolloutReturn(n_steps * env.num_envs, n_episodes, continue_training=True)
 
-    def _check_finite(self, new_obs: Any, rewards: np.ndarray, infos: list[dict[str, Any]], when: str = "") -> None:
-        """Raise a ValueError naming the step (or reset), episode and env index where the env returned inf/NaN."""
-        terminal = [info.get("terminal_observation", 0.0) for info in infos]
-        for i, (obs, reward, last) in enumerate(zip(np.asarray(new_obs), np.asarray(rewards), terminal, strict=False)):
-            for what, value in (("observation", obs), ("reward", reward), ("observation", last)):
-                if not np.all(np.isfinite(value)):
-                    env_part = f", env {i}" if self.n_envs > 1 else ""
-                    at = when or f"step {self.num_timesteps // self.n_envs + 1}"
-                    raise ValueError(
-                        f"the environment returned a non-finite {what} {np.asarray(value).tolist()} at {at} "
-                        f"(episode {self._episode_num + 1}{env_part}): fix the environment, or clip/transform its "
-                        f"{what}s with a gymnasium wrapper (gymnasium.wrappers.Transform{what.capitalize()})")
-
     def _new_samples(self) -> SampleBatch | None:
         """Transitions stored since the last call; when the buffer wrapped, only those it still holds (no duplicates)."""
         assert self.replay_buffer is not None
-        buf = self.replay_buffer
-        new = min(self._rows_added - self._rows_seen, buf.buffer_size)
-        if self._rows_added > buf.buffer_size and not getattr(self, "_warned_wrap", False):
+        if self._rows_added > self.replay_buffer.buffer_size and not getattr(self, "_warned_wrap", False):
             self._warned_wrap = True
-            self._warn(f"the replay buffer (buffer_size={buf.buffer_size}) is full and overwrites its oldest samples: the "
-                       "final fit will see only the last buffer_size steps of those collected. Raise buffer_size to keep "
-                       "every sample")
-        self._rows_seen = self._rows_added
-        if new <= 0:
-            return None
-        return buffer_rows(buf, (buf.pos - new + np.arange(new)) % buf.buffer_size)
+            self._warn(f"the replay buffer (buffer_size={self.replay_buffer.buffer_size}) is full and overwrites its oldest "
+                       "samples: the final fit will see only the last buffer_size steps of those collected. Raise "
+                       "buffer_size to keep every sample")
+        new, self._rows_seen = newest_rows(self.replay_buffer, self._rows_added - self._rows_seen), self._rows_added
+        return new
 
     def train(self, gradient_steps: int, batch_size: int) -> None:
-        """Re-solve the online API estimate on the buffer (warm-started); it drives the next collection steps."""
+        """Add the new samples to the online API estimate and re-solve it when due; it drives the next collection steps."""
         start = time.perf_counter()
-        if self._online is None:
-            self._online = OnlineApi(self.solver, np.random.default_rng([self._rng_seed, 3]))
-        new = self._new_samples()
-        if new is not None:
-            self._online.add(new)
-        # Geometric schedule: re-solve once the buffer grew by resolve_growth since the last solve, so the
-        # O(samples) re-solves sum to O(samples) over the run instead of O(samples^2 / train_freq).
-        solved = self._online.n_solved
-        due = not solved or self._online.n_pending >= self.resolve_growth * solved
-        if self._collect_tree is not None:
-            # The combined policy collects now and the flat estimate never acts again: its batch (what the tree is
-            # refitted on) grows on the same schedule, without the solve.
-            if due:
-                self._online.extend()
-        elif due and (q_function := self._online.solve()) is not None:
-            info = self._online.info
-            assert info is not None
-            node = TreeNode(0, 0, -np.inf, len(self._online.batch or []), 0, float("nan"), q_function, info)
-            self._online_tree = DecompositionTree([node])
-            self.logger.record("train/online_iterations", info.iterations)
-            self.logger.record("train/online_samples", node.n_samples)
-            self.logger.record("train/online_features", q_function.features.n_features)
-        if self.collection_policy == "tree" and self.hierarchical:
-            self._maybe_refit_collection_tree()
+        if self._collector is None:
+            refit = None
+            if self.collection_policy == "tree" and self.hierarchical:
+                def refit(batch: SampleBatch) -> DecompositionTree:
+                    return grow_tree(batch, self.solver, self._fit_rng, self.hierarchy, self.hierarchy.beta)
+            self._collector = OnlineCollection(self.solver, np.random.default_rng([self._rng_seed, 3]), self.resolve_growth,
+                                               refit, self.tree_refit_freq)
+        for key, value in self._collector.update(self._new_samples(), self.num_timesteps).items():
+            self.logger.record(key, value)
         self._time("online_s", time.perf_counter() - start)
-
-    def _maybe_refit_collection_tree(self) -> None:
-        """Collect with the combined policy once a goal was reached, refitted every ``tree_refit_freq`` steps."""
-        assert self._online is not None and self._online.batch is not None
-        batch = self._online.batch
-        # Only a grown online batch is refitted: it grows at the (geometric) re-solves, so the refits are geometric too.
-        if (not batch.terminated.any() or self.num_timesteps - self._last_tree_refit < self.tree_refit_freq
-                or len(batch) <= self._tree_refit_samples):
-            return
-        self._last_tree_refit, self._tree_refit_samples = self.num_timesteps, len(batch)
-        self._collect_tree = grow_tree(batch, self.solver, self._fit_rng, self.hierarchy, self.hierarchy.beta)
 
     # ------------------------------------------------------------------ fitting
     def _horizon(self) -> int:
@@ -400,7 +282,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     def _fit(self, batch: SampleBatch, callback: BaseCallback | None, *, flat_fallback: bool,
              quiet: bool = False) -> DecompositionTree:
         """Fit the final tree on ``batch`` (the pipeline), warn and log what it reports, and act with it."""
-        self._check_batch(batch)
+        check_batch(batch, self.observation_space, int(self.action_space.n))  # type: ignore[attr-defined]
         far, excess = outside_fraction(batch.obs, self.observation_space)
         # A refit for an evaluation draws from its own generator, so the final tree is the same with or without them.
         rng = np.random.default_rng([self._rng_seed, 5, self.num_timesteps]) if quiet else self._fit_rng
@@ -425,7 +307,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         for stage, seconds in result.timings.items():
             self._time(f"fit_{stage}", seconds)
         dispatch_tree_event(callback, tree=result.tree)
-        self._log_tree(result, len(batch))
+        record_fit(self._ensure_logger(), result, len(batch), self.timings)
+        self._ensure_logger().dump(step=self.num_timesteps)
         return result.tree
 
     def _refresh(self, final: bool = False) -> None:
@@ -450,25 +333,6 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self.fit_batch(batch_from_buffer(replay_buffer), callback)
         return self
 
-    def _check_batch(self, batch: SampleBatch) -> None:
-        """Reject samples that do not belong to this model's spaces, naming the first bad sample."""
-        if len(batch) == 0:
-            raise ValueError("no samples to fit: collect some (learn) or pass a non-empty replay buffer")
-        if batch.obs.shape[1] != self.obs_dim or batch.next_obs.shape[1] != self.obs_dim:
-            raise ValueError(f"the samples have {batch.obs.shape[1]}-dimensional observations but the model's observation "
-                             f"space {self.observation_space} has {self.obs_dim}: fit with samples collected in the "
-                             "model's environment")
-        for name, values in (("observation", batch.obs), ("reward", batch.rewards), ("next observation", batch.next_obs)):
-            bad = ~np.isfinite(values).reshape(len(batch), -1).all(axis=1)
-            if bad.any():
-                raise ValueError(f"sample {int(np.flatnonzero(bad)[0])} has a non-finite {name}: pass finite samples")
-        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
-        bad = (batch.actions < 0) | (batch.actions >= n_actions)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"sample {i} has action {int(batch.actions[i])}, outside the action space "
-                             f"Discrete({n_actions}): fit with samples collected in the model's environment")
-
     def _ensure_logger(self) -> Logger:
         if getattr(self, "_logger", None) is None:
             self.set_logger(configure(None, ["stdout"] if self.verbose >= 1 else []))
@@ -478,29 +342,6 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         """A :class:`HAPIWarning` and the same line in the SB3 logger."""
         warnings.warn(message, HAPIWarning, stacklevel=3)
         self._ensure_logger().warn(message)
-
-    def _log_tree(self, result: FitResult, n_samples: int) -> None:
-        logger, tree = self._ensure_logger(), result.tree
-        thresholds = [n.threshold for n in tree.nodes if not n.is_last]
-        logger.record("hapi/tree_nodes", len(tree))
-        logger.record("hapi/samples", n_samples)
-        logger.record("hapi/iterations", sum(n.info.iterations for n in tree.nodes))
-        logger.record("hapi/features", max(n.q_function.features.n_features for n in tree.nodes))
-        for key, value in result.diagnostics.items():
-            logger.record(key, value)
-        if thresholds:
-            logger.record("hapi/first_threshold", thresholds[0])
-            logger.record("hapi/last_threshold", thresholds[-1])
-        if result.selection_report:
-            chosen = next(c for c in result.selection_report if c["chosen"])
-            logger.record("hapi/selected_candidate", result.selection_report.index(chosen))
-            logger.record("hapi/selected_beta", chosen["beta"])
-            logger.record("hapi/selected_width_scale", chosen["width_scale"])
-            if chosen["predicted_steps"] is not None:
-                logger.record("hapi/predicted_steps", chosen["predicted_steps"])
-        logger.record("time/fit_s", result.timings.get("total_s", 0.0))
-        logger.record("time/collection_s", self.timings.get("collection_s", 0.0))
-        logger.dump(step=self.num_timesteps)
 
     # ------------------------------------------------------------------ learn, predict, save, load
     def learn(self: SelfApiAlgorithm, total_timesteps: int | None = None, callback: MaybeCallback = None,  # type: ignore
@@ -516,7 +357,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                              "env=env)), set one with model.set_env(env), or call fit(replay_buffer) to fit without "
                              "collecting")
         check_vec_normalize(self.env)
-        own: list[BaseCallback] = [_FinalFit()]
+        own: list[BaseCallback] = [FinalFitCallback()]
         if total_timesteps is None:
             own.append(StopTrainingOnMaxEpisodes(self.collection_episodes))
             total_timesteps = self.collection_episodes * self._horizon() * self.n_envs
@@ -524,14 +365,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             total_timesteps = check_integer("total_timesteps", total_timesteps, hint="pass a number of environment steps, "
                                             "or None (the default) to collect collection_episodes episodes")
         if reset_num_timesteps:
-            self._online = self._online_tree = self._collect_tree = None
-            self._rows_seen = self._rows_added = self._last_tree_refit = self._tree_refit_samples = 0
-        # Ours first: the final fit is done before the user's callbacks see on_training_end.
-        if isinstance(callback, list):
-            callback = CallbackList(callback)
-        if callback is not None and not isinstance(callback, BaseCallback):
-            callback = ConvertCallback(callback)
-        self._callback = CallbackList([*own, *([callback] if callback is not None else [])])
+            self._collector = None
+            self._rows_seen = self._rows_added = 0
+        self._callback = prepend_callbacks(own, callback)  # the final fit runs before the user's on_training_end
         try:
             with self._blas_limit():
                 super().learn(total_timesteps, self._callback, log_interval, tb_log_name, reset_num_timesteps,
@@ -539,9 +375,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         except KeyboardInterrupt:
             # The tree (and so predict/save) is the last one fitted, or else the last online estimate; the online
             # state may be half-updated by the interrupted solve, so a later learn() rebuilds it from the replay buffer.
-            if self.tree is None and self._online_tree is not None:
-                self.tree = self.policy.tree = self._online_tree
-            self._online = self._online_tree = self._collect_tree = None
+            if self.tree is None and self._collector is not None and self._collector.estimate is not None:
+                self.tree = self.policy.tree = self._collector.estimate
+            self._collector = None
             raise
         finally:
             self._callback = None
@@ -551,7 +387,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                      tb_log_name: str = "run", progress_bar: bool = False) -> tuple[int, BaseCallback]:
         result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
         if self._last_obs is not None and not isinstance(self._last_obs, dict):
-            self._check_finite(self._last_obs, np.zeros(self.n_envs), [{}] * self.n_envs, when="reset")
+            check_finite_step(self._last_obs, np.zeros(self.n_envs), [{}] * self.n_envs, "reset", self._episode_num + 1)
         return result
 
     def predict(self, observation: np.ndarray | dict[str, np.ndarray], state: tuple[np.ndarray, ...] | None = None,
@@ -590,11 +426,6 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         changed = cls.validate_hyperparameters(kwargs, data) if kwargs else {}
         if env is not None:
             env = cls._wrap_env(make_env(env) if isinstance(env, str) else env, data.get("verbose", 0))
-            for kind in ("observation", "action"):
-                saved, given = data[f"{kind}_space"], getattr(env, f"{kind}_space")
-                if saved != given:
-                    raise ValueError(f"env has {kind} space {given}, but the model in {path} was trained with {saved}: pass "
-                                     "an env with the same observation and action spaces, or load without env= to only "
-                                     "predict")
+            check_same_spaces(data, env, path)
         return super().load(io.BytesIO(raw), env=env, device=device, custom_objects=custom_objects,  # type: ignore
                             print_system_info=print_system_info, force_reset=force_reset, **changed, **sb3_only)

@@ -8,7 +8,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_hapi.core.solver import SampleBatch
 
-__all__ = ["batch_from_buffer", "buffer_rows", "replay_buffer_from_arrays"]
+__all__ = ["batch_from_buffer", "buffer_rows", "check_batch", "newest_rows", "replay_buffer_from_arrays"]
 
 
 def buffer_rows(replay_buffer: ReplayBuffer, rows: np.ndarray | slice) -> SampleBatch:
@@ -30,6 +30,14 @@ def buffer_rows(replay_buffer: ReplayBuffer, rows: np.ndarray | slice) -> Sample
         flat(replay_buffer.next_observations),
         flat(replay_buffer.dones).astype(bool) & ~flat(replay_buffer.timeouts).astype(bool),
     )
+
+
+def newest_rows(replay_buffer: ReplayBuffer, rows: int) -> SampleBatch | None:
+    """The last ``rows`` buffer positions written, oldest first (at most ``buffer_size``: older ones are overwritten)."""
+    rows = min(rows, replay_buffer.buffer_size)
+    if rows <= 0:
+        return None
+    return buffer_rows(replay_buffer, (replay_buffer.pos - rows + np.arange(rows)) % replay_buffer.buffer_size)
 
 
 def batch_from_buffer(replay_buffer: ReplayBuffer) -> SampleBatch:
@@ -82,3 +90,22 @@ def replay_buffer_from_arrays(
     buffer.pos = m % buffer.buffer_size
     buffer.full = m == buffer.buffer_size
     return buffer
+
+
+def check_batch(batch: SampleBatch, observation_space: spaces.Space, n_actions: int) -> None:
+    """Reject samples that do not belong to a model's spaces (empty, wrong width, non-finite, bad action), naming the first."""
+    if len(batch) == 0:
+        raise ValueError("no samples to fit: collect some (learn) or pass a non-empty replay buffer")
+    obs_dim = 1 if isinstance(observation_space, spaces.Discrete) else int(np.prod(observation_space.shape or (1,)))
+    if batch.obs.shape[1] != obs_dim or batch.next_obs.shape[1] != obs_dim:
+        raise ValueError(f"the samples have {batch.obs.shape[1]}-dimensional observations but the model's observation "
+                         f"space {observation_space} has {obs_dim}: fit with samples collected in the model's environment")
+    for name, values in (("observation", batch.obs), ("reward", batch.rewards), ("next observation", batch.next_obs)):
+        bad = ~np.isfinite(values).reshape(len(batch), -1).all(axis=1)
+        if bad.any():
+            raise ValueError(f"sample {int(np.flatnonzero(bad)[0])} has a non-finite {name}: pass finite samples")
+    bad = (batch.actions < 0) | (batch.actions >= n_actions)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"sample {i} has action {int(batch.actions[i])}, outside the action space Discrete({n_actions}): "
+                         "fit with samples collected in the model's environment")

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EventCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, EventCallback
+from stable_baselines3.common.type_aliases import MaybeCallback
 
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
 
-__all__ = ["HAPICallback", "TreeRecorder", "dispatch_tree_event"]
+__all__ = ["FinalFitCallback", "HAPICallback", "TreeRecorder", "dispatch_tree_event", "prepend_callbacks"]
 
 
 class HAPICallback(BaseCallback):
@@ -71,3 +72,22 @@ def dispatch_tree_event(
             target.on_decomposition(node)
         if tree is not None:
             target.on_tree(tree)
+
+
+class FinalFitCallback(BaseCallback):
+    """Fits the final tree when training ends (``learn()`` puts it before the user's callbacks, which then see it)."""
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        self.model._refresh(final=True)  # type: ignore[attr-defined]
+
+
+def prepend_callbacks(own: list[BaseCallback], callback: MaybeCallback) -> CallbackList:
+    """``own`` callbacks followed by the user's ``callback`` (a callback, a list of them, a function or None)."""
+    if isinstance(callback, list):
+        callback = CallbackList(callback)
+    if callback is not None and not isinstance(callback, BaseCallback):
+        callback = ConvertCallback(callback)
+    return CallbackList([*own, *([callback] if callback is not None else [])])

@@ -7,9 +7,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_hapi.core.online import OnlineApi
+from sb3_hapi.core.solver import ApiSolver, SampleBatch
+from sb3_hapi.core.tree import DecompositionTree, TreeNode
 from sb3_hapi.core.validation import check_choice, check_integer, check_real
 
-__all__ = ["CollectionConfig", "StickyEpsilonGreedy"]
+__all__ = ["CollectionConfig", "OnlineCollection", "StickyEpsilonGreedy"]
 
 
 def _set(config: object, name: str, value: object) -> None:
@@ -92,3 +95,54 @@ class StickyEpsilonGreedy:
             actions = np.where(holding, self.action, greedy(np.asarray(obs, dtype=np.float64).reshape(n_envs, -1)))
         self.left[holding] -= 1
         return actions.astype(np.int64)
+
+
+class OnlineCollection:
+    """The policy that collects (section III-B-1): the online API estimate, re-solved on a geometric schedule, and,
+    with ``refit`` (``collection_policy="tree"``), the combined policy refitted on its batch once a goal was reached.
+
+    :param refit: fits a tree on the online batch (Algorithm 1), or ``None`` to collect with the flat estimate only.
+    :param refit_every: environment steps between two refits of the combined policy.
+    """
+
+    def __init__(self, solver: ApiSolver, rng: np.random.Generator, resolve_growth: float,
+                 refit: Callable[[SampleBatch], DecompositionTree] | None = None, refit_every: int = 250):
+        self.online = OnlineApi(solver, rng)
+        self.resolve_growth, self.refit, self.refit_every = resolve_growth, refit, refit_every
+        self.estimate: DecompositionTree | None = None  # the online flat estimate, as a one-node tree
+        self.combined: DecompositionTree | None = None
+        self._refit_at = self._refit_samples = 0
+
+    def acting_tree(self) -> DecompositionTree | None:
+        """The tree that collects: the combined policy once there is one, else the online estimate (None: random)."""
+        tree = self.combined if self.combined is not None else self.estimate
+        return tree if tree is not None and len(tree) else None
+
+    def update(self, new: SampleBatch | None, num_timesteps: int) -> dict[str, float]:
+        """Add ``new`` samples and re-solve when due; the logger values of a re-solve (empty when none ran)."""
+        if new is not None:
+            self.online.add(new)
+        # Geometric schedule: re-solve once the batch grew by resolve_growth since the last solve, so the O(samples)
+        # re-solves sum to O(samples) over the run instead of O(samples^2 / train_freq).
+        solved = self.online.n_solved
+        due = not solved or self.online.n_pending >= self.resolve_growth * solved
+        records: dict[str, float] = {}
+        if self.combined is not None:
+            # The combined policy collects now and the flat estimate never acts again: its batch (what the tree is
+            # refitted on) grows on the same schedule, without the solve.
+            if due:
+                self.online.extend()
+        elif due and (q_function := self.online.solve()) is not None:
+            info = self.online.info
+            assert info is not None
+            node = TreeNode(0, 0, -np.inf, len(self.online.batch or []), 0, float("nan"), q_function, info)
+            self.estimate = DecompositionTree([node])
+            records = {"train/online_iterations": info.iterations, "train/online_samples": node.n_samples,
+                       "train/online_features": q_function.features.n_features}
+        batch = self.online.batch
+        # Only a grown batch is refitted: it grows at the (geometric) re-solves, so the refits are geometric too.
+        if (self.refit is not None and batch is not None and batch.terminated.any()
+                and num_timesteps - self._refit_at >= self.refit_every and len(batch) > self._refit_samples):
+            self._refit_at, self._refit_samples = num_timesteps, len(batch)
+            self.combined = self.refit(batch)
+        return records

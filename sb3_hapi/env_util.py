@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import difflib
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_wrapper
 
-__all__ = ["check_spaces", "check_vec_normalize", "make_env", "observation_bounds", "observation_dim"]
+__all__ = ["check_finite_step", "check_spaces", "check_vec_normalize", "make_env", "observation_bounds",
+           "observation_dim", "outside_fraction", "resolve_policy_and_env"]
 
 
 def make_env(env_id: str) -> gym.Env:
@@ -90,3 +92,40 @@ def outside_fraction(obs: np.ndarray, space: spaces.Space, margin: float = 0.5) 
     excess = np.maximum(low[bounded] - values, values - high[bounded]).clip(min=0.0) / span
     far = (excess > margin).any(axis=1)
     return float(far.mean()), float(excess.max())
+
+
+def resolve_policy_and_env(algo: str, policy_aliases: dict[str, Any], policy: Any,
+                           env: Any) -> tuple[Any, gym.Env | VecEnv | None]:
+    """The policy class or alias and the environment, accepting ``Algo(env_id)`` and ``Algo(env)`` as well."""
+    from sb3_hapi.policies import HAPIPolicy
+
+    aliases = sorted(policy_aliases)
+    if env is None and (isinstance(policy, gym.Env | VecEnv) or (isinstance(policy, str) and policy not in aliases)):
+        if isinstance(policy, str) and policy not in gym.envs.registry:
+            close = difflib.get_close_matches(policy, [*aliases, *gym.envs.registry], n=3, cutoff=0.6)
+            hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else ""
+            raise ValueError(f"{policy!r} is neither a policy ({', '.join(aliases)}) nor a registered environment id{hint}; "
+                             f"call {algo}(env_id) or {algo}('HAPIPolicy', env)")
+        policy, env = "HAPIPolicy", policy  # HKLSPI("MountainCar-HAPI-v0") or HKLSPI(env)
+    if isinstance(policy, str) and policy not in aliases:
+        close = difflib.get_close_matches(policy, aliases, n=2, cutoff=0.5)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(f"unknown policy {policy!r}{hint}; policy must be one of {aliases} or a HAPIPolicy subclass")
+    if not isinstance(policy, str) and not (isinstance(policy, type) and issubclass(policy, HAPIPolicy)):
+        raise TypeError(f"policy must be one of {aliases} or a HAPIPolicy subclass, got {policy!r}; "
+                        f"{algo} acts with its decomposition tree, not with a neural network policy")
+    return policy, make_env(env) if isinstance(env, str) else env
+
+
+def check_finite_step(new_obs: Any, rewards: np.ndarray, infos: list[dict[str, Any]], at: str, episode: int) -> None:
+    """Raise a ValueError naming the step (or reset), episode and env index where the env returned inf/NaN."""
+    terminal = [info.get("terminal_observation", 0.0) for info in infos]
+    n_envs = len(infos)
+    for i, (obs, reward, last) in enumerate(zip(np.asarray(new_obs), np.asarray(rewards), terminal, strict=False)):
+        for what, value in (("observation", obs), ("reward", reward), ("observation", last)):
+            if not np.all(np.isfinite(value)):
+                env_part = f", env {i}" if n_envs > 1 else ""
+                raise ValueError(
+                    f"the environment returned a non-finite {what} {np.asarray(value).tolist()} at {at} (episode "
+                    f"{episode}{env_part}): fix the environment, or clip/transform its {what}s with a gymnasium wrapper "
+                    f"(gymnasium.wrappers.Transform{what.capitalize()})")

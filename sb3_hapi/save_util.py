@@ -16,7 +16,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from sb3_hapi.core.tree import DecompositionTree
 from sb3_hapi.policies import HAPIPolicy
 
-__all__ = ["atomic_write", "read_model_bytes", "saved_data"]
+__all__ = ["atomic_write", "check_same_spaces", "read_model_bytes", "saved_data"]
 
 
 def atomic_write(path: str | pathlib.Path, write: Callable[[io.BufferedIOBase], None]) -> pathlib.Path:
@@ -97,3 +97,12 @@ def saved_data(raw: bytes, path: Any, cls: type, attributes: tuple[str, ...], hi
         raise invalid(f"it holds a {'flat' if hierarchical else 'hierarchical'} model, not a {kind} one; load it "
                       "with the class that saved it (LSPI/KLSPI are flat, HLSPI/HKLSPI hierarchical)")
     return data
+
+
+def check_same_spaces(data: dict[str, Any], env: Any, path: Any) -> None:
+    """Raise a ValueError when ``env``'s spaces differ from the saved model's."""
+    for kind in ("observation", "action"):
+        saved, given = data[f"{kind}_space"], getattr(env, f"{kind}_space")
+        if saved != given:
+            raise ValueError(f"env has {kind} space {given}, but the model in {path} was trained with {saved}: pass an env "
+                             "with the same observation and action spaces, or load without env= to only predict")

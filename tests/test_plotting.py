@@ -170,3 +170,17 @@ def test_missing_matplotlib_names_the_plot_extra(chain_tree: DecompositionTree, 
     monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)  # an import of it now raises ImportError
     with pytest.raises(ImportError, match=r"sb3-hapi\[plot\]"):
         plot_local_policies_1d(chain_tree, CHAIN_STATES)
+
+
+def test_plots_take_a_model_and_default_to_its_observation_space(car_tree: DecompositionTree) -> None:
+    env = gym.make("MountainCar-HAPI-v0")
+    model = HKLSPI("HAPIPolicy", env, seed=0)
+    model.tree = model.policy.tree = car_tree
+    ax = plot_regions(model, resolution=20)
+    left, right, bottom, top = ax.images[0].get_extent()
+    np.testing.assert_allclose([left, right, bottom, top], [env.observation_space.low[0], env.observation_space.high[0],
+                                                            env.observation_space.low[1], env.observation_space.high[1]])
+    np.testing.assert_array_equal(ax.images[0].get_array(), plot_regions(car_tree, LOW, HIGH, 20).images[0].get_array())
+    plot_policy(model, resolution=20)
+    with pytest.raises(ValueError, match="give low and high"):
+        plot_regions(car_tree)

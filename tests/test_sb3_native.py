@@ -83,3 +83,29 @@ def test_policy_kwargs_are_refused_with_the_reason() -> None:
 def test_goal_rollout_repr_is_short() -> None:
     result = goal_rollout(HKLSPI(MC, seed=0), MC, max_steps=5)
     assert len(repr(result)) < 100 and "trajectory" not in repr(result)
+
+
+def test_main_help_lists_the_env_ids() -> None:
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "sb3_hapi", "--help"], capture_output=True, text=True, check=True).stdout
+    assert "MountainCar-HAPI-v0" in out and "Chain-HAPI-v0" in out and "P3ATTracker-HAPI-v0" in out
+
+
+def test_tree_printout_keeps_indenting_past_depth_ten() -> None:
+    import dataclasses
+
+    from hapi_envs.chain import chain_transitions
+    from sb3_hapi import DecompositionTree, replay_buffer_from_arrays
+
+    env = gym.make("Chain-HAPI-v0")
+    data = chain_transitions()
+    buffer = replay_buffer_from_arrays(data.obs, data.actions, data.rewards, data.next_obs, data.terminated,
+                                       env.observation_space, env.action_space)
+    model = KLSPI("HAPIPolicy", env, seed=0, kernel_widths=(10.0,), dictionary=np.arange(-9, 10) * 10.0)
+    node = model.fit(buffer).tree.nodes[0]
+    deep = DecompositionTree([dataclasses.replace(node, index=i, depth=i, threshold=1.0) for i in range(13)])
+    lines = str(deep).splitlines()[1:]
+    indents = [len(line) - len(line.lstrip()) for line in lines]
+    assert indents == [2 + 2 * depth for depth in range(13)]

@@ -49,8 +49,8 @@ def test_a_wrapping_buffer_feeds_no_duplicates_and_warns() -> None:
     model = KLSPI(MC, seed=0, buffer_size=400)
     with pytest.warns(HAPIWarning, match=r"buffer_size=400.*final fit will see only the last"):
         model.learn(total_timesteps=3000)
-    assert model._online is not None and model._online.batch is not None
-    assert len(model._online.batch) <= 3000
+    assert model._collector is not None and model._collector.online.batch is not None
+    assert len(model._collector.online.batch) <= 3000
 
 
 def test_fit_on_an_empty_buffer_says_so() -> None:

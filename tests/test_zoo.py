@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -59,6 +60,17 @@ def test_zoo_train_writes_the_rl_zoo_layout_and_its_model_loads(zoo_run: Path) -
               if k not in ("n_timesteps", "policy", "callback")}
     reference = HKLSPI("HAPIPolicy", ENV, seed=0, **kwargs).learn()
     assert model.num_timesteps == reference.num_timesteps
+
+
+def test_zoo_monitor_files_record_success_for_plot_train(zoo_run: Path, tmp_path: Path) -> None:
+    """rl-zoo3's plot_train reads is_success from the monitor files (seaborn comes with the zoo extra)."""
+    monitor = (zoo_run / "hklspi" / f"{ENV}_1" / "0.monitor.csv").read_text().splitlines()
+    assert "is_success" in monitor[1].split(",")
+    pytest.importorskip("seaborn")
+    result = subprocess.run([sys.executable, "-m", "sb3_hapi.zoo", "plot_train", "--algo", "hklspi", "--env", ENV, "-f",
+                             str(zoo_run), "-y", "success", "-w", "1"], cwd=tmp_path, capture_output=True, text=True,
+                            timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert result.returncode == 0, result.stderr[-3000:]
 
 
 def test_zoo_enjoy_replays_the_trained_model(zoo_run: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -170,7 +170,7 @@ class DecompositionTree:
         for node in self.nodes:
             mu = "   (last: acts elsewhere)" if node.is_last else f"mu={node.threshold:9.3f}"
             lines.append(
-                f"  {'  ' * min(node.depth, 10)}node {node.index}: depth={node.depth} {mu} "
+                f"  {'  ' * node.depth}node {node.index}: depth={node.depth} {mu} "
                 f"samples={node.n_samples} boundary={node.n_boundary} maxV={node.max_value:.3f} "
                 f"features={node.q_function.features.n_features} iterations={node.info.iterations} ({node.info.stop_reason})"
             )

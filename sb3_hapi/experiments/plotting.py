@@ -63,6 +63,27 @@ def _discrete_colours(n: int, cmap: str | Colormap) -> Colormap:
     return ListedColormap(base(np.linspace(0.0, 1.0, n)) if n > 1 else base([0.5]))
 
 
+def _as_tree(tree: Any) -> DecompositionTree:
+    """The tree of a fitted model (anything with a ``.tree``), or ``tree`` itself."""
+    found = tree if isinstance(tree, DecompositionTree) else getattr(tree, "tree", None)
+    if not isinstance(found, DecompositionTree):
+        raise TypeError(f"expected a DecompositionTree or a fitted HAPI model, got {type(tree).__name__}: fit the model first")
+    return found
+
+
+def _bounds(source: Any, low: ArrayLike | None, high: ArrayLike | None, dims: tuple[int, int]) -> tuple[ArrayLike, ArrayLike]:
+    """``low``/``high``, each defaulting to the model's observation-space bounds on ``dims``."""
+    if low is not None and high is not None:
+        return low, high
+    space = getattr(source, "observation_space", None)
+    if space is None or not hasattr(space, "low"):
+        raise ValueError("give low and high (the plotted box), or pass the model itself so that they default to its "
+                         "observation space")
+    dims_list = list(dims)
+    return (np.asarray(space.low, dtype=np.float64)[dims_list] if low is None else low,
+            np.asarray(space.high, dtype=np.float64)[dims_list] if high is None else high)
+
+
 def _n_actions(tree: DecompositionTree) -> int:
     if not tree.nodes:
         raise RuntimeError("the decomposition tree is empty: fit the model first")
@@ -115,9 +136,9 @@ def _extent(xs: np.ndarray, ys: np.ndarray) -> tuple[float, float, float, float]
 
 
 def plot_regions(
-    tree: DecompositionTree,
-    low: ArrayLike,
-    high: ArrayLike,
+    tree: DecompositionTree | Any,
+    low: ArrayLike | None = None,
+    high: ArrayLike | None = None,
     resolution: int = 200,
     ax: Axes | None = None,
     labels: tuple[str, str] = ("p", "v"),
@@ -134,8 +155,9 @@ def plot_regions(
     2-D picture of the paper's Figs. 1 and 2 (e.g. mountain car's ``(p, v)``). The image is the first of
     ``ax.images``; its array holds the node indices.
 
-    :param low: lower bounds of the two plotted dimensions, ``(2,)``.
-    :param high: upper bounds, ``(2,)``.
+    :param tree: the tree, or a fitted model (its ``tree``; its observation space then gives the default bounds).
+    :param low: lower bounds of the two plotted dimensions, ``(2,)`` (default: the model's observation space).
+    :param high: upper bounds, ``(2,)`` (default: the model's observation space).
     :param labels: axis labels of the two dimensions.
     :param dims: the state dimensions on the x and y axes.
     :param base_state: a full state ``(d,)`` supplying the dimensions not plotted (required when ``d > 2``).
@@ -143,6 +165,8 @@ def plot_regions(
     :param colorbar: add a colour bar naming each node and its threshold ``mu_i``.
     """
     _pyplot()  # fail early, naming the extra, when matplotlib is missing
+    low, high = _bounds(tree, low, high, dims)
+    tree = _as_tree(tree)
     xs, ys, states = _state_grid(low, high, resolution, dims, base_state)
     region = tree.region(states).reshape(resolution, resolution)
     n_nodes = len(tree)
@@ -166,9 +190,9 @@ def plot_regions(
 
 
 def plot_policy(
-    tree: DecompositionTree,
-    low: ArrayLike,
-    high: ArrayLike,
+    tree: DecompositionTree | Any,
+    low: ArrayLike | None = None,
+    high: ArrayLike | None = None,
     resolution: int = 200,
     ax: Axes | None = None,
     labels: tuple[str, str] = ("p", "v"),
@@ -191,6 +215,8 @@ def plot_policy(
     from matplotlib.colors import BoundaryNorm
     from matplotlib.patches import Patch
 
+    low, high = _bounds(tree, low, high, dims)
+    tree = _as_tree(tree)
     n_actions = _n_actions(tree)
     names = [f"action {a}" for a in range(n_actions)] if action_names is None else list(action_names)
     if len(names) != n_actions:
@@ -223,7 +249,7 @@ def _sorted_1d(states: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def plot_local_policies_1d(
-    tree: DecompositionTree,
+    tree: DecompositionTree | Any,
     states: ArrayLike,
     ax: Axes | None = None,
     *,
@@ -259,6 +285,7 @@ def plot_local_policies_1d(
     n_actions = _n_actions(tree)
     if len(action_names) != n_actions:
         raise ValueError(f"action_names has {len(action_names)} names, the tree has {n_actions} actions")
+    tree = _as_tree(tree)
     obs, x, order = _sorted_1d(states)
     local = tree.local_policies(obs)  # (n_nodes, m)
     combined = tree.predict(obs)
@@ -311,7 +338,7 @@ def plot_local_policies_1d(
 
 
 def plot_node_values_1d(
-    tree: DecompositionTree,
+    tree: DecompositionTree | Any,
     states: ArrayLike,
     ax: Axes | None = None,
     *,
@@ -329,6 +356,7 @@ def plot_node_values_1d(
     :param states: 1-D states ``(m,)`` or ``(m, 1)``; sorted here.
     """
     _pyplot()  # fail early, naming the extra, when matplotlib is missing
+    tree = _as_tree(tree)
     obs, x, _ = _sorted_1d(states)
     region = tree.region(obs)
     n_nodes = len(tree)
@@ -356,7 +384,7 @@ def plot_node_values_1d(
 
 def plot_trajectory(
     trajectory: ArrayLike,
-    tree: DecompositionTree | None = None,
+    tree: DecompositionTree | Any | None = None,
     low: ArrayLike | None = None,
     high: ArrayLike | None = None,
     ax: Axes | None = None,
@@ -377,7 +405,8 @@ def plot_trajectory(
     ``tree=None`` to add more trajectories (KLSPI against HKLSPI, say) over one background.
 
     :param trajectory: points ``(T, 2)`` in the plotted coordinates.
-    :param tree: with ``low`` and ``high``, draws :func:`plot_regions` underneath (``region_alpha`` transparent).
+    :param tree: a tree (with ``low`` and ``high``) or a fitted model (bounds from its observation space): draws
+        :func:`plot_regions` underneath (``region_alpha`` transparent).
     :param region_kwargs: keyword arguments of :func:`plot_regions` (``dims``, ``base_state``, ``cmap``, ``colorbar``).
     """
     _pyplot()  # fail early, naming the extra, when matplotlib is missing
@@ -385,8 +414,7 @@ def plot_trajectory(
     if points.ndim != 2 or points.shape[1] != 2 or len(points) == 0:
         raise ValueError(f"trajectory must be a non-empty (T, 2) array, got shape {points.shape}")
     if tree is not None:
-        if low is None or high is None:
-            raise ValueError("give low and high to draw the tree's regions under the trajectory")
+        low, high = _bounds(tree, low, high, (0, 1))
         ax = plot_regions(tree, low, high, resolution, ax, labels, alpha=region_alpha, **(region_kwargs or {}))
     ax = _axes(ax, (6.4, 4.8))
     (path,) = ax.plot(points[:, 0], points[:, 1], color=color, linewidth=1.5, label=label)

@@ -35,6 +35,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import optuna
 import rl_zoo3.exp_manager
 import rl_zoo3.train
@@ -265,6 +266,12 @@ class HapiExperimentManager(ExperimentManager):
     def objective(self, trial: optuna.Trial) -> float:
         return pruning_objective(super().objective)(trial)
 
+    def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> Any:
+        # The HAPI envs set info["is_success"]: the monitor files record it, so rl-zoo3's plot_train draws success.
+        if not self.monitor_kwargs and records_success(self.env_name.gym_id):
+            self.monitor_kwargs = {"info_keywords": ("is_success",)}
+        return super().create_envs(n_envs, eval_env, no_log)
+
     def hyperparameters_optimization(self) -> None:
         if self.algo in HAPI_ALGOS:
             # The sampler scales the configured kernel widths, so it needs this experiment's hyperparameters.
@@ -307,6 +314,13 @@ class HapiExperimentManager(ExperimentManager):
         entries = yaml.safe_load(Path(self.config).read_text())
         entry = entries.get(self.env_name.gym_id, entries.get("default"))
         return None if entry is None else hapi_numbers(entry, self.algo)
+
+
+def records_success(env_id: str) -> bool:
+    """Whether the env sets ``info["is_success"]`` at every episode's end (the HAPI envs do)."""
+    spec = gym.envs.registry.get(env_id)
+    entry = spec.entry_point if spec is not None else None
+    return isinstance(entry, str) and entry.startswith("hapi_envs.")
 
 
 # ------------------------------------------------------------------ registration

@@ -1,0 +1,33 @@
+"""What a fit reports to the SB3 logger (``hapi/...`` and ``time/...`` keys)."""
+
+from __future__ import annotations
+
+from stable_baselines3.common.logger import Logger
+
+from sb3_hapi.core.pipeline import FitResult
+
+__all__ = ["record_fit"]
+
+
+def record_fit(logger: Logger, result: FitResult, n_samples: int, timings: dict[str, float]) -> None:
+    """Record the tree's size, the diagnostics, the model-based choice and the stage times of ``result``."""
+    tree = result.tree
+    thresholds = [n.threshold for n in tree.nodes if not n.is_last]
+    logger.record("hapi/tree_nodes", len(tree))
+    logger.record("hapi/samples", n_samples)
+    logger.record("hapi/iterations", sum(n.info.iterations for n in tree.nodes))
+    logger.record("hapi/features", max(n.q_function.features.n_features for n in tree.nodes))
+    for key, value in result.diagnostics.items():
+        logger.record(key, value)
+    if thresholds:
+        logger.record("hapi/first_threshold", thresholds[0])
+        logger.record("hapi/last_threshold", thresholds[-1])
+    if result.selection_report:
+        chosen = next(c for c in result.selection_report if c["chosen"])
+        logger.record("hapi/selected_candidate", result.selection_report.index(chosen))
+        logger.record("hapi/selected_beta", chosen["beta"])
+        logger.record("hapi/selected_width_scale", chosen["width_scale"])
+        if chosen["predicted_steps"] is not None:
+            logger.record("hapi/predicted_steps", chosen["predicted_steps"])
+    logger.record("time/fit_s", result.timings.get("total_s", 0.0))
+    logger.record("time/collection_s", timings.get("collection_s", 0.0))
