@@ -27,10 +27,12 @@ from hapi_envs import (
 )
 
 RENDERABLE = [env_id for env_id in ENV_IDS if "rgb_array" in gym.make(env_id).metadata["render_modes"]]
-NOISY_MOUNTAIN_CARS = [env_id for env_id in ENV_IDS if env_id.startswith("MountainCar") and env_id != "MountainCar-HAPI-v0"]
+NOISY_MOUNTAIN_CARS = [env_id for env_id in ENV_IDS
+                       if env_id.startswith("MountainCar") and env_id not in ("MountainCar-HAPI-v0", "MountainCar3D-HAPI-v0")]
 START_STATES = {
     "Chain": 37,
     "StochasticChain": -12,
+    "MountainCar3D": [-0.9, 0.1, 0.01, -0.02],  # before "MountainCar": the first matching prefix wins
     "MountainCar": [-0.9, 0.01],
     "P3ATTracker": (0.5, 2.0, 0.3),
 }

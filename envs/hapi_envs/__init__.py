@@ -27,6 +27,14 @@ from hapi_envs.mountain_car import (
     mountain_car_terminal,
     mountain_car_transition,
 )
+from hapi_envs.mountain_car3d import (
+    ACTION_THRUSTS,
+    MountainCar3DEnv,
+    MountainCar3DParams,
+    mountain_car3d_reward,
+    mountain_car3d_terminal,
+    mountain_car3d_transition,
+)
 from hapi_envs.registration import ENV_IDS, register_envs
 
 register_envs()
@@ -44,10 +52,13 @@ def __getattr__(name: str) -> Any:
 
 
 __all__ = [
+    "ACTION_THRUSTS",
     "ENV_IDS",
     "MOUNTAIN_CAR_NOISE",
     "ChainEnv",
     "ChainParams",
+    "MountainCar3DEnv",
+    "MountainCar3DParams",
     "MountainCarEnv",
     "MountainCarParams",
     "P3ATParams",
@@ -61,6 +72,9 @@ __all__ = [
     "chain_terminal",
     "chain_transitions",
     "chain_uniform_samples",
+    "mountain_car3d_reward",
+    "mountain_car3d_terminal",
+    "mountain_car3d_transition",
     "mountain_car_reward",
     "mountain_car_step",
     "mountain_car_terminal",
