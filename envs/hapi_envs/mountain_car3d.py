@@ -81,7 +81,7 @@ def mountain_car3d_transition(state: np.ndarray, action: np.ndarray, params: Mou
 
 
 def mountain_car3d_terminal(next_state: np.ndarray, params: MountainCar3DParams) -> np.ndarray:
-    """Return True where both positions reached the goal, ``x' >= 0.5`` and ``y' >= 0.5`` (shape ``(...)``)."""
+    """Return True where both new positions reached the goal, x >= 0.5 and y >= 0.5 (shape ``(...)``)."""
     return np.all(np.asarray(next_state)[..., :2] >= params.goal_position, axis=-1)
 
 
@@ -171,15 +171,16 @@ class MountainCar3DEnv(TemplateEnv[np.ndarray]):
 
     ## Episode end
 
-    Terminated when x' >= 0.5 and y' >= 0.5 (``info["is_success"]``); truncated after 2000 steps (registered).
+    Terminated when the new positions reach the goal, x >= 0.5 and y >= 0.5 (``info["is_success"]``); truncated
+    after 2000 steps (registered).
 
     The fewest steps from the standard start (-0.5, -0.5, 0, 0) lie between 102 and 164. 102 is a proven lower
     bound: it is the optimum of Gymnasium's MountainCar-v0 from (-0.5, 0), and the x axis of a 3-D trajectory is
     a MountainCar-v0 trajectory until x reaches the goal. 164 is the best plan found (:data:`BEST_PLAN`, by a
     beam search, not a proof), 1.6 times the 1-D optimum: one engine pumps two axes. A simple energy-pumping
     controller (thrust the unfinished axis moving fastest, along its motion) takes 236 steps from the standard
-    start and 200 to 280 from U[-0.6, -0.4] starts (seeds 0-29). The 2000-step limit is about 10 times the best
-    plan, MountainCar-HAPI-v0's ratio (1000 for 86), leaving room for poor but working policies. It does not make
+    start and 200 to 280 from U[-0.6, -0.4] starts (seeds 0-29). The 2000-step limit is about 12 times the best
+    plan, near MountainCar-HAPI-v0's ratio (1000 for 86), leaving room for poor but working policies. It does not make
     random exploration succeed: a uniformly random policy reached the goal from none of 40 seeded starts within
     10,000 steps, so samples with the goal in them need directed exploration or starts spread over the state space
     (``reset(options={"state": ...})``).

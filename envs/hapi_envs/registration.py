@@ -15,7 +15,7 @@ ENV_SPECS: tuple[tuple[str, str, int, dict[str, Any]], ...] = (
     ("MountainCarGravityGaussian-HAPI-v0", "hapi_envs.mountain_car:MountainCarEnv", 1000, {"noise": "gravity_gaussian"}),
     ("MountainCarActionUniform-HAPI-v0", "hapi_envs.mountain_car:MountainCarEnv", 1000, {"noise": "action_uniform"}),
     ("MountainCarActionGaussian-HAPI-v0", "hapi_envs.mountain_car:MountainCarEnv", 1000, {"noise": "action_gaussian"}),
-    # 2000: about 10x the 3-D car's best known plan from the valley, 164 (as 1000 is for the 2-D car's 86)
+    # 2000: about 12x the 3-D car's best known plan from the valley, 164 (1000 is 12x the 2-D car's 86)
     ("MountainCar3D-HAPI-v0", "hapi_envs.mountain_car3d:MountainCar3DEnv", 2000, {}),
     ("P3ATTracker-HAPI-v0", "hapi_envs.p3at:P3ATTrackerEnv", 10, {}),
     ("P3ATTrackerEval-HAPI-v0", "hapi_envs.p3at:P3ATTrackerEnv", 400, {"start": "evaluation", "command_noise": 0.0}),
