@@ -20,6 +20,7 @@ from sb3_hapi.core.validation import HAPIWarning
 from sb3_hapi.klspi import HKLSPI, KLSPI
 from sb3_hapi.lspi import HLSPI, LSPI
 from sb3_hapi.policies import HAPIPolicy
+from sb3_hapi.wrappers import GoalReward
 
 __version__ = "0.1.0"
 
@@ -35,6 +36,7 @@ __all__ = [
     "KLSPI",
     "LSPI",
     "DecompositionTree",
+    "GoalReward",
     "HAPICallback",
     "HAPIPolicy",
     "HAPIWarning",

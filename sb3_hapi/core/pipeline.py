@@ -19,6 +19,7 @@ import numpy as np
 
 from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
+from sb3_hapi.core.goal import terminal_looks_like_failure
 from sb3_hapi.core.lstdq import NumericalError, q_values
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, predicted_steps
 from sb3_hapi.core.solver import ApiSolver, SampleBatch
@@ -135,7 +136,9 @@ def fit_tree(
         result.warnings.append(
             f"none of the {len(batch)} collected transitions is terminal (the goal was never reached), so HAPI cannot "
             "decompose (eq. 16 needs a terminal reward): a single flat node was fitted instead. Collect more (raise "
-            "collection_episodes or total_timesteps) or pass terminal_reward= explicitly")
+            "collection_episodes or total_timesteps) or pass terminal_reward= explicitly. A Gymnasium goal task whose "
+            "goal step is not its best reward (MountainCar-v0: -1 at the goal too) also needs "
+            "sb3_hapi.wrappers.GoalReward(env)")
     n_actions = solver.n_actions
     if hierarchy is None or undecomposable:
         q_function, info = solver.solve(batch, rng)
@@ -195,6 +198,9 @@ def diagnose(result: FitResult, batch: SampleBatch, ridge: float, *, hierarchica
             "and sets their Q-values to 0 there. Collect more varied samples (raise exploration_rate or "
             "collection_episodes)" + (" or raise n_min" if hierarchical else ""))
     root = tree.nodes[0]
+    failure = terminal_looks_like_failure(batch.rewards, batch.terminated) if hierarchical else None
+    if failure is not None:
+        result.warnings.append(failure)
     if hierarchical and not fallback and len(tree) == 1 and root.max_value <= 0.0:
         fix = ("none of the samples is terminal (the goal was never reached): collect more (raise collection_episodes "
                "or total_timesteps)" if not batch.terminated.any() else "HAPI needs a positive terminal reward (a goal "
