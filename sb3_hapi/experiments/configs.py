@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 __all__ = ["config_dir", "config_file"]
@@ -13,7 +12,7 @@ def config_dir() -> Path:
     checkout = Path(__file__).resolve().parents[2] / "zoo_configs"
     if checkout.is_dir():
         return checkout
-    return Path(str(resources.files("sb3_hapi.zoo_configs")))
+    return Path(__file__).resolve().parents[1] / "zoo_configs"  # the wheel's sb3_hapi/zoo_configs/
 
 
 def config_file(name: str) -> Path:
