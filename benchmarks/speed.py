@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import ast
 import cProfile
-import functools
 import io
 import json
 import os
@@ -45,13 +44,11 @@ import subprocess
 import sys
 import tempfile
 import textwrap
-import threading
 import time
 import warnings
-from collections import defaultdict
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "envs")]
@@ -94,67 +91,6 @@ def load_average() -> str:
     return " / ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
-class StageTimer:
-    """Wall time accumulated per stage by wrapping functions in place (nested stages count in each)."""
-
-    def __init__(self, on_enter: Callable[[str], None] | None = None):
-        self.seconds: dict[str, float] = defaultdict(float)
-        self.calls: dict[str, int] = defaultdict(int)
-        self._patches: list[tuple[Any, str, Any]] = []
-        self._on_enter = on_enter
-
-    def wrap(self, owner: Any, attr: str, stage: str) -> None:
-        original = owner.__dict__[attr] if isinstance(owner, type) else getattr(owner, attr)
-
-        @functools.wraps(original)
-        def wrapper(*args: Any, **kwargs: Any) -> Any:
-            if self._on_enter is not None:
-                self._on_enter(stage)
-            start = now()
-            try:
-                return original(*args, **kwargs)
-            finally:
-                self.seconds[stage] += now() - start
-                self.calls[stage] += 1
-
-        setattr(owner, attr, wrapper)
-        self._patches.append((owner, attr, original))
-
-    def reset(self) -> None:
-        self.seconds.clear()
-        self.calls.clear()
-
-    def restore(self) -> None:
-        for owner, attr, original in reversed(self._patches):
-            setattr(owner, attr, original)
-        self._patches.clear()
-
-
-def fit_stages(timer: StageTimer) -> None:
-    """Wrap the stages of a fit / an online re-solve (the library is not edited: module attributes are patched)."""
-    import sb3_hapi.common as common  # noqa: I001  (stages are being moved to model.timings)
-    import sb3_hapi.core.online as online
-    import sb3_hapi.core.solver as api
-    from sb3_hapi.core.features import KernelFeatures
-    from sb3_hapi.core.lstdq import LSTDQSystem
-
-    timer.wrap(common, "batch_from_buffer", "replay buffer -> batch")
-    timer.wrap(api, "ald_dictionary", "ALD dictionary")
-    timer.wrap(online, "ald_dictionary", "ALD dictionary")
-    timer.wrap(KernelFeatures, "__call__", "kernel features")
-    timer.wrap(LSTDQSystem, "__init__", "LSTDQ fixed blocks")
-    timer.wrap(LSTDQSystem, "add_samples", "LSTDQ add_samples")
-    timer.wrap(LSTDQSystem, "add_features", "LSTDQ add_features")
-    timer.wrap(LSTDQSystem, "restrict", "LSTDQ restrict (children)")
-    timer.wrap(LSTDQSystem, "set_policy", "LSTDQ set_policy")
-    timer.wrap(LSTDQSystem, "solve", "LSTDQ solve")
-    timer.wrap(api, "policy_iteration", "policy iteration")
-    timer.wrap(online, "policy_iteration", "policy iteration")
-    timer.wrap(online.OnlineApi, "_concat", "online batch concat")
-    timer.wrap(common, "decompose", "decompose (Algorithm 1)")
-    timer.wrap(common.ApiAlgorithm, "_diagnose", "diagnostics")
-
-
 def profile_summary(profiler: cProfile.Profile, limit: int = 14) -> list[tuple[str, int, float, float]]:
     """The ``limit`` functions with the most own time: ``(function, calls, own s, cumulative s)``."""
     stats = pstats.Stats(profiler, stream=io.StringIO())
@@ -194,77 +130,68 @@ def mountain_car_transitions(m: int, seed: int) -> dict[str, np.ndarray]:
 # ------------------------------------------------------------------------------------ 1. LSTDQ efficiency
 def part_lstdq(quick: bool) -> dict[str, Any]:
     """Throughput of one LSTDQ policy evaluation against a plain ``F^T F'`` of the same shapes."""
-    from sb3_hapi.core.lstdq import LSTDQSystem, greedy_actions
-
     if quick:
-        grid = [(10_000, 20), (10_000, 100), (30_000, 100)]
-        repeats = 2
+        grid, repeats = [(10_000, 20), (10_000, 100), (30_000, 100)], 2
     else:
-        grid = [(m, k) for m in (10_000, 100_000, 1_000_000) for k in (20, 100, 300, 1000)]
-        repeats = 3
+        grid, repeats = [(m, k) for m in (10_000, 100_000, 1_000_000) for k in (20, 100, 300, 1000)], 3
     max_elements = 300_000_000  # m * k: F and F' need 2 * 8 * m * k bytes (LSTDQSystem keeps them without copies)
-    n_actions = 2
     rows: list[dict[str, Any]] = []
     for m, k in grid:
         if m * k > max_elements:
             rows.append({"m": m, "k": k, "skipped": f"F and F' alone are {16 * m * k / GIB:.0f} GiB, and one evaluation "
                          f"{4 * m * k * k / 1e12:.0f} TFLOP"})
             continue
-        rng = np.random.default_rng(m + k)
-        features = rng.random((m, k))
-        next_features = rng.random((m, k))
-        actions = rng.integers(0, n_actions, m)
-        rewards = rng.random(m)
-        no_terminal = np.zeros(m, dtype=bool)  # the terminated mask every caller has (api.build_system passes it)
-        weights = rng.standard_normal((n_actions, k))
-        nudged = weights + 0.05 * rng.standard_normal((n_actions, k))  # a next policy that differs on some samples
-        holder: dict[str, Any] = {}
+        rows.append(lstdq_case(m, k, repeats))
+        print(f"  [1] m={m:>9,} k={k:>5}: ratio {rows[-1]['ratio']:.2f} (reference {rows[-1]['reference_s']:.3f} s, "
+              f"evaluation {rows[-1]['evaluation_s']:.3f} s)", flush=True)
+    return {"rows": rows, "repeats": repeats, "backends": part_backends(quick)}
 
-        def reference(features: np.ndarray = features, next_features: np.ndarray = next_features) -> None:
-            features.T @ next_features
 
-        def evaluation(features: np.ndarray = features, next_features: np.ndarray = next_features,
-                       actions: np.ndarray = actions, rewards: np.ndarray = rewards, weights: np.ndarray = weights,
-                       no_terminal: np.ndarray = no_terminal, holder: dict[str, Any] = holder) -> None:
-            system = LSTDQSystem(features, actions, rewards, next_features, n_actions, GAMMA, absorbing=no_terminal)
-            system.set_policy(greedy_actions(next_features, weights))
-            system.solve()
-            holder["system"] = system
+def lstdq_case(m: int, k: int, repeats: int, n_actions: int = 2) -> dict[str, Any]:
+    """One ``(m, k)`` case of part 1: evaluation and warm-step times against ``F^T F'``, in alternation."""
+    from sb3_hapi.core.lstdq import LSTDQSystem, greedy_actions
 
-        times: dict[str, list[float]] = {"reference": [], "evaluation": [], "iteration": []}
-        if m * k * k <= 1e9:  # cheap shapes: one untimed pair first (first touch of the blocks), then more pairs
-            reference()
-            evaluation()
-        pairs = 3 * repeats if m * k * k <= 1e9 else repeats if m * k * k <= 1e10 else min(repeats, 2)
-        for _ in range(pairs):
-            for name, fn in (("reference", reference), ("evaluation", evaluation)):
-                times[name].append(timed(fn)[0])
-            system = holder["system"]
-            start = now()
-            holder["changed"] = system.set_policy(greedy_actions(next_features, nudged))
-            system.solve()
-            times["iteration"].append(now() - start)
-            system.set_policy(greedy_actions(next_features, weights))
-        del holder["system"]
-        flops_reference = 2.0 * m * k * k
-        # Nominal operations of one evaluation: G_a and C blocks as products (2 m k^2 each), b_a, the greedy actions
-        # Q(x') = F' W^T, and an LU solve of the (n_a k)-square system.
-        flops_evaluation = 4.0 * m * k * k + 2.0 * m * k + 2.0 * m * k * n_actions + (2.0 / 3.0) * (n_actions * k) ** 3
-        t_ref, t_eval, t_iter = median(times["reference"]), median(times["evaluation"]), median(times["iteration"])
-        pair_ratios = [(flops_evaluation / e) / (flops_reference / r) for r, e in zip(times["reference"], times["evaluation"],
-                                                                                      strict=True)]
-        rows.append({
-            "m": m, "k": k, "reference_s": t_ref, "evaluation_s": t_eval, "iteration_s": t_iter,
+    rng = np.random.default_rng(m + k)
+    features, next_features = rng.random((m, k)), rng.random((m, k))
+    actions, rewards = rng.integers(0, n_actions, m), rng.random(m)
+    no_terminal = np.zeros(m, dtype=bool)  # the terminated mask every caller has (api.build_system passes it)
+    weights = rng.standard_normal((n_actions, k))
+    nudged = weights + 0.05 * rng.standard_normal((n_actions, k))  # a next policy that differs on some samples
+
+    def reference() -> None:
+        features.T @ next_features
+
+    def evaluation() -> LSTDQSystem:
+        system = LSTDQSystem(features, actions, rewards, next_features, n_actions, GAMMA, absorbing=no_terminal)
+        system.set_policy(greedy_actions(next_features, weights))
+        system.solve()
+        return system
+
+    times: dict[str, list[float]] = {"reference": [], "evaluation": [], "iteration": []}
+    if m * k * k <= 1e9:  # cheap shapes: one untimed pair first (first touch of the blocks), then more pairs
+        reference()
+        evaluation()
+    pairs = 3 * repeats if m * k * k <= 1e9 else repeats if m * k * k <= 1e10 else min(repeats, 2)
+    changed = 0
+    for _ in range(pairs):
+        times["reference"].append(timed(reference)[0])
+        seconds, system = timed(evaluation)
+        times["evaluation"].append(seconds)
+        start = now()
+        changed = system.set_policy(greedy_actions(next_features, nudged))
+        system.solve()
+        times["iteration"].append(now() - start)
+    flops_reference = 2.0 * m * k * k
+    # Nominal operations of one evaluation: G_a and C blocks as products (2 m k^2 each), b_a, the greedy actions
+    # Q(x') = F' W^T, and an LU solve of the (n_a k)-square system.
+    flops_evaluation = 4.0 * m * k * k + 2.0 * m * k + 2.0 * m * k * n_actions + (2.0 / 3.0) * (n_actions * k) ** 3
+    t_ref, t_eval, t_iter = median(times["reference"]), median(times["evaluation"]), median(times["iteration"])
+    pair_ratios = [(flops_evaluation / e) / (flops_reference / r)
+                   for r, e in zip(times["reference"], times["evaluation"], strict=True)]
+    return {"m": m, "k": k, "reference_s": t_ref, "evaluation_s": t_eval, "iteration_s": t_iter,
             "reference_gflops": flops_reference / t_ref / 1e9, "evaluation_gflops": flops_evaluation / t_eval / 1e9,
-            "ratio": median(pair_ratios), "pairs": pairs,
-            "ratio_min": min(pair_ratios), "ratio_max": max(pair_ratios),
-            "changed_fraction": holder["changed"] / m,
-        })
-        print(f"  [1] m={m:>9,} k={k:>5}: ratio {rows[-1]['ratio']:.2f} (reference {t_ref:.3f} s, evaluation {t_eval:.3f} s)",
-              flush=True)
-        del features, next_features
-    backends = part_backends(quick)
-    return {"rows": rows, "repeats": repeats, "backends": backends}
+            "ratio": median(pair_ratios), "pairs": pairs, "ratio_min": min(pair_ratios), "ratio_max": max(pair_ratios),
+            "changed_fraction": changed / m}
 
 
 def part_backends(quick: bool) -> dict[str, Any]:
@@ -387,168 +314,174 @@ def dense_lspi(features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, n
 def part_mushroom(quick: bool, install: bool) -> dict[str, Any]:
     """Our LSPI against mushroom-rl 1.10.2's on identical samples and features."""
     from sb3_hapi.core.features import KernelFeatures
-    from sb3_hapi.core.lstdq import LSTDQSystem, policy_iteration
 
     python, versions = ensure_mushroom(install)
     if python is None:
         return {"skipped": versions}
     m = 5_000 if quick else 30_000
-    repeats = 1 if quick else 3
     data = mountain_car_transitions(m, seed=11)
     # 100 Gaussian features: a 10 x 10 grid over the state box, widths = the grid spacing.
     grid_p, grid_v = np.meshgrid(np.linspace(-1.5, 0.5, 10), np.linspace(-0.07, 0.07, 10), indexing="ij")
-    centres = np.stack([grid_p.ravel(), grid_v.ravel()], axis=1)
-    fmap = KernelFeatures(centres, np.array([2.0 / 9.0, 0.14 / 9.0]))
-    features, next_features = fmap(data["obs"]), fmap(data["next_obs"])
-    n_actions, k = 2, fmap.n_features
-    result: dict[str, Any] = {"m": m, "k": k, "mushroom_versions": versions.split()[0], "mushroom_numpy": versions.split()[-1],
-                              "variants": {}}
+    fmap = KernelFeatures(np.stack([grid_p.ravel(), grid_v.ravel()], axis=1), np.array([2.0 / 9.0, 0.14 / 9.0]))
+    data["features"], data["next_features"] = fmap(data["obs"]), fmap(data["next_obs"])
+    result: dict[str, Any] = {"m": m, "k": fmap.n_features, "mushroom_versions": versions.split()[0],
+                              "mushroom_numpy": versions.split()[-1], "variants": {}}
     for variant in ("no terminal samples", "with terminal samples"):
         absorbing = data["terminated"] if variant == "with terminal samples" else np.zeros(m, dtype=bool)
-        ours_next = next_features.copy()
-        ours_next[absorbing] = 0.0  # ours: next features zero at terminal samples; mushroom gets the raw ones
-        reference, ref_iterations = dense_lspi(features, data["actions"], data["rewards"], ours_next, n_actions, GAMMA)
-        holder: dict[str, Any] = {}
-
-        def ours(ours_next: np.ndarray = ours_next, absorbing: np.ndarray = absorbing,
-                 holder: dict[str, Any] = holder) -> None:
-            system = LSTDQSystem(features, data["actions"], data["rewards"], ours_next, n_actions, GAMMA, absorbing=absorbing)
-            # Same problem as mushroom's: zero initial weights, no ridge, run until the greedy policy repeats.
-            holder["ours"] = policy_iteration(system, np.zeros((n_actions, k)), max_iterations=100, tol=0.0, ridge=0.0)
-
-        ours_times = [timed(ours)[0] for _ in range(repeats)]
-        with tempfile.TemporaryDirectory() as tmp:
-            npz, runner, weights_out = Path(tmp) / "lspi.npz", Path(tmp) / "run_lspi.py", Path(tmp) / "weights.npy"
-            np.savez(npz, features=features, next_features=next_features, actions=data["actions"], rewards=data["rewards"],
-                     absorbing=absorbing.astype(np.float64), gamma=GAMMA, n_actions=n_actions, repeats=repeats,
-                     epsilon=1e-9)  # mushroom stops on |w - w_old| < epsilon: tiny, so that it too runs to a fixed policy
-            runner.write_text(MUSHROOM_RUNNER)
-            env = {**os.environ, **ONE_THREAD}
-            try:
-                completed = subprocess.run([str(python), str(runner), str(npz), str(weights_out)], capture_output=True,
-                                           text=True, env=env, timeout=600, check=True)
-            except subprocess.TimeoutExpired:
-                result["variants"][variant] = {"mushroom": "timed out after 600 s (its unbounded while loop)"}
-                continue
-            report = json.loads(completed.stdout.strip().splitlines()[-1])
-            mushroom_weights = np.load(weights_out)
-        ours_times += [timed(ours)[0] for _ in range(repeats)]  # after as well as before: load drifts hit both
-        weights, info = holder["ours"]
-        scale = float(np.linalg.norm(reference))
-        result["variants"][variant] = {
-            "terminal_samples": int(absorbing.sum()),
-            "ours_s": median(ours_times), "mushroom_s": median(report["times"]),
-            "ratio": median(report["times"]) / median(ours_times),
-            "ours_iterations": info.iterations, "ours_stop": info.stop_reason,
-            "mushroom_iterations": int(np.median(report["iterations"])), "reference_iterations": ref_iterations,
-            "ours_vs_reference": float(np.linalg.norm(weights - reference)) / scale,
-            "mushroom_vs_reference": float(np.linalg.norm(mushroom_weights - reference)) / scale,
-            "ours_vs_mushroom": float(np.linalg.norm(weights - mushroom_weights)) / float(np.linalg.norm(mushroom_weights)),
-        }
-        row = result["variants"][variant]
-        print(f"  [2] {variant}: mushroom {row['mushroom_s']:.2f} s, ours {row['ours_s']:.3f} s, ratio {row['ratio']:.0f}; "
-              f"ours vs reference {row['ours_vs_reference']:.1e}, mushroom vs reference {row['mushroom_vs_reference']:.1e}",
-              flush=True)
+        row = mushroom_variant(python, data, absorbing, repeats=1 if quick else 3)
+        result["variants"][variant] = row
+        if "ours_s" in row:
+            print(f"  [2] {variant}: mushroom {row['mushroom_s']:.2f} s, ours {row['ours_s']:.3f} s, "
+                  f"ratio {row['ratio']:.0f}; "
+                  f"ours vs reference {row['ours_vs_reference']:.1e}, mushroom vs reference "
+                  f"{row['mushroom_vs_reference']:.1e}", flush=True)
     return result
 
 
-# ---------------------------------------------------------------------------------- 3. adaptive collection
-def instrumented_learn(model: Any, stages: StageTimer | None = None, **learn_kwargs: Any) -> dict[str, Any]:
-    """``model.learn()`` with every online re-solve (``train``) and the final fit timed; returns the records."""
-    resolves: list[dict[str, Any]] = []
-    final: dict[str, float] = {}
-    train, fit = model.train, model._fit
-
-    def timed_train(*args: Any, **kwargs: Any) -> None:
-        if stages is not None:
-            stages.reset()
-        solved_before = model._online.n_solved if model._online is not None else -1
-        start = now()
-        train(*args, **kwargs)
-        online = model._online
-        record = {"samples": len(online.batch) if online is not None and online.batch is not None else 0,
-                  "seconds": now() - start, "solved": online is not None and online.n_solved != solved_before,
-                  "features": 0 if online is None or online.feature_map is None else online.feature_map.n_features,
-                  "iterations": 0 if online is None or online.info is None else online.info.iterations}
-        if stages is not None:
-            record["stages"] = dict(stages.seconds)
-        resolves.append(record)
-
-    def timed_fit(*args: Any, **kwargs: Any) -> Any:
-        start = now()
+def run_mushroom(python: Path, data: dict[str, np.ndarray], absorbing: np.ndarray, repeats: int) -> dict[str, Any]:
+    """mushroom-rl's LSPI in its venv on ``data``'s features: its report (times, iterations) and ``weights``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        npz, runner, weights_out = Path(tmp) / "lspi.npz", Path(tmp) / "run_lspi.py", Path(tmp) / "weights.npy"
+        np.savez(npz, features=data["features"], next_features=data["next_features"], actions=data["actions"],
+                 rewards=data["rewards"], absorbing=absorbing.astype(np.float64), gamma=GAMMA, n_actions=2,
+                 repeats=repeats, epsilon=1e-9)  # mushroom stops on |w - w_old| < epsilon: tiny, to run to a fixed policy
+        runner.write_text(MUSHROOM_RUNNER)
         try:
-            return fit(*args, **kwargs)
-        finally:
-            final["seconds"] = now() - start
+            completed = subprocess.run([str(python), str(runner), str(npz), str(weights_out)], capture_output=True,
+                                       text=True, env={**os.environ, **ONE_THREAD}, timeout=600, check=True)
+        except subprocess.TimeoutExpired:
+            return {"mushroom": "timed out after 600 s (its unbounded while loop)"}
+        report = json.loads(completed.stdout.strip().splitlines()[-1])
+        return {**report, "weights": np.load(weights_out)}
 
-    model.train, model._fit = timed_train, timed_fit  # instance attributes shadow the methods learn() calls
-    start = now()
+
+def mushroom_variant(python: Path, data: dict[str, np.ndarray], absorbing: np.ndarray, repeats: int) -> dict[str, Any]:
+    """Ours, mushroom's and the dense reference's weights and times on one variant (terminal samples or not)."""
+    from sb3_hapi.core.lstdq import LSTDQSystem, policy_iteration
+
+    features, n_actions, k = data["features"], 2, data["features"].shape[1]
+    ours_next = data["next_features"].copy()
+    ours_next[absorbing] = 0.0  # ours: next features zero at terminal samples; mushroom gets the raw ones
+    reference, ref_iterations = dense_lspi(features, data["actions"], data["rewards"], ours_next, n_actions, GAMMA)
+
+    def ours() -> tuple[np.ndarray, Any]:
+        system = LSTDQSystem(features, data["actions"], data["rewards"], ours_next, n_actions, GAMMA, absorbing=absorbing)
+        # Same problem as mushroom's: zero initial weights, no ridge, run until the greedy policy repeats.
+        return policy_iteration(system, np.zeros((n_actions, k)), max_iterations=100, tol=0.0, ridge=0.0)
+
+    ours_times = [timed(ours)[0] for _ in range(repeats)]
+    report = run_mushroom(python, data, absorbing, repeats)
+    if "mushroom" in report:
+        return report
+    ours_times += [timed(ours)[0] for _ in range(repeats)]  # after as well as before: load drifts hit both
+    weights, info = ours()
+    mushroom_weights, scale = report["weights"], float(np.linalg.norm(reference))
+    return {
+        "terminal_samples": int(absorbing.sum()),
+        "ours_s": median(ours_times), "mushroom_s": median(report["times"]),
+        "ratio": median(report["times"]) / median(ours_times),
+        "ours_iterations": info.iterations, "ours_stop": info.stop_reason,
+        "mushroom_iterations": int(np.median(report["iterations"])), "reference_iterations": ref_iterations,
+        "ours_vs_reference": float(np.linalg.norm(weights - reference)) / scale,
+        "mushroom_vs_reference": float(np.linalg.norm(mushroom_weights - reference)) / scale,
+        "ours_vs_mushroom": float(np.linalg.norm(weights - mushroom_weights)) / float(np.linalg.norm(mushroom_weights)),
+    }
+
+
+# ---------------------------------------------------------------------------------- 3. adaptive collection
+def learn_record(seed: int, episodes: int, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+    """A default ``HKLSPI("MountainCar-HAPI-v0").learn()`` (with ``kwargs``) and its record from ``model.timings``."""
+    from sb3_hapi import HKLSPI
+
+    model = HKLSPI("MountainCar-HAPI-v0", seed=seed, collection_episodes=episodes, **kwargs)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model.learn(**learn_kwargs)
-    total = now() - start
-    online_s = sum(r["seconds"] for r in resolves)
-    return {"total_s": total, "collection_s": model.collection_time, "online_s": online_s,
-            "final_fit_s": final.get("seconds", float("nan")), "samples": int(model.replay_buffer.pos),
-            "episodes": int(model._episode_num), "nodes": len(model.tree) if model.tree is not None else 0,
-            "resolves": resolves}
+        total, _ = timed(model.learn)
+    fit = model.last_fit
+    report = model.selection_report or []
+    return model, {
+        "total_s": total, "collection_s": model.timings.get("collection_s", 0.0),
+        "online_s": model.timings.get("online_s", 0.0), "final_fit_s": model.timings.get("fit_total_s", 0.0),
+        "fit_stages": dict(fit.timings) if fit is not None else {}, "samples": int(model.replay_buffer.pos),
+        "episodes": int(model._episode_num), "nodes": len(model.tree) if model.tree is not None else 0,
+        "chosen": next((i for i, row in enumerate(report) if row["chosen"]), -1),
+    }
+
+
+def replay_online(batch: Any, solver: Any, seed: int, train_freq: int, growth: float) -> list[dict[str, Any]]:
+    """``OnlineApi`` fed ``batch`` ``train_freq`` samples at a time, re-solved on ``learn()``'s schedule; one record per call.
+
+    The schedule of ``ApiAlgorithm.train``: re-solve when the samples queued since the last solve reach ``growth`` times
+    the samples solved (``growth=0``: at every call). Same samples, order and generator as ``learn()``'s online estimate.
+    """
+    from sb3_hapi.core.online import OnlineApi
+
+    online = OnlineApi(solver, np.random.default_rng([seed, 3]))
+    records = []
+    for lo in range(0, len(batch), train_freq):
+        start = now()
+        online.add(batch.subset(slice(lo, lo + train_freq)))
+        due = not online.n_solved or online.n_pending >= growth * online.n_solved
+        if due:
+            online.solve()
+        records.append({"samples": min(lo + train_freq, len(batch)), "seconds": now() - start, "solved": due,
+                        "features": 0 if online.feature_map is None else online.feature_map.n_features,
+                        "iterations": 0 if online.info is None else online.info.iterations})
+    return records
+
+
+def resolve_summary(calls: list[dict[str, Any]]) -> dict[str, Any]:
+    """Cost curves of the online re-solves: per call, per re-solve, the growth exponent over the second half."""
+    call_samples = np.array([r["samples"] for r in calls], dtype=float)
+    # Cost per collected sample: all the calls' time so far (re-solves and skipped calls) / samples.
+    per_sample = np.cumsum([r["seconds"] for r in calls]) / np.maximum(call_samples, 1)
+    resolves = [r for r in calls if r["solved"]]
+    samples = np.array([r["samples"] for r in resolves], dtype=float)
+    seconds = np.array([r["seconds"] for r in resolves])
+    features = np.array([r["features"] for r in resolves], dtype=float)
+    # Growth of one re-solve's cost over the second half of the run, t ~ m^e (the dictionary has mostly stopped
+    # growing by then): e = 0 keeps the total linear in the samples, e = 1 makes it quadratic.
+    half = slice(len(samples) // 2, None)
+    ok = (samples[half] > 0) & (seconds[half] > 0)
+    exponent = (float(np.polyfit(np.log(samples[half][ok]), np.log(seconds[half][ok]), 1)[0])
+                if ok.sum() > 3 and np.ptp(samples[half][ok]) > 0 else float("nan"))
+    quarter = max(len(resolves) // 4, 1)
+
+    def stats(part: slice) -> dict[str, float]:
+        return {"samples": median(samples[part].tolist()), "seconds": median(seconds[part].tolist()),
+                "features": median(features[part].tolist())}
+
+    return {"n_resolves": len(resolves), "online_s": float(sum(r["seconds"] for r in calls)), "exponent": exponent,
+            "early": stats(slice(None, quarter)), "late": stats(slice(-quarter, None)),
+            "features_curve": features.tolist(), "samples_curve": samples.tolist(), "seconds_curve": seconds.tolist(),
+            "call_samples_curve": call_samples.tolist(), "per_sample_curve": per_sample.tolist(), "n_calls": len(calls)}
 
 
 def part_collection(quick: bool) -> dict[str, Any]:
-    """Cost of the online re-solves against the number of samples collected."""
-    from sb3_hapi import HKLSPI
+    """Cost of the online re-solves against the samples collected, and learn()'s stage totals per collection config."""
+    from sb3_hapi.buffers import batch_from_buffer
 
     episodes = 5 if quick else 30
     configs: dict[str, dict[str, Any]] = {
         "defaults (train_freq=100, resolve_growth=0.2: geometric)": {},
-        "every train_freq (train_freq=100, resolve_growth=0: the previous default)": {"resolve_growth": 0.0},
-        "tree collection (collection_policy='tree', train_freq=50, refits at most every 250 steps after a re-solve, "
-        "resolve_growth=0.2)":
+        "every train_freq (resolve_growth=0: the earlier default)": {"resolve_growth": 0.0},
+        "tree collection (collection_policy='tree', train_freq=50, tree_refit_freq=250)":
             {"collection_policy": "tree", "train_freq": 50, "tree_refit_freq": 250},
     }
-    out: dict[str, Any] = {}
+    runs: dict[str, Any] = {}
+    batch, solver = None, None
     for name, kwargs in configs.items():
-        stages = StageTimer()
-        fit_stages(stages)
-        try:
-            model = HKLSPI("MountainCar-HAPI-v0", seed=3, collection_episodes=episodes, **kwargs)
-            run = instrumented_learn(model, stages)
-        finally:
-            stages.restore()
-        calls = run["resolves"]
-        # Cost per collected sample: all of train()'s time so far (re-solves, skipped calls, tree refits) / samples.
-        call_samples = np.array([r["samples"] for r in calls], dtype=float)
-        per_sample = np.cumsum([r["seconds"] for r in calls]) / np.maximum(call_samples, 1)
-        resolves = [r for r in calls if r["solved"]]
-        samples = np.array([r["samples"] for r in resolves], dtype=float)
-        seconds = np.array([r["seconds"] for r in resolves])
-        features = np.array([r["features"] for r in resolves], dtype=float)
-        # Growth of one re-solve's cost over the second half of the run, t ~ m^e (the dictionary has mostly stopped
-        # growing by then): e = 0 keeps the total linear in the samples, e = 1 makes it quadratic.
-        half = slice(len(samples) // 2, None)
-        ok = (samples[half] > 0) & (seconds[half] > 0)
-        exponent = (float(np.polyfit(np.log(samples[half][ok]), np.log(seconds[half][ok]), 1)[0])
-                    if ok.sum() > 3 and np.ptp(samples[half][ok]) > 0 else float("nan"))
-        quarter = max(len(resolves) // 4, 1)
-        stage_totals: dict[str, float] = defaultdict(float)
-        for record in resolves:
-            for stage, value in record.get("stages", {}).items():
-                stage_totals[stage] += value
-        out[name] = {
-            **{key: run[key] for key in ("total_s", "collection_s", "online_s", "final_fit_s", "samples", "episodes")},
-            "n_resolves": len(resolves), "exponent": exponent,
-            "early": {"samples": median(samples[:quarter].tolist()), "seconds": median(seconds[:quarter].tolist()),
-                      "features": median(features[:quarter].tolist())},
-            "late": {"samples": median(samples[-quarter:].tolist()), "seconds": median(seconds[-quarter:].tolist()),
-                     "features": median(features[-quarter:].tolist())},
-            "features_curve": features.tolist(),
-            "samples_curve": samples.tolist(), "seconds_curve": seconds.tolist(),
-            "call_samples_curve": call_samples.tolist(), "per_sample_curve": per_sample.tolist(), "n_calls": len(calls),
-            "stage_totals": dict(stage_totals),
-        }
-        print(f"  [3] {name}: {len(resolves)} re-solves up to {int(samples[-1]) if len(samples) else 0} samples, "
-              f"{run['online_s']:.1f} s; one re-solve ~ m^{exponent:.2f} over the second half", flush=True)
-    return out
+        model, runs[name] = learn_record(3, episodes, **kwargs)
+        if batch is None:
+            batch, solver = batch_from_buffer(model.replay_buffer), model.solver
+        print(f"  [3] learn() {name}: {runs[name]['total_s']:.2f} s (online {runs[name]['online_s']:.2f} s, "
+              f"{runs[name]['samples']} samples)", flush=True)
+    schedules: dict[str, Any] = {}
+    for name, growth in (("geometric (resolve_growth=0.2)", 0.2), ("every call (resolve_growth=0)", 0.0)):
+        schedules[name] = resolve_summary(replay_online(batch, solver, 3, 100, growth))
+        print(f"  [3] {name}: {schedules[name]['n_resolves']} re-solves up to {len(batch)} samples, "
+              f"{schedules[name]['online_s']:.2f} s; one re-solve ~ m^{schedules[name]['exponent']:.2f}", flush=True)
+    return {"runs": runs, "schedules": schedules, "episodes": episodes, "samples": len(batch or [])}
 
 
 # ---------------------------------------------------------------------------------------- 4. end to end
@@ -567,38 +500,10 @@ def dqn_zoo_kwargs() -> tuple[int, dict[str, Any]]:
     return budget, entry
 
 
-def part_end_to_end(quick: bool, dqn_steps: int | None) -> dict[str, Any]:
-    """HKLSPI.learn() at N = 10 and 30 against DQN at its zoo budget."""
-    import torch
+def dqn_budget_time(dqn_steps: int | None) -> dict[str, Any]:
+    """SB3's DQN at its zoo budget: timed for ``dqn_steps`` steps, extrapolated linearly past them."""
     from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import BaseCallback
-
-    from sb3_hapi import HKLSPI
-
-    torch.set_num_threads(1)
-    seeds = [0] if quick else [0, 1, 2]
-    episodes = [3] if quick else [10, 30]
-    instrumented_learn(HKLSPI("MountainCar-HAPI-v0", seed=99, collection_episodes=1))  # warm-up: imports, caches
-    # The defaults, and beside them one tree (selection=None: no model-based choice), so that its cost is a ratio.
-    variants = {f"{n}{label}": (n, kwargs) for n in episodes
-                for label, kwargs in (("", {}), (", one tree", {"selection": None}))}
-    runs: dict[str, list[dict[str, Any]]] = {name: [] for name in variants}
-    for seed in seeds:  # N = 10 and 30, with and without the choice, in alternation, so that load swings hit all
-        for name, (n, kwargs) in variants.items():
-            run = instrumented_learn(HKLSPI("MountainCar-HAPI-v0", seed=seed, collection_episodes=n, **kwargs))
-            run.pop("resolves")
-            runs[name].append(run)
-            print(f"  [4] HKLSPI N={name} seed={seed}: {run['total_s']:.2f} s (collection {run['collection_s']:.2f}, online "
-                  f"{run['online_s']:.2f}, final fit {run['final_fit_s']:.2f}; {run['samples']} samples)", flush=True)
-    # A cProfile of one N = 10 learn(): where the time goes.
-    profiler = cProfile.Profile()
-    model = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=episodes[0])
-    profiler.enable()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model.learn()
-    profiler.disable()
-    profile = profile_summary(profiler, 16)
 
     budget, kwargs = dqn_zoo_kwargs()
     steps = budget if dqn_steps is None else min(dqn_steps, budget)
@@ -615,21 +520,58 @@ def part_end_to_end(quick: bool, dqn_steps: int | None) -> dict[str, Any]:
     marks.append((0, start))
     dqn.learn(steps, callback=Clock())
     measured = now() - start
-    if steps < budget:
-        # Linear extrapolation at the steady rate of the second half of the run (after learning_starts).
+    if steps < budget:  # the steady rate of the second half of the run (after learning_starts)
         half = [mark for mark in marks if mark[0] >= steps // 2]
         rate = (half[-1][1] - half[0][1]) / max(half[-1][0] - half[0][0], 1)
-        dqn_total = measured + rate * (budget - steps)
+        total = measured + rate * (budget - steps)
     else:
-        rate, dqn_total = measured / steps, measured
-    print(f"  [4] DQN: {steps} steps in {measured:.1f} s -> {budget} steps {'~' if steps < budget else ''}{dqn_total:.0f} s",
+        rate, total = measured / steps, measured
+    print(f"  [4] DQN: {steps} steps in {measured:.1f} s -> {budget} steps {'~' if steps < budget else ''}{total:.0f} s",
           flush=True)
-    return {"runs": runs, "profile": profile, "profile_episodes": episodes[0],
-            "dqn": {"budget": budget, "steps_timed": steps, "measured_s": measured, "seconds_per_step": rate,
-                    "budget_s": dqn_total, "extrapolated": steps < budget, "kwargs": kwargs}}
+    return {"budget": budget, "steps_timed": steps, "measured_s": measured, "seconds_per_step": rate, "budget_s": total,
+            "extrapolated": steps < budget, "kwargs": kwargs}
+
+
+def learn_profile(episodes: int) -> list[tuple[str, int, float, float]]:
+    """cProfile of one default N = ``episodes`` learn(): the functions with the most own time."""
+    from sb3_hapi import HKLSPI
+
+    profiler = cProfile.Profile()
+    model = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=episodes, selection_threads=1)
+    profiler.enable()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.learn()
+    profiler.disable()
+    return profile_summary(profiler, 16)
+
+
+def part_end_to_end(quick: bool, dqn_steps: int | None) -> dict[str, Any]:
+    """HKLSPI.learn() at N = 10 and 30 (defaults, and one tree beside) against DQN at its zoo budget."""
+    import torch
+
+    torch.set_num_threads(1)
+    seeds = [0] if quick else [0, 1, 2, 3, 4]
+    episodes = [3] if quick else [10, 30]
+    learn_record(99, 1)  # warm-up: imports, caches
+    # The defaults, and beside them one tree (selection=None: no model-based choice), so that its cost is a ratio.
+    variants = {f"{n}{label}": (n, kwargs) for n in episodes
+                for label, kwargs in (("", {}), (", one tree", {"selection": None}))}
+    runs: dict[str, list[dict[str, Any]]] = {name: [] for name in variants}
+    for seed in seeds:  # N = 10 and 30, with and without the choice, in alternation, so that load swings hit all
+        for name, (n, kwargs) in variants.items():
+            run = learn_record(seed, n, **kwargs)[1]
+            runs[name].append(run)
+            print(f"  [4] HKLSPI N={name} seed={seed}: {run['total_s']:.2f} s (collection {run['collection_s']:.2f}, online "
+                  f"{run['online_s']:.2f}, final fit {run['final_fit_s']:.2f}; {run['samples']} samples)", flush=True)
+    return {"runs": runs, "profile": learn_profile(episodes[0]), "profile_episodes": episodes[0],
+            "dqn": dqn_budget_time(dqn_steps), "load": load_average()}
 
 
 # ---------------------------------------------------------------------------------------------- 5. scale
+SCALE_VARIANTS = {"default": {}, "one tree": {"selection": None}}
+
+
 def peak_rss_gib() -> float:
     """This process's peak resident set (``VmHWM``).
 
@@ -640,15 +582,12 @@ def peak_rss_gib() -> float:
     return next(int(line.split()[1]) for line in status.splitlines() if line.startswith("VmHWM:")) / 2**20
 
 
-def scale_point(m: int, max_dictionary_size: int | None, profile_path: str | None) -> None:
+def scale_point(m: int, max_dictionary_size: int | None, one_tree: bool, profile_path: str | None) -> None:
     """Child process: fit HKLSPI on m uniform random transitions; print one JSON line (time, stages, memory)."""
     import gymnasium as gym
 
     import sb3_hapi  # noqa: F401  (registers the environments)
     from sb3_hapi import HKLSPI, replay_buffer_from_arrays
-
-    def on_enter(stage: str) -> None:
-        print(f"stage: {stage}", file=sys.stderr, flush=True)
 
     env = gym.make("MountainCar-HAPI-v0")
     data = mountain_car_transitions(m, seed=5)
@@ -656,50 +595,32 @@ def scale_point(m: int, max_dictionary_size: int | None, profile_path: str | Non
                                        env.observation_space, env.action_space)
     del data
     baseline_gib = peak_rss_gib()
-    # One tree (selection=None): the scale of a single fit; the default model-based choice fits four.
-    kwargs: dict[str, Any] = {"selection": None}
+    kwargs: dict[str, Any] = dict(SCALE_VARIANTS["one tree" if one_tree else "default"])
     if max_dictionary_size is not None:
         kwargs["max_dictionary_size"] = max_dictionary_size
     model = HKLSPI("HAPIPolicy", env, seed=0, **kwargs)
-    stages = StageTimer(on_enter)
-    fit_stages(stages)
     profiler = cProfile.Profile() if profile_path else None
-    start = now()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         if profiler is not None:
             profiler.enable()
-        model.fit(buffer)
+        seconds, _ = timed(lambda: model.fit(buffer))
         if profiler is not None:
             profiler.disable()
-    seconds = now() - start
-    stages.restore()
-    tree = model.tree
-    assert tree is not None
+    assert model.tree is not None and model.last_fit is not None
     if profiler is not None and profile_path:
         Path(profile_path).write_text(json.dumps(profile_summary(profiler, 16)))
-    print(json.dumps({
-        "m": m, "max_dictionary_size": max_dictionary_size, "seconds": seconds,
-        "peak_rss_gib": peak_rss_gib(), "baseline_rss_gib": baseline_gib,
-        "dictionary": int(tree.nodes[0].q_function.features.n_features), "nodes": len(tree),
-        "stages": dict(stages.seconds),
-    }))
+    stages = dict(model.last_fit.timings)
+    stages["buffer -> batch and checks_s"] = seconds - stages.get("total_s", 0.0)
+    print(json.dumps({"m": m, "max_dictionary_size": max_dictionary_size, "one_tree": one_tree, "seconds": seconds,
+                      "peak_rss_gib": peak_rss_gib(), "baseline_rss_gib": baseline_gib,
+                      "dictionary": int(model.tree.nodes[0].q_function.features.n_features), "nodes": len(model.tree),
+                      "stages": stages}))
 
 
-def run_scale_point(m: int, max_dictionary_size: int | None, memory_limit_gib: float, timeout_s: float,
-                    profile: bool = False) -> dict[str, Any]:
-    """One scale point in a subprocess, killed past ``memory_limit_gib`` resident or ``timeout_s``."""
-    profile_file = tempfile.NamedTemporaryFile(suffix=".json", delete=False) if profile else None
-    command = [sys.executable, str(Path(__file__).resolve()), "--scale-point", str(m),
-               "--dictionary", str(max_dictionary_size or 0)]
-    if profile_file is not None:
-        command += ["--profile-to", profile_file.name]
-    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env={**os.environ, **ONE_THREAD})
-    stderr_lines: list[str] = []
-    reader = threading.Thread(target=lambda: stderr_lines.extend(iter(child.stderr.readline, "")), daemon=True)  # type: ignore[union-attr]
-    reader.start()
-    peak, killed, start = 0.0, "", now()
+def watch_child(child: subprocess.Popen[str], memory_limit_gib: float, timeout_s: float) -> tuple[float, str]:
+    """Poll ``child`` until it exits, killed past ``memory_limit_gib`` resident or ``timeout_s``: (peak GiB, why killed)."""
+    peak, start = 0.0, now()
     while child.poll() is None:
         try:
             status = Path(f"/proc/{child.pid}/status").read_text()
@@ -707,22 +628,32 @@ def run_scale_point(m: int, max_dictionary_size: int | None, memory_limit_gib: f
             peak = max(peak, rss)
         except (OSError, StopIteration):
             rss = 0.0
-        if rss > memory_limit_gib:
-            killed = f"killed at {rss:.1f} GiB resident (limit {memory_limit_gib:g} GiB)"
-        elif now() - start > timeout_s:
-            killed = f"killed after {timeout_s:.0f} s"
+        killed = (f"killed at {rss:.1f} GiB resident (limit {memory_limit_gib:g} GiB)" if rss > memory_limit_gib else
+                  f"killed after {timeout_s:.0f} s" if now() - start > timeout_s else "")
         if killed:
             child.kill()
-            break
+            return peak, killed
         time.sleep(0.05)
-    stdout, _ = child.communicate()
-    reader.join(timeout=5)
-    stages_seen = [line.split("stage: ", 1)[1].strip() for line in stderr_lines if line.startswith("stage: ")]
-    base = {"m": m, "max_dictionary_size": max_dictionary_size, "wall_s": now() - start}
+    return peak, ""
+
+
+def run_scale_point(m: int, max_dictionary_size: int | None, memory_limit_gib: float, timeout_s: float,
+                    profile: bool = False, one_tree: bool = False) -> dict[str, Any]:
+    """One scale point in a subprocess, killed past ``memory_limit_gib`` resident or ``timeout_s``."""
+    profile_file = tempfile.NamedTemporaryFile(suffix=".json", delete=False) if profile else None
+    command = [sys.executable, str(Path(__file__).resolve()), "--scale-point", str(m),
+               "--dictionary", str(max_dictionary_size or 0)] + (["--one-tree"] if one_tree else [])
+    if profile_file is not None:
+        command += ["--profile-to", profile_file.name]
+    start = now()
+    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env={**os.environ, **ONE_THREAD})
+    peak, killed = watch_child(child, memory_limit_gib, timeout_s)
+    stdout, stderr = child.communicate()
+    base = {"m": m, "max_dictionary_size": max_dictionary_size, "one_tree": one_tree, "wall_s": now() - start}
     if killed or child.returncode != 0:
-        errors = [line.strip() for line in stderr_lines if not line.startswith("stage: ") and line.strip()]
-        return {**base, "failed": killed or f"exit {child.returncode}: {errors[-1] if errors else ''}",
-                "last_stage": stages_seen[-1] if stages_seen else "", "peak_rss_gib": peak}
+        errors = [line.strip() for line in stderr.splitlines() if line.strip()]
+        return {**base, "failed": killed or f"exit {child.returncode}: {errors[-1] if errors else ''}", "peak_rss_gib": peak}
     result = {**base, **json.loads(stdout.strip().splitlines()[-1])}
     if profile_file is not None:
         result["profile"] = json.loads(Path(profile_file.name).read_text())
@@ -730,96 +661,107 @@ def run_scale_point(m: int, max_dictionary_size: int | None, memory_limit_gib: f
     return result
 
 
+def describe_point(point: dict[str, Any]) -> str:
+    if "failed" in point:
+        return point["failed"]
+    return (f"{point['seconds']:.1f} s, peak {point['peak_rss_gib']:.2f} GiB, dictionary {point['dictionary']}, "
+            f"{point['nodes']} nodes")
+
+
 def part_scale(quick: bool, memory_limit_gib: float) -> dict[str, Any]:
-    """HKLSPI.fit on 10^3..10^6 transitions: time and peak memory against m and the dictionary size."""
+    """HKLSPI.fit on 10^3..10^6 transitions (defaults, one tree, a capped dictionary): time and peak memory."""
     capped = 50
     if quick:
         sizes, sweep, sweep_m, timeout = [1_000, 10_000], [25, 100], 10_000, 120.0
     else:
-        sizes, sweep, sweep_m, timeout = [1_000, 10_000, 100_000, 1_000_000], [25, 50, 100, 200, 400], 100_000, 300.0
-    points: dict[str, list[dict[str, Any]]] = {"default": [], f"max_dictionary_size={capped}": [], "sweep": []}
+        sizes, sweep, sweep_m, timeout = [1_000, 10_000, 100_000, 1_000_000], [25, 50, 100, 200, 400], 100_000, 400.0
+    settings = {"default": (None, False), "one tree": (None, True), f"max_dictionary_size={capped}": (capped, False)}
+    points: dict[str, list[dict[str, Any]]] = {name: [] for name in [*settings, "sweep"]}
     for m in sizes:
-        for name, cap in (("default", None), (f"max_dictionary_size={capped}", capped)):
-            if name == "default" and points["default"] and "failed" in points["default"][-1]:
+        for name, (cap, one_tree) in settings.items():
+            if points[name] and "failed" in points[name][-1]:
                 points[name].append({"m": m, "max_dictionary_size": cap, "failed": "not run: a smaller m already failed"})
                 continue
-            point = run_scale_point(m, cap, memory_limit_gib, timeout, profile=(m == sizes[-1]))
+            point = run_scale_point(m, cap, memory_limit_gib, timeout, profile=(m == sizes[-1] and name == "default"),
+                                    one_tree=one_tree)
             points[name].append(point)
-            print(f"  [5] m={m:>9,} {name}: " + (point["failed"] + f" in stage {point.get('last_stage')!r}"
-                                                 if "failed" in point else
-                                                 f"{point['seconds']:.1f} s, peak {point['peak_rss_gib']:.2f} GiB, "
-                                                 f"dictionary {point['dictionary']}, {point['nodes']} nodes"), flush=True)
+            print(f"  [5] m={m:>9,} {name}: {describe_point(point)}", flush=True)
     for cap in sweep:
-        point = run_scale_point(sweep_m, cap, memory_limit_gib, timeout)
+        point = run_scale_point(sweep_m, cap, memory_limit_gib, timeout, one_tree=True)
         points["sweep"].append(point)
-        print(f"  [5] m={sweep_m:,} max_dictionary_size={cap}: "
-              + (point["failed"] if "failed" in point else f"{point['seconds']:.1f} s, peak {point['peak_rss_gib']:.2f} GiB, "
-                 f"dictionary {point['dictionary']}"), flush=True)
+        print(f"  [5] m={sweep_m:,} one tree, max_dictionary_size={cap}: {describe_point(point)}", flush=True)
     return {"points": points, "capped": capped, "sweep_m": sweep_m, "memory_limit_gib": memory_limit_gib}
 
 
 # ------------------------------------------------------------------------------------------------ report
+def plot_lstdq(part: dict[str, Any], plt: Any, out_dir: Path) -> str:
+    fig, ax = plt.subplots(figsize=(6, 4))
+    rows = [r for r in part["rows"] if "skipped" not in r]
+    for k in sorted({r["k"] for r in rows}):
+        sel = [r for r in rows if r["k"] == k]
+        ax.plot([r["m"] for r in sel], [r["ratio"] for r in sel], "o-", label=f"k = {k}")
+    ax.axhline(0.5, color="grey", ls="--", label="target 0.5")
+    ax.set(xscale="log", xlabel="samples m", ylabel="LSTDQ evaluation / matrix-product throughput",
+           title="1. LSTDQ efficiency (1 BLAS thread)")
+    return save_figure(fig, [ax], out_dir / "speed_lstdq.png")
+
+
+def plot_collection(part: dict[str, Any], plt: Any, out_dir: Path) -> str:
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for name, run in part["schedules"].items():
+        axes[0].plot(run["samples_curve"], np.array(run["seconds_curve"]) * 1e3, ".", ms=3, label=name)
+        axes[1].plot(run["call_samples_curve"], np.array(run["per_sample_curve"]) * 1e6, "-", label=name)
+        axes[2].plot(run["samples_curve"], run["features_curve"], "-", label=name)
+    axes[0].set(xlabel="samples collected", ylabel="one re-solve (ms)", yscale="log", title="3. cost of each online re-solve")
+    axes[1].set(xlabel="samples collected", ylabel="cumulative re-solve time / samples (us)",
+                title="re-solve cost per collected sample")
+    axes[2].set(xlabel="samples collected", ylabel="ALD dictionary size", title="features of the online estimate")
+    return save_figure(fig, axes, out_dir / "speed_collection.png")
+
+
+def plot_end_to_end(part: dict[str, Any], plt: Any, out_dir: Path) -> str:
+    fig, ax = plt.subplots(figsize=(7, 4))
+    labels = [f"N={n}" for n in part["runs"]]
+    parts = [[median([r[key] for r in runs]) for key in ("collection_s", "online_s", "final_fit_s")]
+             for runs in part["runs"].values()]
+    bottom = np.zeros(len(labels))
+    for j, name in enumerate(("collection", "online re-solves", "final fit")):
+        values = np.array([p[j] for p in parts])
+        ax.bar(labels, values, bottom=bottom, label=name)
+        bottom += values
+    ax.tick_params(axis="x", labelsize=8)
+    ax.set(ylabel="seconds (median)", title=f"4. HKLSPI learn(); DQN at its zoo budget: {part['dqn']['budget_s']:.0f} s")
+    return save_figure(fig, [ax], out_dir / "speed_end_to_end.png")
+
+
+def plot_scale(part: dict[str, Any], plt: Any, out_dir: Path) -> str:
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for name, points in part["points"].items():
+        ok = [p for p in points if "failed" not in p]
+        if name != "sweep":
+            axes[0].plot([p["m"] for p in ok], [p["seconds"] for p in ok], "o-", label=name)
+            axes[1].plot([p["m"] for p in ok], [p["peak_rss_gib"] for p in ok], "o-", label=name)
+    axes[0].axhline(60, color="grey", ls="--", label="target at 10^6: 60 s")
+    axes[1].axhline(4, color="grey", ls="--", label="target at 10^6: 4 GiB")
+    axes[0].set(xscale="log", yscale="log", xlabel="transitions m", ylabel="fit time (s)", title="5. HKLSPI.fit time")
+    axes[1].set(xscale="log", xlabel="transitions m", ylabel="peak RSS (GiB)", title="peak memory")
+    sweep = [p for p in part["points"]["sweep"] if "failed" not in p]
+    axes[2].plot([p["dictionary"] for p in sweep], [p["seconds"] for p in sweep], "o-", label="time (s)")
+    twin = axes[2].twinx()
+    twin.plot([p["dictionary"] for p in sweep], [p["peak_rss_gib"] for p in sweep], "s--", color="C3", label="peak GiB")
+    axes[2].set(xlabel="dictionary size", ylabel="fit time (s)", title=f"one tree, m = {part['sweep_m']:,}")
+    twin.set_ylabel("peak RSS (GiB)")
+    return save_figure(fig, axes[:2], out_dir / "speed_scale.png")
+
+
 def plot_all(results: dict[str, Any], out_dir: Path) -> list[str]:
+    """The plots of the parts in ``results``, written into ``out_dir``; returns their file names."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    written = []
-    if "1" in results:
-        fig, ax = plt.subplots(figsize=(6, 4))
-        rows = [r for r in results["1"]["rows"] if "skipped" not in r]
-        for k in sorted({r["k"] for r in rows}):
-            sel = [r for r in rows if r["k"] == k]
-            ax.plot([r["m"] for r in sel], [r["ratio"] for r in sel], "o-", label=f"k = {k}")
-        ax.axhline(0.5, color="grey", ls="--", label="target 0.5")
-        ax.set(xscale="log", xlabel="samples m", ylabel="LSTDQ evaluation / matrix-product throughput",
-               title="1. LSTDQ efficiency (1 BLAS thread)")
-        written.append(save_figure(fig, [ax], out_dir / "speed_lstdq.png"))
-    if "3" in results:
-        fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-        for name, run in results["3"].items():
-            label = name.split(" (")[0]
-            axes[0].plot(run["samples_curve"], np.array(run["seconds_curve"]) * 1e3, ".", ms=3, label=label)
-            axes[1].plot(run["call_samples_curve"], np.array(run["per_sample_curve"]) * 1e6, "-", label=label)
-            axes[2].plot(run["samples_curve"], run["features_curve"], "-", label=label)
-        axes[0].set(xlabel="samples collected", ylabel="one re-solve (ms)", yscale="log",
-                    title="3. cost of each online re-solve")
-        axes[1].set(xlabel="samples collected", ylabel="cumulative re-solve time / samples (us)",
-                    title="re-solve cost per collected sample")
-        axes[2].set(xlabel="samples collected", ylabel="ALD dictionary size", title="features of the online estimate")
-        written.append(save_figure(fig, axes, out_dir / "speed_collection.png"))
-    if "4" in results:
-        fig, ax = plt.subplots(figsize=(6, 4))
-        labels, parts = [], []
-        for n, runs in results["4"]["runs"].items():
-            labels.append(f"HKLSPI N={n}")
-            parts.append([median([r[key] for r in runs]) for key in ("collection_s", "online_s", "final_fit_s")])
-        bottom = np.zeros(len(labels))
-        for j, name in enumerate(("collection", "online re-solves", "final fit")):
-            values = np.array([p[j] for p in parts])
-            ax.bar(labels, values, bottom=bottom, label=name)
-            bottom += values
-        ax.set(ylabel="seconds (median)", title=f"4. learn(); DQN at its zoo budget: {results['4']['dqn']['budget_s']:.0f} s")
-        written.append(save_figure(fig, [ax], out_dir / "speed_end_to_end.png"))
-    if "5" in results:
-        fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-        for name in ("default", f"max_dictionary_size={results['5']['capped']}"):
-            ok = [p for p in results["5"]["points"][name] if "failed" not in p]
-            axes[0].plot([p["m"] for p in ok], [p["seconds"] for p in ok], "o-", label=name)
-            axes[1].plot([p["m"] for p in ok], [p["peak_rss_gib"] for p in ok], "o-", label=name)
-        axes[0].axhline(60, color="grey", ls="--", label="target at 10^6: 60 s")
-        axes[1].axhline(4, color="grey", ls="--", label="target at 10^6: 4 GiB")
-        axes[0].set(xscale="log", yscale="log", xlabel="transitions m", ylabel="fit time (s)", title="5. HKLSPI.fit time")
-        axes[1].set(xscale="log", xlabel="transitions m", ylabel="peak RSS (GiB)", title="peak memory")
-        sweep = [p for p in results["5"]["points"]["sweep"] if "failed" not in p]
-        axes[2].plot([p["dictionary"] for p in sweep], [p["seconds"] for p in sweep], "o-", label="time (s)")
-        twin = axes[2].twinx()
-        twin.plot([p["dictionary"] for p in sweep], [p["peak_rss_gib"] for p in sweep], "s--", color="C3", label="peak GiB")
-        axes[2].set(xlabel="dictionary size", ylabel="fit time (s)", title=f"m = {results['5']['sweep_m']:,}")
-        twin.set_ylabel("peak RSS (GiB)")
-        written.append(save_figure(fig, axes[:2], out_dir / "speed_scale.png"))
-    return written
+    return [PARTS[key].plot(results[key], plt, out_dir) for key in sorted(results) if PARTS[key].plot is not None]
 
 
 def save_figure(fig: Any, legend_axes: Any, path: Path) -> str:
@@ -871,51 +813,55 @@ def verdict(ok: bool) -> str:
     return "**met**" if ok else "**not met**"
 
 
-def write_markdown(results: dict[str, Any], meta: dict[str, Any], plots: list[str], path: Path) -> None:
-    lines = [
-        "# Speed benchmark (issue 5)",
+def md_header(meta: dict[str, Any]) -> list[str]:
+    return [
+        "# Speed benchmark (issues 5 and 16)",
         "",
         f"`{meta['command']}`: {meta['date']}, {meta['wall_s']:.0f} s in all. {meta['machine']}. "
         f"Load average (1/5/15 min) {meta['load_start']} at the start, {meta['load_end']} at the end: the machine is "
         "shared, so absolute times are noisy; every comparison is a ratio of runs made side by side. numpy "
-        f"{meta['numpy']}, torch {meta['torch']}; one BLAS / torch thread everywhere."
+        f"{meta['numpy']}, torch {meta['torch']}; one BLAS / torch thread everywhere. Every stage time comes from the "
+        "library's public timing hooks (`model.timings`, `model.last_fit.timings`) or from calling the core functions "
+        "directly; nothing is patched."
         + (f" Parts kept from an earlier run (`--update`): {meta['kept_parts']}." if meta.get("kept_parts") else ""),
         "",
     ]
-    if "1" in results:
-        part = results["1"]
-        rows = []
-        for r in part["rows"]:
-            if "skipped" in r:
-                rows.append([f"{r['m']:,}", r["k"], "", "", "", "", f"not run: {r['skipped']}"])
-                continue
-            rows.append([f"{r['m']:,}", r["k"], f"{r['reference_gflops']:.1f}", f"{r['evaluation_gflops']:.1f}",
-                         f"**{r['ratio']:.2f}** ({r['ratio_min']:.2f}-{r['ratio_max']:.2f})",
-                         f"{r['evaluation_s']:.3f} / {r['iteration_s']:.3f}", f"{100 * r['changed_fraction']:.0f}%"])
-        large = [r for r in part["rows"] if "skipped" not in r and r["m"] * r["k"] ** 2 >= 1e9]
-        lines += [
-            "## 1. LSTDQ efficiency",
-            "",
-            "One policy evaluation (`LSTDQSystem` build of the blocks `G_a`, `b_a`, `set_policy` of the greedy next actions "
-            "on every sample, `solve`) against `F.T @ F'` of the same `(m, k)` shapes, timed in alternation (after an "
-            f"untimed pair, {3 * part['repeats']} pairs where m k^2 <= 10^9, else {part['repeats']}, 2 where m k^2 > 10^10). "
-            "Ratio = median over the pairs of evaluation FLOP/s / product FLOP/s, counting the evaluation's nominal "
-            "`4 m k^2 + 2 m k (1 + n_a) + (2/3)(n_a k)^3` operations against the product's `2 m k^2` (in brackets: the "
-            "lowest and highest pair; times are medians). Random dense features, 2 actions. Last columns: the evaluation "
-            "and one warm policy-iteration step (greedy actions of new weights, delta update of the samples whose next "
-            "action changed, solve), and the share of samples that changed in that step.",
-            "",
-            markdown_table(["m", "k per action", "product GFLOP/s", "evaluation GFLOP/s", "ratio",
-                            "evaluation / warm step (s)", "changed"], rows),
-            "",
-            "Target: at least 0.5 for the large cases, taken as those with m k^2 >= 10^9 (compute-bound: below that, both "
-            "sides are limited by memory traffic, and the evaluation reads its samples several times where the product "
-            "reads them once): "
-            + (verdict(min(r["ratio"] for r in large) >= 0.5) + f" (lowest {min(r['ratio'] for r in large):.2f})."
-               if large else "no such case in this run."),
-            "",
-        ]
-        b = part["backends"]
+
+
+def md_lstdq(part: dict[str, Any]) -> list[str]:
+    rows = []
+    for r in part["rows"]:
+        if "skipped" in r:
+            rows.append([f"{r['m']:,}", r["k"], "", "", "", "", f"not run: {r['skipped']}"])
+            continue
+        rows.append([f"{r['m']:,}", r["k"], f"{r['reference_gflops']:.1f}", f"{r['evaluation_gflops']:.1f}",
+                     f"**{r['ratio']:.2f}** ({r['ratio_min']:.2f}-{r['ratio_max']:.2f})",
+                     f"{r['evaluation_s']:.3f} / {r['iteration_s']:.3f}", f"{100 * r['changed_fraction']:.0f}%"])
+    large = [r for r in part["rows"] if "skipped" not in r and r["m"] * r["k"] ** 2 >= 1e9]
+    lines = [
+        "## 1. LSTDQ efficiency",
+        "",
+        "One policy evaluation (`LSTDQSystem` build of the blocks `G_a`, `b_a`, `set_policy` of the greedy next actions "
+        "on every sample, `solve`) against `F.T @ F'` of the same `(m, k)` shapes, timed in alternation (after an "
+        f"untimed pair, {3 * part['repeats']} pairs where m k^2 <= 10^9, else {part['repeats']}, 2 where m k^2 > 10^10). "
+        "Ratio = median over the pairs of evaluation FLOP/s / product FLOP/s, counting the evaluation's nominal "
+        "`4 m k^2 + 2 m k (1 + n_a) + (2/3)(n_a k)^3` operations against the product's `2 m k^2` (in brackets: the "
+        "lowest and highest pair; times are medians). Random dense features, 2 actions. Last columns: the evaluation "
+        "and one warm policy-iteration step (greedy actions of new weights, delta update of the samples whose next "
+        "action changed, solve), and the share of samples that changed in that step.",
+        "",
+        markdown_table(["m", "k per action", "product GFLOP/s", "evaluation GFLOP/s", "ratio",
+                        "evaluation / warm step (s)", "changed"], rows),
+        "",
+        "Target: at least 0.5 for the large cases, taken as those with m k^2 >= 10^9 (compute-bound: below that, both "
+        "sides are limited by memory traffic, and the evaluation reads its samples several times where the product "
+        "reads them once): "
+        + (verdict(min(r["ratio"] for r in large) >= 0.5) + f" (lowest {min(r['ratio'] for r in large):.2f})."
+           if large else "no such case in this run."),
+        "",
+    ]
+    b = part.get("backends")
+    if b:
         lines += [
             f"Backends, same problem (m = {b['m']:,}, k = {b['k']}, random initial policy; {b['iterations']} iterations, "
             f"{b['stop_reason']}): numpy {b['numpy_s']:.2f} s, torch on the CPU {b['torch_s']:.2f} s "
@@ -923,190 +869,228 @@ def write_markdown(results: dict[str, Any], meta: dict[str, Any], plots: list[st
             f"(torch: {b['torch_iterations']} iterations). CUDA available: {b['cuda']}.",
             "",
         ]
-    if "2" in results:
-        part = results["2"]
-        lines += ["## 2. Against mushroom-rl's LSPI", ""]
-        if "skipped" in part:
-            lines += [f"Not run: {part['skipped']}.", ""]
-        else:
-            rows = []
-            for name, v in part["variants"].items():
-                if "mushroom" in v:
-                    rows.append([name, "", "", v["mushroom"], "", "", "", ""])
-                    continue
-                iterations = (f"{v['mushroom_iterations']} / {v['ours_iterations']} ({v['ours_stop']}) / "
-                              f"{v['reference_iterations']}")
-                rows.append([name, v["terminal_samples"], f"{v['mushroom_s']:.2f}", f"{v['ours_s']:.3f}",
-                             f"**{v['ratio']:.0f}**", iterations, f"{v['ours_vs_reference']:.1e}",
-                             f"{v['mushroom_vs_reference']:.1e}"])
-            clean = part["variants"].get("no terminal samples", {})
-            lines += [
-                f"mushroom-rl {part['mushroom_versions']} (numpy {part['mushroom_numpy']}) in `benchmarks/.venv-mushroom`, "
-                f"its `LSPI.fit` unchanged, in a subprocess; ours: `LSTDQSystem` + `policy_iteration`. Same {part['m']:,} "
-                f"uniform random mountain-car transitions, same {part['k']} Gaussian features per action (10 x 10 grid), "
-                f"gamma {GAMMA}, zero initial weights, no ridge, both run until the greedy policy repeats (mushroom: "
-                "`epsilon=1e-9`). Times are of the fit alone (features given), medians of repeated fits. Reference: "
-                "textbook dense LSPI with the next-state features zeroed at terminal samples.",
-                "",
-                markdown_table(["data", "terminal samples", "mushroom s", "ours s", "speed ratio",
-                                "iterations mushroom / ours / reference", "ours vs reference", "mushroom vs reference"], rows),
-                "",
-                f"Target: at least 20 times faster: {verdict(bool(clean) and clean.get('ratio', 0) >= 20)}. Without terminal "
-                f"samples our weights agree with the reference to {clean.get('ours_vs_reference', float('nan')):.1e} and with "
-                f"mushroom's to {clean.get('ours_vs_mushroom', float('nan')):.1e} (relative). With terminal samples mushroom "
-                "leaves the next-state features in `A` (it zeroes only the next Q-value used to pick the next action), so its "
-                "weights solve a different system.",
-                "",
-            ]
-    if "3" in results:
-        rows = []
-        for name, run in results["3"].items():
-            early, late = run["early"], run["late"]
-            rows.append([name, run["episodes"], f"{run['samples']:,}", run["n_resolves"], f"{run['online_s']:.2f}",
-                         f"{early['seconds'] * 1e3:.1f} ms at {early['samples']:,.0f} ({early['features']:.0f} features)",
-                         f"{late['seconds'] * 1e3:.1f} ms at {late['samples']:,.0f} ({late['features']:.0f} features)",
-                         f"{run['exponent']:.2f}",
-                         " -> ".join(f"{run['per_sample_curve'][int(q * (run['n_calls'] - 1))] * 1e6:.0f}"
-                                     for q in (0.25, 0.5, 1.0)),
-                         f"**{run['per_sample_curve'][-1] / run['per_sample_curve'][(run['n_calls'] - 1) // 2]:.2f}**"])
-        lines += [
-            "## 3. Adaptive collection",
-            "",
-            "Every online re-solve of `HKLSPI(\"MountainCar-HAPI-v0\").learn()` timed against the samples collected so "
-            "far (medians over the first and last quarter of the re-solves). `train()` runs every `train_freq` steps and "
-            "re-solves when the buffer grew by `resolve_growth` since the last solve (0: always). One re-solve costs "
-            "O(samples) (greedy actions at every stored successor, plus the new samples' rows): exponent e is the slope of "
-            "log(re-solve time) against log(samples) over the second half of the run. Re-solving every `train_freq` steps "
-            "makes the total O(m^(1+e)) (quadratic at e = 1); the geometric schedule makes it O(m) whatever e is, because "
-            "the solved sizes grow by a constant factor. Cost per collected sample = all of `train()`'s time so far / "
-            "samples, at a quarter, half and the end of the run; flat (end / half near 1) means a linear total.",
-            "",
-            markdown_table(["config", "episodes", "samples", "re-solves", "re-solve total s", "one re-solve, first quarter",
-                            "one re-solve, last quarter", "exponent e", "cost per sample (us): 1/4 -> 1/2 -> end",
-                            "end / half"], rows),
-            "",
-            "Where the re-solve time went (s, summed over the run; nested stages count in each):",
-            "",
-        ]
-        for name, run in results["3"].items():
-            ranked = sorted(run["stage_totals"].items(), key=lambda x: -x[1])
-            stages = ", ".join(f"{stage} {value:.2f}" for stage, value in ranked)
-            lines += [f"- {name}: {stages}"]
-        lines += [""]
-    if "4" in results:
-        part = results["4"]
-        rows = []
-        for n, runs in part["runs"].items():
-            rows.append([f"HKLSPI N={n}", len(runs), f"{median([r['samples'] for r in runs]):,.0f}",
-                         f"**{median([r['total_s'] for r in runs]):.2f}** ({min(r['total_s'] for r in runs):.2f}-"
-                         f"{max(r['total_s'] for r in runs):.2f})",
-                         f"{median([r['collection_s'] for r in runs]):.2f}", f"{median([r['online_s'] for r in runs]):.2f}",
-                         f"{median([r['final_fit_s'] for r in runs]):.2f}"])
-        dqn = part["dqn"]
-        note = (f"{dqn['steps_timed']:,} steps timed ({dqn['measured_s']:.0f} s), extrapolated linearly to {dqn['budget']:,} "
-                f"at the steady rate of the second half ({dqn['seconds_per_step'] * 1e3:.2f} ms/step)" if dqn["extrapolated"]
-                else f"the full {dqn['budget']:,} steps timed")
-        rows.append(["DQN (zoo)", 1, f"{dqn['budget']:,}", f"**{dqn['budget_s']:.0f}**", "", "", ""])
-        n10 = part["runs"].get("10")
-        n30 = part["runs"].get("30")
-        lines += [
-            "## 4. End to end",
-            "",
-            "`HKLSPI(\"MountainCar-HAPI-v0\", seed=s, collection_episodes=N).learn()` with every other setting at its "
-            "default, seeds 0-2, after a warm-up run; *one tree*: the same with `selection=None` (no model-based choice "
-            "among four candidate trees; the defaults until session 4), all four in alternation. "
-            "Collection = `collect_rollouts` (env "
-            "steps and action selection); online = the re-solves during collection; final = the fit of the tree on the whole "
-            f"buffer. DQN: SB3's `DQN` with `zoo_configs/dqn.yml` (rl-zoo's MountainCar hyperparameters), "
-            f"`torch.set_num_threads(1)`, {note}.",
-            "",
-            markdown_table(["run", "runs", "samples", "total s (min-max)", "collection s", "online s", "final fit s"], rows),
-            "",
-        ]
-        if n10:
-            t10 = median([r["total_s"] for r in n10])
-            lines += [f"Targets: N = 10 under 1 s: {verdict(t10 < 1)} ({t10:.2f} s)"
-                      + (f"; N = 30 under 3 s: {verdict(median([r['total_s'] for r in n30]) < 3)} "
-                         f"({median([r['total_s'] for r in n30]):.2f} s)" if n30 else "")
-                      + f". DQN at its zoo budget / HKLSPI N = 10: **{dqn['budget_s'] / t10:.0f}**.", ""]
-            one = part["runs"].get("10, one tree")
-            if one:
-                t_one = median([r["total_s"] for r in one])
-                lines += [f"One tree (`selection=None`) at N = 10: {t_one:.2f} s, under 1 s: {verdict(t_one < 1)}; the "
-                          f"model-based choice costs **{t10 / t_one:.2f}** times its learn() time, side by side.", ""]
-        lines += [f"cProfile of one N = {part['profile_episodes']} `learn()` (functions with the most own time):", "",
-                  profile_table([tuple(row) for row in part["profile"]]), ""]  # type: ignore[misc]
-    if "5" in results:
-        part = results["5"]
-        rows = []
-        for name in ("default", f"max_dictionary_size={part['capped']}"):
-            for p in part["points"][name]:
-                if "failed" in p:
-                    peak = f"{p['peak_rss_gib']:.2f}" if p.get("peak_rss_gib") else ""
-                    where = f" (in {p['last_stage']})" if p.get("last_stage") else ""
-                    rows.append([f"{p['m']:,}", name, "", "", peak, "", f"failed: {p['failed']}{where}"])
-                    continue
-                top = sorted(p["stages"].items(), key=lambda x: -x[1])[:4]
-                rows.append([f"{p['m']:,}", name, f"{p['seconds']:.2f}", p["dictionary"], f"{p['peak_rss_gib']:.2f}",
-                             p["nodes"], ", ".join(f"{stage} {value:.1f}" for stage, value in top)])
-        sweep_rows = [[p["max_dictionary_size"], p.get("dictionary", ""), f"{p['seconds']:.2f}" if "seconds" in p else "",
-                       f"{p['peak_rss_gib']:.2f}" if "peak_rss_gib" in p else "", p.get("failed", "")]
-                      for p in part["points"]["sweep"]]
-        baselines = [p["baseline_rss_gib"] for points in part["points"].values() for p in points if "baseline_rss_gib" in p]
-        million = [p for name in part["points"] if name != "sweep" for p in part["points"][name]
-                   if p["m"] == 1_000_000 and "failed" not in p]
-        lines += [
-            "## 5. Scale",
-            "",
-            "`HKLSPI(\"HAPIPolicy\", env, seed=0).fit(replay_buffer_from_arrays(...))` on m uniform random one-step "
-            "transitions (p ~ U[-1.5, 0.5], v ~ U[-0.07, 0.07], random actions, `mountain_car_step`), each point in its own "
-            "subprocess; peak = the child's peak resident set (`VmHWM`, including Python, torch and the data: "
-            f"{median(baselines):.2f} GiB before the fit); a child is killed past {part['memory_limit_gib']:g} GiB. Default "
-            f"settings (ALD threshold 0.05, `max_dictionary_size=500`, widths a tenth of the range) and a dictionary capped "
-            f"at {part['capped']}. Stage times (s) from wrapping the library's functions (nested stages count in each).",
-            "",
-            markdown_table(["m", "settings", "fit s", "dictionary", "peak GiB", "nodes", "largest stages (s)"], rows),
-            "",
-            f"Against the dictionary size at m = {part['sweep_m']:,}:",
-            "",
-            markdown_table(["max_dictionary_size", "dictionary", "fit s", "peak GiB", ""], sweep_rows),
-            "",
-            "Target at 10^6 samples (under 60 s and 4 GiB): "
-            + ("; ".join(f"{p['max_dictionary_size'] or 'default'} dictionary: {p['seconds']:.0f} s, "
-                         f"{p['peak_rss_gib']:.1f} GiB {verdict(p['seconds'] < 60 and p['peak_rss_gib'] < 4)}"
-                         for p in million) or "no 10^6 point finished")
-            + ".",
-            "",
-        ]
-        for name in ("default", f"max_dictionary_size={part['capped']}"):
-            for p in part["points"][name]:
-                if "profile" in p:
-                    lines += [f"cProfile of the m = {p['m']:,} fit, {name} (most own time):", "",
-                              profile_table([tuple(row) for row in p["profile"]]), ""]  # type: ignore[misc]
+    return lines
+
+
+def md_mushroom(part: dict[str, Any]) -> list[str]:
+    lines = ["## 2. Against mushroom-rl's LSPI", ""]
+    if "skipped" in part:
+        return lines + [f"Not run: {part['skipped']}.", ""]
+    rows = []
+    for name, v in part["variants"].items():
+        if "ours_s" not in v:
+            rows.append([name, "", "", v.get("mushroom", ""), "", "", "", ""])
+            continue
+        iterations = f"{v['mushroom_iterations']} / {v['ours_iterations']} ({v['ours_stop']}) / {v['reference_iterations']}"
+        rows.append([name, v["terminal_samples"], f"{v['mushroom_s']:.2f}", f"{v['ours_s']:.3f}", f"**{v['ratio']:.0f}**",
+                     iterations, f"{v['ours_vs_reference']:.1e}", f"{v['mushroom_vs_reference']:.1e}"])
+    clean = part["variants"].get("no terminal samples", {})
+    return lines + [
+        f"mushroom-rl {part['mushroom_versions']} (numpy {part['mushroom_numpy']}) in `benchmarks/.venv-mushroom`, "
+        f"its `LSPI.fit` unchanged, in a subprocess; ours: `LSTDQSystem` + `policy_iteration`. Same {part['m']:,} "
+        f"uniform random mountain-car transitions, same {part['k']} Gaussian features per action (10 x 10 grid), "
+        f"gamma {GAMMA}, zero initial weights, no ridge, both run until the greedy policy repeats (mushroom: "
+        "`epsilon=1e-9`). Times are of the fit alone (features given), medians of repeated fits. Reference: "
+        "textbook dense LSPI with the next-state features zeroed at terminal samples.",
+        "",
+        markdown_table(["data", "terminal samples", "mushroom s", "ours s", "speed ratio",
+                        "iterations mushroom / ours / reference", "ours vs reference", "mushroom vs reference"], rows),
+        "",
+        f"Target: at least 20 times faster: {verdict(bool(clean) and clean.get('ratio', 0) >= 20)}. Without terminal "
+        f"samples our weights agree with the reference to {clean.get('ours_vs_reference', float('nan')):.1e} and with "
+        f"mushroom's to {clean.get('ours_vs_mushroom', float('nan')):.1e} (relative). With terminal samples mushroom "
+        "leaves the next-state features in `A` (it zeroes only the next Q-value used to pick the next action), so its "
+        "weights solve a different system.",
+        "",
+    ]
+
+
+def md_collection(part: dict[str, Any]) -> list[str]:
+    learn_rows = [[name, run["episodes"], f"{run['samples']:,}", f"{run['total_s']:.2f}", f"{run['collection_s']:.2f}",
+                   f"{run['online_s']:.2f}", f"{run['final_fit_s']:.2f}"] for name, run in part["runs"].items()]
+    rows = []
+    for name, run in part["schedules"].items():
+        early, late = run["early"], run["late"]
+        rows.append([name, run["n_resolves"], f"{run['online_s']:.2f}",
+                     f"{early['seconds'] * 1e3:.1f} ms at {early['samples']:,.0f} ({early['features']:.0f} features)",
+                     f"{late['seconds'] * 1e3:.1f} ms at {late['samples']:,.0f} ({late['features']:.0f} features)",
+                     f"{run['exponent']:.2f}",
+                     " -> ".join(f"{run['per_sample_curve'][int(q * (run['n_calls'] - 1))] * 1e6:.0f}"
+                                 for q in (0.25, 0.5, 1.0)),
+                     f"**{run['per_sample_curve'][-1] / run['per_sample_curve'][(run['n_calls'] - 1) // 2]:.2f}**"])
+    return [
+        "## 3. Adaptive collection",
+        "",
+        f"`HKLSPI(\"MountainCar-HAPI-v0\", seed=3, collection_episodes={part['episodes']}).learn()` per collection config, "
+        "its stages from `model.timings` (collection = env steps and action choice, online = `train()`: the re-solves and, "
+        "with tree collection, the tree refits; final = the final fit):",
+        "",
+        markdown_table(["config", "episodes", "samples", "learn() s", "collection s", "online s", "final fit s"], learn_rows),
+        "",
+        f"The online re-solves one by one: the defaults' {part['samples']:,} samples fed to `OnlineApi` 100 at a time "
+        "(`train_freq`) in collection order, re-solved on `train()`'s schedule: when the samples queued since the last "
+        "solve reach `resolve_growth` times those solved (0: at every call). One re-solve costs O(samples) (greedy "
+        "actions at every stored successor, plus the new samples' rows): exponent e is the slope of log(re-solve time) "
+        "against log(samples) over the second half. Re-solving at every call makes the total O(m^(1+e)); the geometric "
+        "schedule makes it O(m) whatever e is. Cost per collected sample = all calls' time so far / samples, at a "
+        "quarter, half and the end; flat (end / half near 1) means a linear total.",
+        "",
+        markdown_table(["schedule", "re-solves", "total s", "one re-solve, first quarter", "one re-solve, last quarter",
+                        "exponent e", "cost per sample (us): 1/4 -> 1/2 -> end", "end / half"], rows),
+        "",
+    ]
+
+
+def md_end_to_end(part: dict[str, Any]) -> list[str]:
+    rows = []
+    for n, runs in part["runs"].items():
+        stages = {key: median([r["fit_stages"].get(key, 0.0) for r in runs])
+                  for key in ("root_s", "tree_s", "candidates_s", "selection_s")}
+        fit_split = ", ".join(f"{key[:-2]} {value:.2f}" for key, value in stages.items() if value)
+        rows.append([f"HKLSPI N={n}", len(runs), f"{median([r['samples'] for r in runs]):,.0f}",
+                     f"**{median([r['total_s'] for r in runs]):.2f}** ({min(r['total_s'] for r in runs):.2f}-"
+                     f"{max(r['total_s'] for r in runs):.2f})",
+                     f"{1e3 * median([r['total_s'] / r['samples'] for r in runs]):.3f}",
+                     f"{median([r['collection_s'] for r in runs]):.2f}", f"{median([r['online_s'] for r in runs]):.2f}",
+                     f"{median([r['final_fit_s'] for r in runs]):.2f} ({fit_split})"])
+    dqn = part["dqn"]
+    note = (f"{dqn['steps_timed']:,} steps timed ({dqn['measured_s']:.0f} s), extrapolated linearly to {dqn['budget']:,} "
+            f"at the steady rate of the second half ({dqn['seconds_per_step'] * 1e3:.2f} ms/step)" if dqn["extrapolated"]
+            else f"the full {dqn['budget']:,} steps timed")
+    rows.append(["DQN (zoo)", 1, f"{dqn['budget']:,}", f"**{dqn['budget_s']:.0f}**", "", "", "", ""])
+    seeds = len(next(iter(part["runs"].values())))
+    return [
+        "## 4. End to end",
+        "",
+        "`HKLSPI(\"MountainCar-HAPI-v0\", seed=s, collection_episodes=N).learn()` with every other setting at its "
+        f"default, {seeds} seeds, after a warm-up run; *one tree*: the same with `selection=None` (no model-based choice "
+        "among four candidate trees), all variants in alternation. Stages from `model.timings`: collection = env steps "
+        "and action choice; online = the re-solves during collection; final fit = the tree(s) on the whole buffer, split "
+        "by `model.last_fit.timings` (root = the root fits, candidates = every candidate tree, roots included, selection "
+        "= the k-NN model and its rollouts). DQN: SB3's `DQN` with `zoo_configs/dqn.yml` (rl-zoo's MountainCar "
+        f"hyperparameters), `torch.set_num_threads(1)`, {note}.",
+        "",
+        markdown_table(["run", "runs", "samples", "total s (min-max)", "ms per sample", "collection s", "online s",
+                        "final fit s"], rows),
+        "",
+        *md_end_to_end_targets(part),
+        f"cProfile of one N = {part['profile_episodes']} `learn()` (`selection_threads=1`, so that the candidates' work "
+        "shows; functions with the most own time):",
+        "",
+        profile_table([tuple(row) for row in part["profile"]]),  # type: ignore[misc]
+        "",
+    ]
+
+
+def md_end_to_end_targets(part: dict[str, Any]) -> list[str]:
+    runs, dqn = part["runs"], part["dqn"]
+    total = {name: median([r["total_s"] for r in rs]) for name, rs in runs.items()}
+    if "10" not in total:
+        return [f"No N = 10 run (quick run: N = {', '.join(runs)}); the targets are stated at N = 10 and 30.", ""]
+    lines = [f"Targets (issue 16): N = 10 median <= 0.5 s: {verdict(total['10'] <= 0.5)} ({total['10']:.2f} s)"]
+    if "30" in total:
+        lines[0] += f"; N = 30 <= 1.5 s: {verdict(total['30'] <= 1.5)} ({total['30']:.2f} s)"
+    if "10, one tree" in total:
+        ratio = total["10"] / total["10, one tree"]
+        lines[0] += (f"; defaults / one tree at N = 10 <= 1.2: {verdict(ratio <= 1.2)} (**{ratio:.2f}**, one tree "
+                     f"{total['10, one tree']:.2f} s)")
+    per_sample = 1e3 * median([r["total_s"] / r["samples"] for r in runs["10"]])
+    lines[0] += (f"; at most 0.2 ms per collected sample (half of a straightforward single tree's 0.4): "
+                 f"{verdict(per_sample <= 0.2)} ({per_sample:.3f} ms); DQN at its zoo budget / HKLSPI N = 10 >= 300: "
+                 f"{verdict(dqn['budget_s'] / total['10'] >= 300)} (**{dqn['budget_s'] / total['10']:.0f}**).")
+    return lines + [""]
+
+
+def md_scale(part: dict[str, Any]) -> list[str]:
+    rows = []
+    for name, points in part["points"].items():
+        for p in points if name != "sweep" else []:
+            if "failed" in p:
+                peak = f"{p['peak_rss_gib']:.2f}" if p.get("peak_rss_gib") else ""
+                rows.append([f"{p['m']:,}", name, "", "", peak, "", f"failed: {p['failed']}"])
+                continue
+            stages = {k: v for k, v in p["stages"].items() if k not in ("total_s", "candidates_s") and v >= 0.005}
+            top = sorted(stages.items(), key=lambda x: -x[1])[:5]
+            rows.append([f"{p['m']:,}", name, f"{p['seconds']:.2f}", p["dictionary"], f"{p['peak_rss_gib']:.2f}",
+                         p["nodes"], ", ".join(f"{stage.removesuffix('_s')} {value:.1f}" for stage, value in top)])
+    sweep_rows = [[p["max_dictionary_size"], p.get("dictionary", ""), f"{p['seconds']:.2f}" if "seconds" in p else "",
+                   f"{p['peak_rss_gib']:.2f}" if "peak_rss_gib" in p else "", p.get("failed", "")]
+                  for p in part["points"]["sweep"]]
+    baselines = [p["baseline_rss_gib"] for points in part["points"].values() for p in points if "baseline_rss_gib" in p]
+    million = [(name, p) for name in ("default", "one tree") for p in part["points"].get(name, [])
+               if p["m"] == 1_000_000 and "failed" not in p]
+    lines = [
+        "## 5. Scale",
+        "",
+        "`HKLSPI(\"HAPIPolicy\", env, seed=0).fit(replay_buffer_from_arrays(...))` on m uniform random one-step "
+        "transitions (p ~ U[-1.5, 0.5], v ~ U[-0.07, 0.07], random actions, `mountain_car_step`), each point in its own "
+        "subprocess; peak = the child's peak resident set (`VmHWM`, including Python, torch and the data: "
+        f"{median(baselines):.2f} GiB before the fit); a child is killed past {part['memory_limit_gib']:g} GiB. *default*: "
+        "every setting at its default (the model-based choice among four candidate trees); *one tree*: `selection=None`; "
+        f"and the defaults with the dictionary capped at {part['capped']}. Largest stages (s) from "
+        "`model.last_fit.timings` (candidate_i = candidate i's growth after its root; stages run in threads sum their "
+        "threads' times; buffer -> batch and checks = `fit()`'s time outside the pipeline).",
+        "",
+        markdown_table(["m", "settings", "fit s", "dictionary", "peak GiB", "nodes", "largest stages (s)"], rows),
+        "",
+        f"One tree against the dictionary size at m = {part['sweep_m']:,}:",
+        "",
+        markdown_table(["max_dictionary_size", "dictionary", "fit s", "peak GiB", ""], sweep_rows),
+        "",
+        "Target at 10^6 samples with the defaults (at most 60 s and 4 GiB): "
+        + ("; ".join(f"{name}: {p['seconds']:.0f} s, {p['peak_rss_gib']:.1f} GiB "
+                     f"{verdict(p['seconds'] <= 60 and p['peak_rss_gib'] <= 4) if name == 'default' else ''}"
+                     for name, p in million) or "no 10^6 point finished") + ".",
+        "",
+    ]
+    for name, points in part["points"].items():
+        for p in points:
+            if "profile" in p:
+                lines += [f"cProfile of the m = {p['m']:,} fit, {name} (most own time):", "",
+                          profile_table([tuple(row) for row in p["profile"]]), ""]  # type: ignore[misc]
+    return lines
+
+
+def write_markdown(results: dict[str, Any], meta: dict[str, Any], plots: list[str], path: Path) -> None:
+    """``speed.md`` from the records: the run's header, each part's section, the plots."""
+    lines = md_header(meta)
+    for key in sorted(results):
+        lines += PARTS[key].markdown(results[key])
     lines += ["## Plots", ""] + [f"![{name}]({name})" for name in plots] + [""]
     path.write_text("\n".join(lines))
 
 
-PART_TITLES = {"1": "LSTDQ efficiency", "2": "mushroom-rl", "3": "adaptive collection", "4": "end to end",
-               "5": "scale"}
+# ------------------------------------------------------------------------------------------------ command line
+class Part(NamedTuple):
+    """One part of the benchmark: its title, how it is measured (a plain dict of records) and how it is reported."""
+
+    title: str
+    measure: Callable[[argparse.Namespace], dict[str, Any]]
+    markdown: Callable[[dict[str, Any]], list[str]]
+    plot: Callable[[dict[str, Any], Any, Path], str] | None
+
+
+# The measure functions look the part functions up when called, so that a test can replace them.
+PARTS: dict[str, Part] = {
+    "1": Part("LSTDQ efficiency", lambda args: part_lstdq(args.quick), md_lstdq, plot_lstdq),
+    "2": Part("mushroom-rl", lambda args: part_mushroom(args.quick, install=args.install_mushroom or not args.quick),
+              md_mushroom, None),
+    "3": Part("adaptive collection", lambda args: part_collection(args.quick), md_collection, plot_collection),
+    "4": Part("end to end", lambda args: part_end_to_end(args.quick, 2_000 if args.quick else (args.dqn_steps or None)),
+              md_end_to_end, plot_end_to_end),
+    "5": Part("scale", lambda args: part_scale(args.quick, args.memory_limit_gib), md_scale, plot_scale),
+}
+PART_TITLES = {key: part.title for key, part in PARTS.items()}
 
 
 def measure_part(part: str, args: argparse.Namespace) -> dict[str, Any]:
     """Return the results of one part (``"1"`` to ``"5"``) measured with the command line's settings."""
-    if part == "1":
-        return part_lstdq(args.quick)
-    if part == "2":
-        return part_mushroom(args.quick, install=args.install_mushroom or not args.quick)
-    if part == "3":
-        return part_collection(args.quick)
-    if part == "4":
-        return part_end_to_end(args.quick, 2_000 if args.quick else (args.dqn_steps or None))
-    if part == "5":
-        return part_scale(args.quick, args.memory_limit_gib)
-    raise ValueError(f"unknown part {part!r}: the parts are {', '.join(PART_TITLES)}")
+    if part not in PARTS:
+        raise ValueError(f"unknown part {part!r}: the parts are {', '.join(PARTS)}")
+    return PARTS[part].measure(args)
 
 
-def main(argv: list[str] | None = None) -> None:
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true",
@@ -1125,34 +1109,28 @@ def main(argv: list[str] | None = None) -> None:
                         help="measure nothing: render speed.md and the plots again from the records file")
     parser.add_argument("--scale-point", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--dictionary", type=int, default=0, help=argparse.SUPPRESS)
+    parser.add_argument("--one-tree", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--profile-to", default=None, help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
-    if args.scale_point is not None:
-        with threadpool_limits(limits=1):
-            scale_point(args.scale_point, args.dictionary or None, args.profile_to)
-        return
-    out_dir = args.out or (ROOT / "benchmarks" / "records" / "speed_quick" if args.quick else ROOT / "docs" / "results")
-    records_path = args.records or ROOT / "benchmarks" / "records" / ("speed_quick.json" if args.quick else "speed.json")
-    if args.report_only:
-        if not records_path.is_file():
-            raise SystemExit(f"--report-only renders {records_path}, which does not exist: measure some --parts first")
-        plots = render_report(records_path, out_dir)
-        print(f"wrote {out_dir / 'speed.md'} and {', '.join(plots)} from {records_path}")
-        return
-    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
-    unknown = sorted(set(parts) - set(PART_TITLES))
-    if unknown or not parts:
-        raise SystemExit(f"--parts: unknown part(s) {', '.join(unknown)}; the parts are {', '.join(PART_TITLES)}")
+    return parser.parse_args(argv)
+
+
+def run_meta(argv: list[str] | None) -> dict[str, Any]:
     import torch
 
-    torch.set_num_threads(1)
-    meta: dict[str, Any] = {
+    return {
         "command": "python benchmarks/speed.py" + "".join(f" {arg}" for arg in (sys.argv[1:] if argv is None else argv)),
         "date": time.strftime("%Y-%m-%d %H:%M"), "load_start": load_average(),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
         "numpy": np.__version__, "torch": torch.__version__,
     }
-    start = now()
+
+
+def measure(parts: list[str], args: argparse.Namespace, records_path: Path, argv: list[str] | None) -> float:
+    """Measure ``parts``, recording each in ``records_path`` (atomically) as soon as it is measured; returns the wall time."""
+    import torch
+
+    torch.set_num_threads(1)
+    meta, start = run_meta(argv), now()
     results: dict[str, Any] = {}
     if args.update and records_path.exists():
         kept = json.loads(records_path.read_text())
@@ -1166,6 +1144,28 @@ def main(argv: list[str] | None = None) -> None:
             # recorded at once, atomically: a later part or the report failing loses nothing measured
             write_json_atomic(records_path, {"meta": meta, "results": results})
             print(f"   recorded part {part} in {records_path}", flush=True)
+    return float(meta["wall_s"])
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    if args.scale_point is not None:
+        with threadpool_limits(limits=1):
+            scale_point(args.scale_point, args.dictionary or None, args.one_tree, args.profile_to)
+        return
+    out_dir = args.out or (ROOT / "benchmarks" / "records" / "speed_quick" if args.quick else ROOT / "docs" / "results")
+    records_path = args.records or ROOT / "benchmarks" / "records" / ("speed_quick.json" if args.quick else "speed.json")
+    if args.report_only:
+        if not records_path.is_file():
+            raise SystemExit(f"--report-only renders {records_path}, which does not exist: measure some --parts first")
+        plots = render_report(records_path, out_dir)
+        print(f"wrote {out_dir / 'speed.md'} and {', '.join(plots)} from {records_path}")
+        return
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    unknown = sorted(set(parts) - set(PARTS))
+    if unknown or not parts:
+        raise SystemExit(f"--parts: unknown part(s) {', '.join(unknown)}; the parts are {', '.join(PARTS)}")
+    wall = measure(parts, args, records_path, argv)
     try:
         plots = render_report(records_path, out_dir)
     except Exception:
@@ -1173,7 +1173,7 @@ def main(argv: list[str] | None = None) -> None:
               "`python benchmarks/speed.py --report-only" + (" --quick" if args.quick else "") + "` to render it alone",
               file=sys.stderr, flush=True)
         raise
-    print(f"wrote {out_dir / 'speed.md'} and {', '.join(plots)} in {meta['wall_s']:.0f} s")
+    print(f"wrote {out_dir / 'speed.md'} and {', '.join(plots)} in {wall:.0f} s")
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ messages in :attr:`FitResult.warnings`, for the caller to warn with.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -47,7 +48,10 @@ class FitResult:
     warnings: list[str] = field(default_factory=list)
     #: Messages for the log only (not warnings).
     notes: list[str] = field(default_factory=list)
-    #: Wall time of each stage in seconds (``candidates_s``, ``selection_s``, ``diagnostics_s``, ``total_s``).
+    #: Wall time of each stage in seconds: ``root_s`` (root fits: features, system, API), ``tree_s`` (one tree's growth
+    #: after its root) or ``candidates_s`` (all candidates, roots included) with ``candidate_<i>_s`` (each candidate's
+    #: growth), ``selection_s`` with ``model_s`` (k-NN model) and ``rollouts_s``, ``diagnostics_s`` and ``total_s``.
+    #: Stages run in threads sum their threads' times.
     timings: dict[str, float] = field(default_factory=dict)
 
 
@@ -59,34 +63,80 @@ def grow_tree(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator, c
                      node_init=config.node_init, on_node=on_node, root=root)
 
 
+#: Batches up to this many samples fit their width groups' roots side by side; larger ones one group at a time, so
+#: that one group's LSTDQ system (two ``(m, k)`` feature matrices) is in memory at once.
+PARALLEL_GROUPS_MAX_SAMPLES = 100_000
+
+
+_TIMINGS_LOCK = threading.Lock()
+
+
+def _timed(timings: dict[str, float], key: str, fn: Callable[[], Any]) -> Any:
+    """``fn()``, adding its wall time to ``timings[key]`` (summed: calls from several threads add up)."""
+    start = time.perf_counter()
+    try:
+        return fn()
+    finally:
+        seconds = time.perf_counter() - start
+        with _TIMINGS_LOCK:
+            timings[key] = timings.get(key, 0.0) + seconds
+
+
 def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: HierarchyConfig,
-                   rngs: list[np.random.Generator]) -> list[DecompositionTree]:
+                   rngs: list[np.random.Generator], timings: dict[str, float] | None = None) -> list[DecompositionTree]:
     """One tree per ``(beta, width_scale)`` candidate of ``config`` on ``batch``.
 
     Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.core.tree.fit_root`); the first
     candidate draws from ``rngs[0]`` exactly as a single fit would, so it is the tree ``selection=None`` gives.
+    ``timings`` receives ``root_s`` (the roots) and ``candidate_<i>_s`` (each tree's growth after its root).
     """
+    timings = {} if timings is None else timings
     candidates = list(config.candidates)
-    scales = list(dict.fromkeys(scale for _, scale in candidates))
-    root_rngs = {scale: rngs[next(i for i, c in enumerate(candidates) if c[1] == scale)] for scale in scales}
+    groups: dict[float, list[int]] = {}
+    for i, (_, scale) in enumerate(candidates):
+        groups.setdefault(scale, []).append(i)
     threads = config.selection_threads or min(len(candidates), os.cpu_count() or 1)
+    trees: list[DecompositionTree | None] = [None] * len(candidates)
+
+    def root_of(scale: float) -> RootFit | None:
+        if not config.shared_features:
+            return None
+        return _timed(timings, "root_s", lambda: fit_root(batch, solvers[scale], rngs[groups[scale][0]]))
+
+    def grow(i: int, root: RootFit | None) -> DecompositionTree:
+        beta, scale = candidates[i]
+        return _timed(timings, f"candidate_{i}_s", lambda: grow_tree(batch, solvers[scale], rngs[i], config, beta,
+                                                                     None, root))
+
+    # Large batches: one width group at a time, its system released before the next group's is built.
+    batches = [list(groups)] if len(batch) <= PARALLEL_GROUPS_MAX_SAMPLES else [[scale] for scale in groups]
     with ThreadPoolExecutor(max_workers=threads) if threads > 1 else nullcontext() as pool:
         run: Callable[..., Any] = pool.map if pool is not None else map
-        roots: dict[float, RootFit | None] = {scale: None for scale in scales}
-        if config.shared_features:
-            roots = dict(zip(scales, run(lambda sc: fit_root(batch, solvers[sc], root_rngs[sc]), scales), strict=True))
-        return list(run(lambda i: grow_tree(batch, solvers[candidates[i][1]], rngs[i], config, candidates[i][0], None,
-                                             roots[candidates[i][1]]), range(len(candidates))))
+        for scales in batches:
+            roots = dict(zip(scales, run(root_of, scales), strict=True))
+            members = [i for scale in scales for i in groups[scale]]
+            grown = run(lambda i, roots=roots: grow(i, roots[candidates[i][1]]), members)
+            for i, tree in zip(members, grown, strict=True):
+                trees[i] = tree
+            del roots, grown
+    return [tree for tree in trees if tree is not None]
 
 
 def select_tree(batch: SampleBatch, trees: list[DecompositionTree], config: HierarchyConfig, n_actions: int,
-                horizon: int) -> tuple[int, list[dict[str, Any]]]:
-    """The index of the tree with the fewest predicted failures and steps to the goal, and the per-candidate report."""
+                horizon: int, timings: dict[str, float] | None = None) -> tuple[int, list[dict[str, Any]]]:
+    """The index of the tree with the fewest predicted failures and steps to the goal, and the per-candidate report.
+
+    ``timings`` receives ``model_s`` (the starts and the k-NN model) and ``rollouts_s`` (the model rollouts).
+    """
+    timings = {} if timings is None else timings
+    start = time.perf_counter()
     starts = episode_starts(batch)
     span = batch.obs.max(axis=0) - batch.obs.min(axis=0)
     span = np.where(span > 0, span, 1.0)
     model = TransitionModel.fit(batch, n_actions, 1.0 / span, config.model_neighbours)
-    steps, exact = predicted_steps(model, [tree.predict for tree in trees], jittered(starts, span), horizon)
+    timings["model_s"] = time.perf_counter() - start
+    steps, exact = _timed(timings, "rollouts_s", lambda: predicted_steps(
+        model, [tree.predict for tree in trees], jittered(starts, span), horizon))
     chosen = choose(steps, horizon)
     # predicted_steps: mean over the (jittered) starts that reach the goal in the model; a lower bound where not exact
     report = [
@@ -138,7 +188,7 @@ def fit_tree(
             "collection_episodes or total_timesteps) or pass terminal_reward= explicitly")
     n_actions = solver.n_actions
     if hierarchy is None or undecomposable:
-        q_function, info = solver.solve(batch, rng)
+        q_function, info = _timed(result.timings, "root_s", lambda: solver.solve(batch, rng))
         tree = DecompositionTree([TreeNode(0, 0, -np.inf, len(batch), 0, float(q_function.value(batch.obs).max()),
                                            q_function, info)])
     elif hierarchy.selection == "model" and len(hierarchy.candidates) > 1 and batch.terminated.any() \
@@ -146,20 +196,23 @@ def fit_tree(
         solvers = {scale: solver if scale == 1.0 or width_solver is None else width_solver(scale)
                    for _, scale in hierarchy.candidates}
         rngs = [rng] + [np.random.default_rng([seed, 4, i]) for i in range(1, len(hierarchy.candidates))]
-        trees = fit_candidates(batch, solvers, hierarchy, rngs)
-        result.timings["candidates_s"] = time.perf_counter() - start
-        chosen, result.selection_report = select_tree(batch, trees, hierarchy, n_actions, horizon)
-        result.timings["selection_s"] = time.perf_counter() - start - result.timings["candidates_s"]
+        trees = _timed(result.timings, "candidates_s", lambda: fit_candidates(batch, solvers, hierarchy, rngs,
+                                                                               result.timings))
+        chosen, result.selection_report = _timed(result.timings, "selection_s", lambda: select_tree(
+            batch, trees, hierarchy, n_actions, horizon, result.timings))
         tree = trees[chosen]
     else:  # one tree, or nothing to choose between (no start or goal to count steps between)
-        tree = grow_tree(batch, solver, rng, hierarchy, hierarchy.beta, None)
+        # fit_root then decompose from it is the same tree as decompose alone; timed apart (root_s, tree_s)
+        root = _timed(result.timings, "root_s", lambda: fit_root(batch, solver, rng)) if hierarchy.shared_features \
+            else None
+        tree = _timed(result.timings, "tree_s", lambda: grow_tree(batch, solver, rng, hierarchy, hierarchy.beta, None,
+                                                                  root))
     if on_node is not None:
         for node in tree.nodes:
             on_node(node)
     result.tree = tree
-    mark = time.perf_counter()
-    diagnose(result, batch, solver.ridge, hierarchical=hierarchy is not None, fallback=undecomposable)
-    result.timings["diagnostics_s"] = time.perf_counter() - mark
+    _timed(result.timings, "diagnostics_s", lambda: diagnose(result, batch, solver.ridge, hierarchical=hierarchy is not None,
+                                                             fallback=undecomposable))
     result.timings["total_s"] = time.perf_counter() - start
     return result
 
