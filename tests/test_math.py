@@ -423,3 +423,39 @@ def test_online_api_extend_grows_the_batch_and_then_refuses_to_solve() -> None:
     np.testing.assert_array_equal(online.batch.obs, obs)
     with pytest.raises(RuntimeError, match="extend"):
         online.solve()
+
+
+def test_gaussian_kernel_does_not_depend_on_its_row_block(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The kernel's row blocks bound its temporaries; every entry is the same number whatever the block size.
+
+    (Blocks of more than one row: a one-row block goes through BLAS's matrix-vector path, exact to the last bit or so.)
+    """
+    import sb3_hapi.core.features as features
+
+    rng = np.random.default_rng(4)
+    x, y, widths = rng.uniform(-1, 1, (3000, 2)), rng.uniform(-1, 1, (70, 2)), np.array([0.3, 0.05])
+    reference = gaussian_kernel(x, y, widths)
+    for rows in (97, 512, 4096):
+        monkeypatch.setattr(features, "_KERNEL_ROWS", rows)
+        np.testing.assert_array_equal(gaussian_kernel(x, y, widths), reference)
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_decompose_records_each_nodes_action_counts(shared: bool) -> None:
+    """A node's recorded action counts are those of D_i: the samples that no earlier node claims (eqs. 20-21)."""
+    from sb3_hapi.core.pipeline import node_action_counts
+    from sb3_hapi.core.solver import AldKernelSpec
+
+    batch = goal_batch(np.random.default_rng(9))
+    solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
+    tree = decompose(batch, solver, np.random.default_rng(1), shared_features=shared)
+    assert len(tree) > 1
+    region = tree.region(batch.obs)
+    for position, node in enumerate(tree.nodes):
+        assert node.action_counts is not None
+        np.testing.assert_array_equal(node.action_counts, np.bincount(batch.actions[region >= position], minlength=2))
+    for node in tree.nodes:  # a tree without the records (an older pickle) is counted from its regions
+        node.action_counts = None
+    counted = node_action_counts(tree, batch, 2)
+    assert [c.tolist() for c in counted] == [np.bincount(batch.actions[region >= i], minlength=2).tolist()
+                                             for i in range(len(tree))]

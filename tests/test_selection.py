@@ -166,3 +166,38 @@ def test_save_load_keeps_the_choice(collected: HKLSPI, tmp_path: Path) -> None:
 def test_bad_selection_arguments(algo, kwargs, match) -> None:
     with pytest.raises(ValueError, match=match):
         algo(MC, **kwargs)
+
+
+def test_row_ids_are_numpy_unique_inverse() -> None:
+    """row_ids: equal ids for equal rows (-0.0 == 0.0), the ranks np.unique(axis=0) gives."""
+    from sb3_hapi.core.selection import row_ids
+
+    rng = np.random.default_rng(2)
+    rows = np.concatenate([rng.integers(0, 4, (500, 3)).astype(float), [[0.0, 1.0, 2.0], [-0.0, 1.0, 2.0]]])
+    np.testing.assert_array_equal(row_ids(rows), np.unique(rows, axis=0, return_inverse=True)[1].reshape(-1))
+    assert row_ids(rows)[-1] == row_ids(rows)[-2]
+    assert len(row_ids(rows[:0])) == 0
+
+
+def test_large_batches_compare_candidates_on_a_subsample(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Above SELECTION_MAX_SAMPLES the candidates are compared on a subsample and the chosen one refitted on all."""
+    import sb3_hapi.core.pipeline as pipeline
+
+    model = HKLSPI(MC, seed=1, collection_episodes=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.learn()
+    batch = batch_from_buffer(model.replay_buffer)
+    monkeypatch.setattr(pipeline, "SELECTION_MAX_SAMPLES", len(batch) // 2)
+    result = pipeline.fit_tree(batch, model.solver, model.hierarchy, np.random.default_rng(0), width_solver=model._solver,
+                               seed=1, horizon=1000)
+    assert result.selection_report is not None and "refit_s" in result.timings
+    chosen = next(i for i, row in enumerate(result.selection_report) if row["chosen"])
+    beta, scale = model.hierarchy.candidates[chosen]
+    solver = model.solver if scale == 1.0 else model._solver(scale)
+    rng = np.random.default_rng(0) if chosen == 0 else np.random.default_rng([1, 4, chosen])
+    alone = pipeline.grow_tree(batch, solver, rng, model.hierarchy, beta)
+    assert result.tree.nodes[0].n_samples == len(batch) and len(result.tree) == len(alone)
+    for a, b in zip(result.tree.nodes, alone.nodes, strict=True):
+        np.testing.assert_array_equal(a.q_function.weights, b.q_function.weights)
+    assert any("subsample" in note for note in result.notes)

@@ -20,14 +20,18 @@ import numpy as np
 
 from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
-from sb3_hapi.core.lstdq import NumericalError, q_values
+from sb3_hapi.core.lstdq import NumericalError
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, predicted_steps
 from sb3_hapi.core.solver import ApiSolver, SampleBatch
-from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, combine_policies, decompose, fit_root
+from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root
 
 __all__ = ["FitResult", "NoTerminalSamples", "diagnose", "fit_tree", "grow_tree"]
 
 SELECTION_HORIZON = 1_000  # longest model rollout of a candidate tree (or the env's time limit, if shorter)
+#: Batches above this many samples compare the candidates on a random subsample of this size (the trees and the k-NN
+#: model), then refit the chosen candidate on the whole batch: the choice's cost stops growing with the batch.
+SELECTION_MAX_SAMPLES = 50_000
+DIAGNOSTIC_ROWS = 65_536  # rows featurised at a time by the diagnostics (a multiple of the kernel's row block)
 ILL_CONDITIONED = 1e12  # condition number above which a fit's feature matrix is reported as near-singular
 
 
@@ -50,7 +54,8 @@ class FitResult:
     notes: list[str] = field(default_factory=list)
     #: Wall time of each stage in seconds: ``root_s`` (root fits: features, system, API), ``tree_s`` (one tree's growth
     #: after its root) or ``candidates_s`` (all candidates, roots included) with ``candidate_<i>_s`` (each candidate's
-    #: growth), ``selection_s`` with ``model_s`` (k-NN model) and ``rollouts_s``, ``diagnostics_s`` and ``total_s``.
+    #: growth), ``starts_s`` (the episode starts), ``selection_s`` with ``model_s`` (k-NN model) and ``rollouts_s``,
+    #: ``refit_s`` (the chosen candidate on the whole batch, when compared on a subsample), ``diagnostics_s``, ``total_s``.
     #: Stages run in threads sum their threads' times.
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -123,14 +128,16 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
 
 
 def select_tree(batch: SampleBatch, trees: list[DecompositionTree], config: HierarchyConfig, n_actions: int,
-                horizon: int, timings: dict[str, float] | None = None) -> tuple[int, list[dict[str, Any]]]:
+                horizon: int, timings: dict[str, float] | None = None,
+                starts: np.ndarray | None = None) -> tuple[int, list[dict[str, Any]]]:
     """The index of the tree with the fewest predicted failures and steps to the goal, and the per-candidate report.
 
-    ``timings`` receives ``model_s`` (the starts and the k-NN model) and ``rollouts_s`` (the model rollouts).
+    :param starts: the rollouts' start states (default: ``episode_starts(batch)``).
+    :param timings: receives ``model_s`` (the starts and the k-NN model) and ``rollouts_s`` (the model rollouts).
     """
     timings = {} if timings is None else timings
     start = time.perf_counter()
-    starts = episode_starts(batch)
+    starts = episode_starts(batch) if starts is None else starts
     span = batch.obs.max(axis=0) - batch.obs.min(axis=0)
     span = np.where(span > 0, span, 1.0)
     model = TransitionModel.fit(batch, n_actions, 1.0 / span, config.model_neighbours)
@@ -147,6 +154,35 @@ def select_tree(batch: SampleBatch, trees: list[DecompositionTree], config: Hier
         for i, ((beta, scale), tree, row, ok) in enumerate(zip(config.candidates, trees, steps, exact, strict=True))
     ]
     return chosen, report
+
+
+def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: HierarchyConfig, rng: np.random.Generator,
+                starts: np.ndarray, seed: int, horizon: int, result: FitResult) -> DecompositionTree:
+    """The model-based choice (beyond the paper): fit every candidate, keep the one with the fewest predicted steps.
+
+    Above :data:`SELECTION_MAX_SAMPLES` samples the candidates are compared on a random subsample of that size (from
+    their own generators) and the chosen one is refitted on ``batch`` from the generator a whole-batch fit uses, so
+    that the choice costs a bounded amount beside one whole-batch tree. Fills ``result``'s report and timings.
+    """
+    n_actions = next(iter(solvers.values())).n_actions
+    rngs = [rng] + [np.random.default_rng([seed, 4, i]) for i in range(1, len(config.candidates))]
+    compared, compare_rngs = batch, rngs
+    if len(batch) > SELECTION_MAX_SAMPLES:
+        rows = np.sort(np.random.default_rng([seed, 6]).choice(len(batch), SELECTION_MAX_SAMPLES, replace=False))
+        if batch.terminated[rows].any():
+            compared = batch.subset(rows)
+            compare_rngs = [np.random.default_rng([seed, 6, i]) for i in range(len(config.candidates))]
+    trees = _timed(result.timings, "candidates_s", lambda: fit_candidates(compared, solvers, config, compare_rngs,
+                                                                           result.timings))
+    chosen, result.selection_report = _timed(result.timings, "selection_s", lambda: select_tree(
+        compared, trees, config, n_actions, horizon, result.timings, starts))
+    if compared is batch:
+        return trees[chosen]
+    beta, scale = config.candidates[chosen]
+    result.notes.append(f"the {len(config.candidates)} candidate trees were compared on {len(compared)} of the "
+                        f"{len(batch)} samples (a random subsample); the chosen one (beta={beta:g}, width_scale={scale:g}) "
+                        "was refitted on all of them")
+    return _timed(result.timings, "refit_s", lambda: grow_tree(batch, solvers[scale], rngs[chosen], config, beta))
 
 
 def fit_tree(
@@ -190,17 +226,12 @@ def fit_tree(
     if hierarchy is None or undecomposable:
         q_function, info = _timed(result.timings, "root_s", lambda: solver.solve(batch, rng))
         tree = DecompositionTree([TreeNode(0, 0, -np.inf, len(batch), 0, float(q_function.value(batch.obs).max()),
-                                           q_function, info)])
+                                           q_function, info, np.bincount(batch.actions, minlength=n_actions))])
     elif hierarchy.selection == "model" and len(hierarchy.candidates) > 1 and batch.terminated.any() \
-            and len(episode_starts(batch)):
+            and len(starts := _timed(result.timings, "starts_s", lambda: episode_starts(batch))):
         solvers = {scale: solver if scale == 1.0 or width_solver is None else width_solver(scale)
                    for _, scale in hierarchy.candidates}
-        rngs = [rng] + [np.random.default_rng([seed, 4, i]) for i in range(1, len(hierarchy.candidates))]
-        trees = _timed(result.timings, "candidates_s", lambda: fit_candidates(batch, solvers, hierarchy, rngs,
-                                                                               result.timings))
-        chosen, result.selection_report = _timed(result.timings, "selection_s", lambda: select_tree(
-            batch, trees, hierarchy, n_actions, horizon, result.timings))
-        tree = trees[chosen]
+        tree = choose_tree(batch, solvers, hierarchy, rng, starts, seed, horizon, result)
     else:  # one tree, or nothing to choose between (no start or goal to count steps between)
         # fit_root then decompose from it is the same tree as decompose alone; timed apart (root_s, tree_s)
         root = _timed(result.timings, "root_s", lambda: fit_root(batch, solver, rng)) if hierarchy.shared_features \
@@ -225,21 +256,9 @@ def diagnose(result: FitResult, batch: SampleBatch, ridge: float, *, hierarchica
             raise NumericalError(f"node {position} of the fit has non-finite weights: the LSTDQ system is degenerate; "
                                  f"raise ridge (now {ridge:g}) or check the samples' rewards")
     n_actions = int(tree.nodes[0].q_function.weights.shape[0])
-    # D_i holds the samples that no earlier node claims (eqs. 20-21): region(x) >= i. Nodes usually share one feature
-    # map, so the features are computed once per map rather than through tree.region.
-    features: dict[int, np.ndarray] = {}
-    q_per_node = []
-    for node in tree.nodes:
-        fmap = node.q_function.features
-        if id(fmap) not in features:
-            features[id(fmap)] = fmap(batch.obs)
-        q_per_node.append(q_values(features[id(fmap)], node.q_function.weights))
-    region = combine_policies(q_per_node, tree.thresholds)[0]
     missing: dict[int, list[int]] = {}
-    for position in range(len(tree)):
-        in_node = region >= position
-        counts = np.bincount(batch.actions[in_node], minlength=n_actions)
-        if in_node.any() and (counts == 0).any():
+    for position, counts in enumerate(node_action_counts(tree, batch, n_actions)):
+        if counts.any() and (counts == 0).any():
             missing[position] = np.flatnonzero(counts == 0).tolist()
     if missing:
         nodes = ", ".join(f"node {i}: action(s) {acts}" for i, acts in missing.items())
@@ -280,6 +299,22 @@ def diagnose(result: FitResult, batch: SampleBatch, ridge: float, *, hierarchica
         "hapi/feature_condition": condition,
         "hapi/flat_fallback": int(fallback),
     })
+
+
+def node_action_counts(tree: DecompositionTree, batch: SampleBatch, n_actions: int) -> list[np.ndarray]:
+    """Per node ``i``, the samples of ``D_i`` per action ``(n_actions,)``: as :func:`decompose` recorded them, else counted.
+
+    ``D_i`` holds the samples that no earlier node claims (eqs. 20-21): ``region(x) >= i``. Counting it featurises the
+    batch a block of rows at a time, so that the features of a large batch are never all in memory.
+    """
+    recorded = [node.action_counts for node in tree.nodes]
+    if all(counts is not None and len(counts) == n_actions for counts in recorded):
+        return [np.asarray(counts) for counts in recorded]
+    if len(tree) == 1:
+        return [np.bincount(batch.actions, minlength=n_actions)]
+    region = np.concatenate([tree.region(batch.obs[lo : lo + DIAGNOSTIC_ROWS])
+                             for lo in range(0, len(batch), DIAGNOSTIC_ROWS)])
+    return [np.bincount(batch.actions[region >= position], minlength=n_actions) for position in range(len(tree))]
 
 
 def feature_condition(feature_map: FeatureMap, obs: np.ndarray) -> float:

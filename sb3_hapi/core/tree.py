@@ -51,6 +51,8 @@ class TreeNode:
     max_value: float  # max_x V_i(x) over D_i
     q_function: QFunction
     info: PolicyIterationInfo
+    #: Samples of ``D_i`` per action ``(n_actions,)``, recorded by :func:`decompose` (``None``: not recorded).
+    action_counts: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def is_last(self) -> bool:
@@ -291,7 +293,9 @@ def decompose(
             q_function, info = solver.solve(data, rng, feature_map=fmap, initial_weights=None)
             values = q_function.value(data.obs)
         weights = q_function.weights
-        node = TreeNode(len(tree.nodes), depth, -np.inf, len(values), n_boundary, float(values.max()), q_function, info)
+        counts = system.action_counts if system is not None else np.bincount(data.actions, minlength=solver.n_actions)
+        node = TreeNode(len(tree.nodes), depth, -np.inf, len(values), n_boundary, float(values.max()), q_function, info,
+                        counts)
         mu = beta * node.max_value
         below = values < mu
         is_last = depth + 1 >= max_depth or node.max_value <= 0.0 or not below.any()
@@ -314,10 +318,12 @@ def decompose(
             if system is not None and shared_map is not None:
                 q_function, info = solver.solve_system(system, shared_map, rng, weights if node_init == "parent" else None)
                 last_values = system.values(q_function.weights)
+                counts = system.action_counts
             else:
                 q_function, info = solver.solve(data, rng)
                 last_values = q_function.value(data.obs)
+                counts = np.bincount(data.actions, minlength=solver.n_actions)
             add(TreeNode(len(tree.nodes), depth, -np.inf, len(last_values), n_boundary, float(last_values.max()),
-                         q_function, info))
+                         q_function, info, counts))
             break
     return tree
