@@ -1054,6 +1054,9 @@ def md_scale(part: dict[str, Any]) -> list[str]:
 def write_markdown(results: dict[str, Any], meta: dict[str, Any], plots: list[str], path: Path) -> None:
     """``speed.md`` from the records: the run's header, each part's section, the plots."""
     lines = md_header(meta)
+    missing = [f"{key} ({part.title})" for key, part in PARTS.items() if key not in results]
+    if missing:
+        lines += [f"Not measured in this run (pass `--parts` to add them): part {', '.join(missing)}.", ""]
     for key in sorted(results):
         lines += PARTS[key].markdown(results[key])
     lines += ["## Plots", ""] + [f"![{name}]({name})" for name in plots] + [""]
