@@ -34,7 +34,8 @@ def main(argv: list[str] | None = None) -> None:
     for i, c in enumerate(getattr(model, "selection_report", None) or []):  # the model-based choice among trees
         first = "n/a" if c["first_start_steps"] is None else c["first_start_steps"]
         mean = "n/a" if c["predicted_steps"] is None else f"{c['predicted_steps']:.1f}"
-        print(f"candidate {i}: beta={c['beta']:g} width_scale={c['width_scale']:g} nodes={c['nodes']} predicted steps: "
+        label = "flat (KLSPI on the same samples)" if c.get("flat") else f"beta={c['beta']:g} width_scale={c['width_scale']:g}"
+        print(f"candidate {i}: {label} nodes={c['nodes']} predicted steps: "
               f"from the start {first}{'' if c['first_start_exact'] else ' (at least)'}, over the displaced "
               f"starts {mean}{'' if c['exact'] else ' (at least)'}, failures {c['predicted_failures']}"
               f"{'  <- kept' if c['chosen'] else ''}")

@@ -289,7 +289,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         with self._blas_limit():
             result = fit_tree(batch, self.solver, self.hierarchy, rng, width_solver=self._solver,
                               seed=self._rng_seed, horizon=min(self._horizon(), SELECTION_HORIZON),
-                              on_node=lambda node: dispatch_tree_event(callback, node=node), flat_fallback=flat_fallback)
+                              on_node=lambda node: dispatch_tree_event(callback, node=node), flat_fallback=flat_fallback,
+                              progress=self._progress_line if self.verbose >= 1 or getattr(self, "_progress", False) else None)
         messages = result.warnings
         if far > 0.01:  # far-off observations make every feature ~0, which the value warnings would blame on rewards
             messages = [f"{far:.0%} of the observations lie far outside the observation space {self.observation_space} "
@@ -333,6 +334,15 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self.fit_batch(batch_from_buffer(replay_buffer), callback)
         return self
 
+    def _progress_line(self, message: str) -> None:
+        """One line of a long fit's progress (``verbose >= 1`` or ``progress_bar=True``), beside SB3's progress bar."""
+        try:
+            from tqdm import tqdm
+        except ImportError:  # tqdm comes with SB3's progress-bar extra
+            print(f"[hapi fit] {message}", flush=True)
+        else:
+            tqdm.write(f"[hapi fit] {message}")
+
     def _ensure_logger(self) -> Logger:
         if getattr(self, "_logger", None) is None:
             self.set_logger(configure(None, ["stdout"] if self.verbose >= 1 else []))
@@ -367,7 +377,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         if reset_num_timesteps:
             self._collector = None
             self._rows_seen = self._rows_added = 0
-        self._callback = prepend_callbacks(own, callback)  # the final fit runs before the user's on_training_end
+        # Ours first: the final fit runs before the user's callbacks see on_training_end.
+        self._callback, self._progress = prepend_callbacks(own, callback), progress_bar
         try:
             with self._blas_limit():
                 super().learn(total_timesteps, self._callback, log_interval, tb_log_name, reset_num_timesteps,

@@ -79,17 +79,17 @@ class StickyEpsilonGreedy:
         self.left[:] = 0
 
     def __call__(self, obs: np.ndarray, greedy: Callable[[np.ndarray], np.ndarray] | None) -> np.ndarray:
-        """Actions ``(n_envs,)`` for observations ``(n_envs, d)``; uniformly random while ``greedy`` is None."""
+        """Actions ``(n_envs,)`` for observations ``(n_envs, d)``; held random actions while ``greedy`` is None."""
         n_envs = len(obs)
-        explore = self.rng.random(n_envs) < self.rate
+        # Without an estimate (nothing informative solved yet) every step explores, with held actions: held random
+        # actions travel much further than uniformly random ones (they reach the goal of the 3-D car at all).
+        explore = self.rng.random(n_envs) < self.rate if greedy is not None else np.ones(n_envs, dtype=bool)
         random_actions = self.rng.integers(0, self.n_actions, n_envs)
         new = explore & (self.left == 0)
         self.action[new] = random_actions[new]
         self.left[new] = self.sticky_steps
         holding = self.left > 0
-        if greedy is None:  # nothing solved yet
-            actions = random_actions
-        elif holding.all():  # every env holds an exploratory action: the greedy one is not needed (it draws nothing)
+        if greedy is None or holding.all():  # every env holds an exploratory action: no greedy one is needed
             actions = self.action.copy()
         else:
             actions = np.where(holding, self.action, greedy(np.asarray(obs, dtype=np.float64).reshape(n_envs, -1)))
@@ -100,6 +100,8 @@ class StickyEpsilonGreedy:
 class OnlineCollection:
     """The policy that collects (section III-B-1): the online API estimate, re-solved on a geometric schedule, and,
     with ``refit`` (``collection_policy="tree"``), the combined policy refitted on its batch once a goal was reached.
+    The estimate is first solved once the samples can rank policies (a terminal transition, or rewards that differ);
+    until then collection explores with held random actions.
 
     :param refit: fits a tree on the online batch (Algorithm 1), or ``None`` to collect with the flat estimate only.
     :param refit_every: environment steps between two refits of the combined policy.
@@ -112,6 +114,7 @@ class OnlineCollection:
         self.estimate: DecompositionTree | None = None  # the online flat estimate, as a one-node tree
         self.combined: DecompositionTree | None = None
         self._refit_at = self._refit_samples = 0
+        self._informative, self._first_reward = False, None
 
     def acting_tree(self) -> DecompositionTree | None:
         """The tree that collects: the combined policy once there is one, else the online estimate (None: random)."""
@@ -122,6 +125,11 @@ class OnlineCollection:
         """Add ``new`` samples and re-solve when due; the logger values of a re-solve (empty when none ran)."""
         if new is not None:
             self.online.add(new)
+            # With one constant reward and no terminal sample every policy has the same value: a greedy policy of
+            # that fit is an artefact of the approximation, so collection keeps exploring until the samples say more.
+            first = new.rewards[0] if self._first_reward is None else self._first_reward
+            self._first_reward = first
+            self._informative = self._informative or bool(new.terminated.any() or np.any(new.rewards != first))
         # Geometric schedule: re-solve once the batch grew by resolve_growth since the last solve, so the O(samples)
         # re-solves sum to O(samples) over the run instead of O(samples^2 / train_freq).
         solved = self.online.n_solved
@@ -132,7 +140,7 @@ class OnlineCollection:
             # refitted on) grows on the same schedule, without the solve.
             if due:
                 self.online.extend()
-        elif due and (q_function := self.online.solve()) is not None:
+        elif due and self._informative and (q_function := self.online.solve()) is not None:
             info = self.online.info
             assert info is not None
             node = TreeNode(0, 0, -np.inf, len(self.online.batch or []), 0, float("nan"), q_function, info)
@@ -146,3 +154,4 @@ class OnlineCollection:
             self._refit_at, self._refit_samples = num_timesteps, len(batch)
             self.combined = self.refit(batch)
         return records
+

@@ -119,6 +119,9 @@ def resolve_policy_and_env(algo: str, policy_aliases: dict[str, Any], policy: An
 
 def check_finite_step(new_obs: Any, rewards: np.ndarray, infos: list[dict[str, Any]], at: str, episode: int) -> None:
     """Raise a ValueError naming the step (or reset), episode and env index where the env returned inf/NaN."""
+    terminal = [info["terminal_observation"] for info in infos if "terminal_observation" in info]
+    if np.isfinite(new_obs).all() and np.isfinite(rewards).all() and all(np.isfinite(t).all() for t in terminal):
+        return  # the per-step fast path: one check over the batch
     terminal = [info.get("terminal_observation", 0.0) for info in infos]
     n_envs = len(infos)
     for i, (obs, reward, last) in enumerate(zip(np.asarray(new_obs), np.asarray(rewards), terminal, strict=False)):

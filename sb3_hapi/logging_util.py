@@ -25,7 +25,7 @@ def record_fit(logger: Logger, result: FitResult, n_samples: int, timings: dict[
     if result.selection_report:
         chosen = next(c for c in result.selection_report if c["chosen"])
         logger.record("hapi/selected_candidate", result.selection_report.index(chosen))
-        logger.record("hapi/selected_beta", chosen["beta"])
+        logger.record("hapi/selected_beta", float("nan") if chosen["beta"] is None else chosen["beta"])  # nan: flat
         logger.record("hapi/selected_width_scale", chosen["width_scale"])
         if chosen["predicted_steps"] is not None:
             logger.record("hapi/predicted_steps", chosen["predicted_steps"])

@@ -145,12 +145,15 @@ def test_online_resolve_schedule(growth: float, monkeypatch: pytest.MonkeyPatch)
     monkeypatch.setattr(OnlineApi, "solve", recording)
     model = KLSPI(MC, seed=0, train_freq=100, resolve_growth=growth).learn(total_timesteps=3000)
     assert model.num_timesteps == 3000
+    # The first solve waits for informative samples (here the first goal: every other reward is -1), then the schedule.
+    first_solved, first = sizes[0]
+    assert first_solved == 0 and first % 100 == 0
     if growth == 0.0:
-        assert [pending for _, pending in sizes] == [100] * 30
+        assert [pending for _, pending in sizes[1:]] == [100] * (len(sizes) - 1)
     else:
-        assert sizes[0] == (0, 100) and all(pending >= growth * solved for solved, pending in sizes[1:])
+        assert all(pending >= growth * solved for solved, pending in sizes[1:])
         assert all(pending < growth * solved + 100 for solved, pending in sizes[1:])
-        expected, solved = [100], 100  # the schedule: the first multiple of train_freq at or above 1.2x the last solve
+        expected, solved = [first], first  # the schedule: the first multiple of train_freq at or above 1.2x the last solve
         while solved + 100 * int(np.ceil(growth * solved / 100)) <= 3000:
             solved += 100 * int(np.ceil(growth * solved / 100))
             expected.append(solved)

@@ -105,8 +105,11 @@ def test_predicted_steps_and_choice() -> None:
 
 def test_selection_keeps_the_fewest_predicted_steps(collected: HKLSPI) -> None:
     report = collected.selection_report
-    assert report is not None and len(report) == 4 and sum(c["chosen"] for c in report) == 1
+    assert report is not None and len(report) == 5 and sum(c["chosen"] for c in report) == 1
+    flat = report[-1]  # the flat fit (KLSPI on the same samples) is the last candidate
+    assert flat["flat"] and flat["nodes"] == 1 and not any(c["flat"] for c in report[:-1])
     chosen = next(c for c in report if c["chosen"])
+    assert chosen["predicted_failures"] <= flat["predicted_failures"]  # never predicted worse than the flat fit
     assert chosen["exact"] and chosen["predicted_failures"] == 0
     exact = [c["predicted_steps"] for c in report if c["exact"]]
     assert chosen["predicted_steps"] == min(exact)
@@ -193,6 +196,9 @@ def test_large_batches_compare_candidates_on_a_subsample(monkeypatch: pytest.Mon
                                seed=1, horizon=1000)
     assert result.selection_report is not None and "refit_s" in result.timings
     chosen = next(i for i, row in enumerate(result.selection_report) if row["chosen"])
+    if result.selection_report[chosen]["flat"]:  # the flat fit, refitted on the whole batch
+        assert len(result.tree) == 1 and result.tree.nodes[0].n_samples == len(batch)
+        return
     beta, scale = model.hierarchy.candidates[chosen]
     solver = model.solver if scale == 1.0 else model._solver(scale)
     rng = np.random.default_rng(0) if chosen == 0 else np.random.default_rng([1, 4, chosen])

@@ -179,7 +179,10 @@ def _start_state_problem(value: Any, params: MountainCarParams) -> str:
         return "it lies outside the bounds"
     if not np.all(np.isfinite(state)):
         return "it is not finite"
-    if np.any(state < params.low) or np.any(state > params.high):
+    # The observation space holds the bounds in float32: a state read off an observation may exceed them by that rounding.
+    low = np.minimum(params.low, params.low.astype(np.float32).astype(np.float64))
+    high = np.maximum(params.high, params.high.astype(np.float32).astype(np.float64))
+    if np.any(state < low) or np.any(state > high):
         return "it lies outside the bounds"
     return ""
 

@@ -19,8 +19,19 @@ from sb3_hapi.core.validation import check_choice, check_integer, check_real
 
 __all__ = ["HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig", "config_fields"]
 
-#: Default Gaussian width per state dimension as a fraction of the observation range: (0.2, 0.014) on mountain car.
+#: Default Gaussian width per state dimension as a fraction of the observation range in up to 2 dimensions:
+#: (0.2, 0.014) on mountain car. See :func:`default_width_fraction` for more dimensions.
 DEFAULT_WIDTH_FRACTION = 0.1
+
+
+def default_width_fraction(obs_dim: int) -> float:
+    """The default kernel width as a fraction of each dimension's range: ``0.1`` up to 2-D, ``100 ** (-1 / d)`` above.
+
+    A kernel of width ``f * range`` covers about ``1 / f`` cells per dimension, so an ALD dictionary over the visited
+    states grows like ``f ** -d``. Keeping ``f ** -d`` at the 2-D default's 100 cells keeps the dictionary (and the
+    fit's cost) about the same in any dimension: 0.32 of each range in 4-D (the 3-D mountain car), 0.46 in 6-D.
+    """
+    return DEFAULT_WIDTH_FRACTION if obs_dim <= 2 else float(100.0 ** (-1.0 / obs_dim))
 #: Candidate trees of the model-based choice, as ``{}`` (the model's own settings) or changes of ``beta`` and, with
 #: kernel features, ``width_scale`` (a factor on the kernel widths).
 KERNEL_CANDIDATES: tuple[dict[str, float], ...] = ({}, {"beta": 0.4}, {"beta": 0.5}, {"width_scale": 1.25})
@@ -129,9 +140,9 @@ class KernelConfig:
                              "pass centres of shape (n, observation dimension)")
 
     def widths(self, low: np.ndarray, high: np.ndarray) -> tuple[float, ...]:
-        """One width per dimension: the given ones, or a tenth of each observation range."""
+        """One width per dimension: the given ones, or :func:`default_width_fraction` of each observation range."""
         if self.kernel_widths is None:
-            return tuple(float(w) for w in np.maximum(DEFAULT_WIDTH_FRACTION * (high - low), 1e-12))
+            return tuple(float(w) for w in np.maximum(default_width_fraction(len(low)) * (high - low), 1e-12))
         return tuple(float(w) for w in np.broadcast_to(np.asarray(self.kernel_widths, dtype=float), low.shape))
 
     def feature_spec(self, low: np.ndarray, high: np.ndarray, width_scale: float = 1.0) -> FeatureSpec:

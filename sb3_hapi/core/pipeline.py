@@ -21,9 +21,9 @@ import numpy as np
 from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
 from sb3_hapi.core.goal import terminal_looks_like_failure
-from sb3_hapi.core.lstdq import NumericalError
+from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, predicted_steps
-from sb3_hapi.core.solver import ApiSolver, SampleBatch
+from sb3_hapi.core.solver import ApiSolver, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root
 
 __all__ = ["FitResult", "NoTerminalSamples", "diagnose", "fit_tree", "grow_tree"]
@@ -88,13 +88,23 @@ def _timed(timings: dict[str, float], key: str, fn: Callable[[], Any]) -> Any:
             timings[key] = timings.get(key, 0.0) + seconds
 
 
+def flat_tree(q_function: QFunction, info: PolicyIterationInfo, values: np.ndarray, batch: SampleBatch) -> DecompositionTree:
+    """A one-node tree acting with ``q_function`` everywhere: the flat API fit as a tree."""
+    n_actions = int(q_function.weights.shape[0])
+    return DecompositionTree([TreeNode(0, 0, -np.inf, len(batch), 0, float(values.max()), q_function, info,
+                                       np.bincount(batch.actions, minlength=n_actions))])
+
+
 def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: HierarchyConfig,
-                   rngs: list[np.random.Generator], timings: dict[str, float] | None = None) -> list[DecompositionTree]:
+                   rngs: list[np.random.Generator], timings: dict[str, float] | None = None,
+                   flat: list[DecompositionTree] | None = None,
+                   progress: Callable[[str], None] | None = None) -> list[DecompositionTree]:
     """One tree per ``(beta, width_scale)`` candidate of ``config`` on ``batch``.
 
     Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.core.tree.fit_root`); the first
     candidate draws from ``rngs[0]`` exactly as a single fit would, so it is the tree ``selection=None`` gives.
-    ``timings`` receives ``root_s`` (the roots) and ``candidate_<i>_s`` (each tree's growth after its root).
+    ``timings`` receives ``root_s`` (the roots) and ``candidate_<i>_s`` (each tree's growth after its root). A
+    ``flat`` list receives the one-node tree of the first candidate's root: flat API (KLSPI) on the same samples.
     """
     timings = {} if timings is None else timings
     candidates = list(config.candidates)
@@ -111,8 +121,12 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
 
     def grow(i: int, root: RootFit | None) -> DecompositionTree:
         beta, scale = candidates[i]
-        return _timed(timings, f"candidate_{i}_s", lambda: grow_tree(batch, solvers[scale], rngs[i], config, beta,
+        tree = _timed(timings, f"candidate_{i}_s", lambda: grow_tree(batch, solvers[scale], rngs[i], config, beta,
                                                                      None, root))
+        if progress is not None:
+            progress(f"candidate {i + 1}/{len(candidates)} (beta={beta:g}, width_scale={scale:g}): {len(tree)} nodes, "
+                     f"{tree.nodes[0].q_function.features.n_features} features, {timings[f'candidate_{i}_s']:.1f} s")
+        return tree
 
     # Large batches: one width group at a time, its system released before the next group's is built.
     batches = [list(groups)] if len(batch) <= PARALLEL_GROUPS_MAX_SAMPLES else [[scale] for scale in groups]
@@ -120,6 +134,9 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
         run: Callable[..., Any] = pool.map if pool is not None else map
         for scales in batches:
             roots = dict(zip(scales, run(root_of, scales), strict=True))
+            first = roots.get(candidates[0][1])
+            if flat is not None and first is not None:  # the root of the model's own widths is the flat fit
+                flat.append(flat_tree(first.q_function, first.info, first.values, batch))
             members = [i for scale in scales for i in groups[scale]]
             grown = run(lambda i, roots=roots: grow(i, roots[candidates[i][1]]), members)
             for i, tree in zip(members, grown, strict=True):
@@ -146,19 +163,21 @@ def select_tree(batch: SampleBatch, trees: list[DecompositionTree], config: Hier
     steps, exact = _timed(timings, "rollouts_s", lambda: predicted_steps(
         model, [tree.predict for tree in trees], jittered(starts, span), horizon))
     chosen = choose(steps, horizon)
+    labels = [*config.candidates, *[(None, 1.0)] * (len(trees) - len(config.candidates))]  # then the flat fit
     # predicted_steps: mean over the (jittered) starts that reach the goal in the model; a lower bound where not exact
     report = [
-        {"beta": beta, "width_scale": scale, "nodes": len(tree), "chosen": i == chosen,
+        {"beta": beta, "width_scale": scale, "flat": beta is None, "nodes": len(tree), "chosen": i == chosen,
          "predicted_failures": int((row > horizon).sum()), "exact": bool(ok.all()),
          "predicted_steps": float(row[row <= horizon].mean()) if (row <= horizon).any() else None,
          "first_start_steps": int(row[0]) if row[0] <= horizon else None, "first_start_exact": bool(ok[0])}
-        for i, ((beta, scale), tree, row, ok) in enumerate(zip(config.candidates, trees, steps, exact, strict=True))
+        for i, ((beta, scale), tree, row, ok) in enumerate(zip(labels, trees, steps, exact, strict=True))
     ]
     return chosen, report
 
 
 def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: HierarchyConfig, rng: np.random.Generator,
-                starts: np.ndarray, seed: int, horizon: int, result: FitResult) -> DecompositionTree:
+                starts: np.ndarray, seed: int, horizon: int, result: FitResult,
+                progress: Callable[[str], None] | None = None) -> DecompositionTree:
     """The model-based choice (beyond the paper): fit every candidate, keep the one with the fewest predicted steps.
 
     Above :data:`SELECTION_MAX_SAMPLES` samples the candidates are compared on a random subsample of that size (from
@@ -173,12 +192,20 @@ def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: Hie
         if batch.terminated[rows].any():
             compared = batch.subset(rows)
             compare_rngs = [np.random.default_rng([seed, 6, i]) for i in range(len(config.candidates))]
+    flat: list[DecompositionTree] = []
     trees = _timed(result.timings, "candidates_s", lambda: fit_candidates(compared, solvers, config, compare_rngs,
-                                                                           result.timings))
+                                                                           result.timings, flat, progress))
+    # The flat fit is a candidate too (last: a tie keeps a tree), so the choice never predicts worse than KLSPI.
+    trees = [*trees, *flat[:1]]
     chosen, result.selection_report = _timed(result.timings, "selection_s", lambda: select_tree(
         compared, trees, config, n_actions, horizon, result.timings, starts))
     if compared is batch:
         return trees[chosen]
+    if chosen >= len(config.candidates):  # the flat fit, refitted on the whole batch
+        q_function, info = _timed(result.timings, "refit_s", lambda: solvers[1.0].solve(batch, rngs[0]))
+        result.notes.append(f"the candidates were compared on {len(compared)} of the {len(batch)} samples; the chosen "
+                            "flat fit was refitted on all of them")
+        return flat_tree(q_function, info, q_function.value(batch.obs), batch)
     beta, scale = config.candidates[chosen]
     result.notes.append(f"the {len(config.candidates)} candidate trees were compared on {len(compared)} of the "
                         f"{len(batch)} samples (a random subsample); the chosen one (beta={beta:g}, width_scale={scale:g}) "
@@ -197,6 +224,7 @@ def fit_tree(
     horizon: int = SELECTION_HORIZON,
     on_node: Callable[[TreeNode], None] | None = None,
     flat_fallback: bool = False,
+    progress: Callable[[str], None] | None = None,
 ) -> FitResult:
     """Fit the final tree on ``batch``: HAPI's decomposition when ``hierarchy`` is given, else one flat API fit.
 
@@ -206,8 +234,14 @@ def fit_tree(
     :param on_node: called with each node of the returned tree, in order.
     :param flat_fallback: without a terminal sample, fit one flat node (with a warning) instead of raising
         :class:`NoTerminalSamples`.
+    :param progress: called with a line per stage of a long fit (the candidates, the choice, the tree).
     """
     start = time.perf_counter()
+
+    def say(message: str) -> None:
+        if progress is not None:
+            progress(message)
+
     if len(batch) == 0:
         raise ValueError("no samples to fit: collect some (learn) or pass a non-empty replay buffer")
     result = FitResult(DecompositionTree())
@@ -234,13 +268,18 @@ def fit_tree(
             and len(starts := _timed(result.timings, "starts_s", lambda: episode_starts(batch))):
         solvers = {scale: solver if scale == 1.0 or width_solver is None else width_solver(scale)
                    for _, scale in hierarchy.candidates}
-        tree = choose_tree(batch, solvers, hierarchy, rng, starts, seed, horizon, result)
+        say(f"fitting {len(hierarchy.candidates)} candidate trees and the flat fit on {len(batch)} samples")
+        tree = choose_tree(batch, solvers, hierarchy, rng, starts, seed, horizon, result, progress)
+        kept = next(c for c in result.selection_report or [] if c["chosen"])
+        label = "the flat fit" if kept["flat"] else f"beta={kept['beta']:g}, width_scale={kept['width_scale']:g}"
+        say(f"kept {label}: {len(tree)} nodes, {kept['predicted_failures']} predicted failures")
     else:  # one tree, or nothing to choose between (no start or goal to count steps between)
         # fit_root then decompose from it is the same tree as decompose alone; timed apart (root_s, tree_s)
         root = _timed(result.timings, "root_s", lambda: fit_root(batch, solver, rng)) if hierarchy.shared_features \
             else None
         tree = _timed(result.timings, "tree_s", lambda: grow_tree(batch, solver, rng, hierarchy, hierarchy.beta, None,
                                                                   root))
+        say(f"tree on {len(batch)} samples: {len(tree)} nodes, {tree.nodes[0].q_function.features.n_features} features")
     if on_node is not None:
         for node in tree.nodes:
             on_node(node)
