@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -26,6 +27,8 @@ from hapi_envs import (
     register_envs,
 )
 
+MC = "MountainCar-HAPI-v0"
+CHAIN = "Chain-HAPI-v0"
 RENDERABLE = [env_id for env_id in ENV_IDS if "rgb_array" in gym.make(env_id).metadata["render_modes"]]
 NOISY_MOUNTAIN_CARS = [env_id for env_id in ENV_IDS
                        if env_id.startswith("MountainCar") and env_id not in ("MountainCar-HAPI-v0", "MountainCar3D-HAPI-v0")]
@@ -110,6 +113,42 @@ def test_reset_rejects_invalid_state(env_id: str, bad_state: object) -> None:
         gym.make(env_id).reset(options={"state": bad_state})
 
 
+@pytest.mark.parametrize(("env_id", "state", "problem"), [
+    (MC, [math.nan, 0.0], "finite"),
+    (MC, [0.0, math.inf], "finite"),
+    (MC, "abc", "numbers"),
+    (MC, ["a", 0.0], "numbers"),
+    (MC, [-0.5], "2 numbers"),
+    (MC, [1.0, 0.0], "within"),
+    (CHAIN, math.nan, "finite"),
+    (CHAIN, math.inf, "finite"),
+    (CHAIN, "abc", "integer"),
+    (CHAIN, 2.5, "integer"),
+    (CHAIN, 0, "non-zero"),
+    (CHAIN, 101, "[-100, 100]"),
+    (CHAIN, [1, 2], "one"),
+])
+def test_reset_validates_options_state(env_id: str, state: Any, problem: str) -> None:
+    """A NaN, infinite, non-numeric, misshapen or out-of-range start state is a ValueError naming options['state']."""
+    env = gym.make(env_id)
+    with pytest.raises(ValueError, match=r"options\['state'\]") as raised:
+        env.reset(seed=0, options={"state": state})
+    message = str(raised.value)
+    assert problem in message and "pass" in message and repr(state) in message, message
+
+
+@pytest.mark.parametrize(("env_id", "state", "expected"), [
+    (MC, [-0.5, 0.0], [-0.5, 0.0]),
+    (MC, np.array([0.1, -0.01], dtype=np.float32), [0.1, -0.01]),
+    (CHAIN, -50, [-50.0]),
+    (CHAIN, 7.0, [7.0]),
+    (CHAIN, np.array([3.0], dtype=np.float32), [3.0]),  # an observation passed back
+])
+def test_reset_still_accepts_a_valid_start_state(env_id: str, state: Any, expected: list[float]) -> None:
+    obs, _ = gym.make(env_id).reset(seed=0, options={"state": state})
+    np.testing.assert_allclose(obs, expected, rtol=1e-6)
+
+
 @pytest.mark.parametrize("env_id", RENDERABLE)
 def test_render_returns_rgb_image(env_id: str) -> None:
     env = gym.make(env_id, render_mode="rgb_array")
@@ -135,6 +174,14 @@ def test_registered_time_limits() -> None:
     limits = {env_id: gym.spec(env_id).max_episode_steps for env_id in ENV_IDS}
     assert limits["Chain-HAPI-v0"] == 200 and limits["MountainCar-HAPI-v0"] == 1000
     assert limits["P3ATTracker-HAPI-v0"] == 10 and limits["P3ATTrackerEval-HAPI-v0"] == 400
+
+
+def test_main_help_lists_the_env_ids() -> None:
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "sb3_hapi", "--help"], capture_output=True, text=True, check=True).stdout
+    assert "MountainCar-HAPI-v0" in out and "Chain-HAPI-v0" in out and "P3ATTracker-HAPI-v0" in out
 
 
 # ---------------------------------------------------------------- chain (Section IV-A)

@@ -1,4 +1,5 @@
-"""Tests of sb3_hapi.sweep: process vs inline vs Ray, resuming after kill -9, partial lines, failures, summaries."""
+"""Tests of sb3_hapi.sweep: process vs inline vs Ray, resuming after kill -9, partial lines, failures, summaries,
+tasks passed as deep copies, and pool workers that end with their killed parent."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from reliability_helpers import popping_run
 from sweep_helpers import SLEEP_ENV, flaky_run, toy_run, toy_tasks
 
 from sb3_hapi.experiments.sweep import (
@@ -31,6 +33,7 @@ from sb3_hapi.experiments.sweep import (
 )
 
 HELPER_SCRIPT = Path(__file__).with_name("sweep_helpers.py")
+WORKERS_SCRIPT = Path(__file__).with_name("reliability_helpers.py")  # a sweep whose workers sleep
 N_TASKS = 12
 
 
@@ -215,6 +218,64 @@ def test_numpy_values_are_stored_as_python_values(tmp_path: Path) -> None:
     records = run_sweep([{"seed": np.int64(3)}], numpy_record, tmp_path / "records.jsonl", workers=1, progress=False)
     assert records[0]["status"] == "ok" and records[0]["seed"] == 3
     assert records[0]["ok"] is True and records[0]["curve"] == [0.0, 0.5]
+
+
+def test_inline_sweep_passes_a_deep_copy_of_the_task(tmp_path: Path) -> None:
+    """A run function that edits its task's nested settings changes neither the stored record nor the caller's task."""
+    task = {"seed": 0, "config": {"n": 0, "lr": 0.1}}
+    inline = run_sweep([task], lambda t: {"value": t["config"].pop("n")}, tmp_path / "inline.jsonl", workers=1,
+                       progress=False)
+    pooled = run_sweep([task], popping_run, tmp_path / "pooled.jsonl", workers=2, progress=False)
+    assert inline[0]["status"] == pooled[0]["status"] == "ok"
+    assert inline[0]["config"] == pooled[0]["config"] == {"n": 0, "lr": 0.1}
+    assert task == {"seed": 0, "config": {"n": 0, "lr": 0.1}}
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, dead but not yet reaped, counts as gone)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        return state != "Z"
+    except FileNotFoundError:
+        return False
+    except OSError:  # pragma: no cover  (no /proc)
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="kill -9 and process groups are POSIX")
+def test_kill_9_of_the_sweep_parent_ends_its_pool_workers(tmp_path: Path) -> None:
+    """SIGKILL only the sweep's parent while its two workers sleep in a task: the workers exit within seconds."""
+    pid_dir = tmp_path / "pids"
+    pid_dir.mkdir()
+    stderr = tmp_path / "stderr.txt"
+    with open(stderr, "wb") as err:
+        sweep = subprocess.Popen([sys.executable, str(WORKERS_SCRIPT), str(tmp_path / "r.jsonl"), str(pid_dir)],
+                                 stderr=err, start_new_session=True)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 120  # interpreter and worker start-up dominate (torch import)
+        while len(list(pid_dir.glob("*.pid"))) < 2:
+            assert sweep.poll() is None, f"the sweep exited early: {stderr.read_text()}"
+            assert time.monotonic() < deadline, "the workers never started their tasks"
+            time.sleep(0.05)
+        workers = [int(path.read_text()) for path in pid_dir.glob("*.pid")]
+        assert sweep.pid not in workers and all(_alive(pid) for pid in workers)
+        os.kill(sweep.pid, signal.SIGKILL)  # the parent only: the workers are orphaned mid-task
+        sweep.wait()
+        deadline = time.monotonic() + 5
+        while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not [pid for pid in workers if _alive(pid)], "pool workers outlived their killed parent"
+    finally:
+        try:
+            os.killpg(sweep.pid, signal.SIGKILL)  # this test's own process group: leave no sleeper behind
+        except ProcessLookupError:
+            pass
+        sweep.wait()
 
 
 

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -26,6 +27,7 @@ from sb3_hapi.experiments.zoo import HapiExperimentManager, main, pruning_object
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "zoo_configs"
 ENV = "MountainCar-HAPI-v0"
+CHAIN = "Chain-HAPI-v0"
 
 
 def _python(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
@@ -225,3 +227,49 @@ def test_the_zoo_paper_config_is_the_tables_paper_config() -> None:
     zoo = {k: v for k, v in entry.items() if k not in ("n_timesteps", "policy", "callback", "collection_episodes")}
     tables = {k: list(v) if isinstance(v, tuple) else v for k, v in TABLE_CONFIGS["paper"].items()}
     assert zoo == tables
+
+
+def _zoo_config(path: Path, entry: dict[str, Any], raw: str = "") -> Path:
+    """Write a one-entry rl-zoo3 YAML for the chain (``raw``: extra lines, verbatim, so that PyYAML reads them)."""
+    path.write_text(yaml.safe_dump({CHAIN: {"policy": "HAPIPolicy", **entry}}) + raw)
+    return path
+
+
+def test_optimize_fails_at_once_on_a_fixed_configuration_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``gamma: 1.0`` in the YAML stops ``-optimize`` before any trial, with the YAML and gamma's message."""
+    pytest.importorskip("rl_zoo3")
+    from sb3_hapi.experiments.zoo import main
+
+    config = _zoo_config(tmp_path / "bad_gamma.yml", {"n_timesteps": 200, "gamma": 1.0, "learning_starts": 200})
+    with pytest.raises(ValueError, match="gamma") as raised:
+        main(["train", "--algo", "hklspi", "--env", CHAIN, "--conf-file", str(config), "-f", str(tmp_path / "logs"),
+              "--seed", "0", "-optimize", "--n-trials", "3", "--pruner", "none", "--no-optim-plots"])
+    message = str(raised.value)
+    assert "bad_gamma.yml" in message and "No trials are completed" not in message, message
+    assert "pruned" not in capsys.readouterr().out  # no trial ran: the configuration, not a sample, is wrong
+
+
+def test_yaml_numbers_written_as_strings_become_numbers(tmp_path: Path) -> None:
+    """PyYAML reads ``1e-3`` and ``2e2`` as strings; the zoo passes them on as a float and an int."""
+    pytest.importorskip("rl_zoo3")
+    from sb3_hapi.experiments.zoo import hapi_numbers, main
+
+    entry = yaml.safe_load("ridge: 1e-3\nn_timesteps: 1e6\nkernel_widths: [1e1]\nn_min: 1e2\nbeta: 3e-1\n"
+                           "terminal_reward: auto\npolicy: HAPIPolicy\ngamma: abc\nmax_depth: 2.5\n")
+    assert entry["ridge"] == "1e-3" and entry["n_timesteps"] == "1e6"  # PyYAML's YAML 1.1 float rule
+    converted = hapi_numbers(entry, "hklspi")
+    assert converted["ridge"] == 1e-3 and isinstance(converted["ridge"], float)
+    assert converted["n_timesteps"] == 1_000_000 and isinstance(converted["n_timesteps"], int)
+    assert converted["n_min"] == 100 and isinstance(converted["n_min"], int)
+    assert converted["kernel_widths"] == [10.0] and converted["beta"] == 0.3
+    # not numbers (or not whole numbers for an integer) stay as written, for the model's own check to reject
+    assert converted["terminal_reward"] == "auto" and converted["policy"] == "HAPIPolicy"
+    assert converted["gamma"] == "abc" and converted["max_depth"] == 2.5
+
+    config = _zoo_config(tmp_path / "strings.yml", {"learning_starts": 100, "kernel_widths": [10.0]},
+                         raw="  n_timesteps: 1e2\n  ridge: 1e-3\n")
+    logs = tmp_path / "logs"
+    main(["train", "--algo", "klspi", "--env", CHAIN, "--conf-file", str(config), "-f", str(logs), "--seed", "0",
+          "--eval-freq", "-1"])
+    saved = yaml.load((logs / "klspi" / f"{CHAIN}_1" / CHAIN / "config.yml").read_text(), Loader=yaml.UnsafeLoader)
+    assert dict(saved)["ridge"] == 1e-3 and dict(saved)["n_timesteps"] == 100
