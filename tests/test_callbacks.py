@@ -102,6 +102,7 @@ def test_logger_csv_and_tensorboard_contain_the_hapi_keys(tmp_path: Path) -> Non
     assert all(last[key] != "" for key in HAPI_KEYS)
     assert int(last["hapi/tree_nodes"]) == len(model.tree) and int(last["hapi/samples"]) == model.replay_buffer.size()
     assert float(last["hapi/first_threshold"]) == model.tree.thresholds[0]
+    model.logger.close()  # else progress.csv stays open until a garbage collection, maybe in a test that errors on warnings
 
     model = HKLSPI(MC, seed=0, collection_episodes=2, tensorboard_log=str(tmp_path / "tb"))
     model.learn(tb_log_name="hk", progress_bar=True)
