@@ -1,4 +1,4 @@
-"""Helpers for tests/test_reliability_round2.py: run functions for spawned sweep workers, and a sweep to kill.
+"""Helpers for the sweep tests (tests/test_sweep.py): run functions for spawned sweep workers, and a sweep to kill.
 
 ``python tests/reliability_helpers.py RECORDS_PATH PID_DIR`` runs two tasks of :func:`sleeping_run` on two
 worker processes. The functions live here so that spawned workers import only this small module by name.

@@ -1,0 +1,61 @@
+"""Beyond the paper's 2-D tasks: default widths by dimension, collection before the first goal, the 3-D car."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from sb3_hapi import HKLSPI, KLSPI
+from sb3_hapi.core.config import default_width_fraction
+from sb3_hapi.evaluation import goal_rollout
+
+pytestmark = pytest.mark.usefixtures("quiet_hapi_warnings")
+CAR3D = "MountainCar3D-HAPI-v0"
+
+
+def test_default_widths_keep_the_kernel_grid_as_fine_as_in_2d() -> None:
+    assert default_width_fraction(1) == default_width_fraction(2) == 0.1
+    assert default_width_fraction(4) == pytest.approx(100 ** -0.25)
+    assert default_width_fraction(6) == pytest.approx(100 ** (-1 / 6))
+    model = KLSPI(CAR3D, seed=0)
+    space = model.observation_space
+    widths = model._feature_spec().widths  # type: ignore[attr-defined]
+    np.testing.assert_allclose(widths, default_width_fraction(4) * (space.high - space.low), rtol=1e-6)
+
+
+class Flat(gym.Env):
+    """-1 per step and never a terminal: no sample can rank one policy above another."""
+
+    observation_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = spaces.Discrete(3)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.full(2, np.sin(self.t), np.float32), -1.0, False, self.t >= 50, {}
+
+
+def test_collection_explores_with_held_actions_until_the_samples_can_rank_policies() -> None:
+    model = KLSPI("HAPIPolicy", Flat(), seed=0, sticky_steps=5, train_freq=20)
+    model.learn(total_timesteps=400)
+    assert model._collector is not None and model._collector.estimate is None  # never solved: nothing to rank by
+    actions = model.replay_buffer.actions[:400, 0, 0].astype(int)
+    runs = np.diff(np.flatnonzero(np.diff(np.r_[-1, actions, -1]) != 0))
+    assert np.median(runs) >= 5  # held random actions (uniform ones would change every other step)
+
+
+@pytest.mark.slow
+def test_the_3d_car_is_learned_from_three_collection_episodes() -> None:
+    """Held random exploration reaches the 4-D goal; HKLSPI's tree then succeeds where flat KLSPI on the same samples fails."""
+    model = HKLSPI(CAR3D, seed=0, collection_episodes=3, selection=None).learn()
+    assert model.replay_buffer.dones[: model.replay_buffer.pos].sum() >= 3 and len(model.tree) > 1
+    flat = KLSPI(CAR3D, seed=0).fit(model.replay_buffer)
+    hapi_wins = sum(goal_rollout(model, CAR3D, seed=s).success for s in range(10))
+    flat_wins = sum(goal_rollout(flat, CAR3D, seed=s).success for s in range(10))
+    assert hapi_wins >= 2 and flat_wins < hapi_wins
