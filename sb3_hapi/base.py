@@ -30,7 +30,7 @@ from threadpoolctl import threadpool_limits
 from sb3_hapi.arguments import explicit_signature, validate
 from sb3_hapi.buffers import batch_from_buffer, check_batch, newest_rows
 from sb3_hapi.callbacks import FinalFitCallback, dispatch_tree_event, prepend_callbacks
-from sb3_hapi.collection import OnlineCollection, StickyEpsilonGreedy
+from sb3_hapi.collection import CollectionConfig, OnlineCollection, StickyEpsilonGreedy
 from sb3_hapi.core.config import HierarchyConfig, SolverConfig, config_fields
 from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_tree, grow_tree
 from sb3_hapi.core.solver import ApiSolver, FeatureSpec, SampleBatch
@@ -74,19 +74,19 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     default_candidates: ClassVar[tuple[dict[str, float], ...]] = ({},)
     _saved_attributes: ClassVar[tuple[str, ...]] = ("ridge", "max_iterations", "collection_episodes")
     policy: HAPIPolicy
-    # Hyperparameters, set from the checked configs (SolverConfig, CollectionConfig, HierarchyConfig).
-    ridge: float
-    max_iterations: int
-    tol: float
-    exploration_rate: float
-    sticky_steps: int
-    collection_episodes: int
-    collection_policy: str
-    tree_refit_freq: int
-    resolve_growth: float
-    blas_threads: int | None
+    # Hyperparameters, set from the checked configs (their defaults live there); HierarchyConfig is ``hierarchy``.
+    ridge: float = SolverConfig.ridge
+    max_iterations: int = SolverConfig.max_iterations
+    tol: float = SolverConfig.tol
+    exploration_rate: float = CollectionConfig.exploration_rate
+    sticky_steps: int = CollectionConfig.sticky_steps
+    collection_episodes: int = CollectionConfig.collection_episodes
+    collection_policy: str = CollectionConfig.collection_policy
+    tree_refit_freq: int = CollectionConfig.tree_refit_freq
+    resolve_growth: float = CollectionConfig.resolve_growth
+    blas_threads: int | None = CollectionConfig.blas_threads
     hierarchy: HierarchyConfig
-    _callback: CallbackList | None
+    _callback: CallbackList | None = None
 
     def __init__(self, policy: str | type[HAPIPolicy] | GymEnv = "HAPIPolicy", env: GymEnv | str | None = None, *,
                  policy_kwargs: dict[str, Any] | None = None, tensorboard_log: str | None = None, verbose: int = 0,
