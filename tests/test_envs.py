@@ -127,6 +127,9 @@ def test_reset_rejects_invalid_state(env_id: str, bad_state: object) -> None:
     (CHAIN, 0, "non-zero"),
     (CHAIN, 101, "[-100, 100]"),
     (CHAIN, [1, 2], "one"),
+    ("P3ATTrackerEval-HAPI-v0", [math.nan, 0.0, 0.0], "finite"),
+    ("P3ATTrackerEval-HAPI-v0", "abc", "3 finite numbers"),
+    ("P3ATTrackerEval-HAPI-v0", [0.0, 0.0], "3 finite numbers"),
 ])
 def test_reset_validates_options_state(env_id: str, state: Any, problem: str) -> None:
     """A NaN, infinite, non-numeric, misshapen or out-of-range start state is a ValueError naming options['state']."""

@@ -212,10 +212,15 @@ class P3ATTrackerEnv(TemplateEnv[np.ndarray]):
         return self.np_random.uniform(self.params.start_low, self.params.start_high)
 
     def _parse_state(self, value: Any) -> np.ndarray:
-        state = np.asarray(value, dtype=np.float64).reshape(-1)
         low, high = self.params.y_bounds
+        expected = (f"options['state'] must be (x, y, theta), 3 finite numbers with y in [{low}, {high}], got {value!r}; "
+                    "pass e.g. reset(options={'state': [0.0, 0.0, 0.0]})")
+        try:
+            state = np.asarray(value, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError, OverflowError) as error:  # strings, nested lists, huge integers
+            raise ValueError(expected) from error
         if state.shape != (3,) or not np.all(np.isfinite(state)) or not low <= state[1] <= high:
-            raise ValueError(f"start state must be finite (x, y, theta) with y in [{low}, {high}], got {value!r}")
+            raise ValueError(expected)
         state[2] = wrap_to_pi(state[2])
         return state
 
