@@ -141,12 +141,15 @@ def _literal_commands(lines: list[str]) -> list[str]:
     return out
 
 
+_FIELD = re.compile(r":[^:`]+:(\s|$)")  # a field-list line (":param x: ..."), not a line opening with a role (":func:`f`")
+
+
 def _close_field_lists(lines: list[str]) -> list[str]:
     """A blank line between a field list and the unindented paragraph that follows it (plot_policy)."""
     out: list[str] = []
     in_fields = False
     for line in lines:
-        if line.startswith(":"):
+        if _FIELD.match(line):
             in_fields = True
         elif in_fields and line.strip() and not line.startswith(" "):
             out.append("")

@@ -19,8 +19,8 @@ layout, ``logs/<algo>/<env>_<n>/<env>.zip`` beside ``<env>/config.yml``. What th
   strings (a float needs a dot, ``1.0e-3``), so a numeric hyperparameter of a HAPI algorithm (and ``n_timesteps``)
   written as a numeric string is converted with ``float``/``int`` (:func:`hapi_numbers`); any other string is
   passed on as written, for the algorithm's own check to reject;
-- evaluation callbacks that score a HAPI model on its final policy: that policy is fitted at the end of
-  ``learn()``, so the zoo's periodic evaluations during collection would only see the online estimate.
+- evaluation callbacks that score a HAPI model once, on its final policy at the end of ``learn()``: an evaluation
+  during collection would refit the whole tree on the samples so far (correct, but about one fit per evaluation).
 """
 
 from __future__ import annotations
@@ -200,9 +200,9 @@ def pruning_objective(objective: Callable[[optuna.Trial], float]) -> Callable[[o
 class _FinalPolicyEvaluation(EvalCallback):
     """For a HAPI model: no evaluation during collection, one of the final policy at the end of ``learn()``.
 
-    During collection a HAPI model acts with its online flat estimate; the policy worth scoring
-    (and saving as ``best_model.zip``) is the one fitted after the last sample. Other models are
-    evaluated as rl-zoo3 does.
+    An evaluation during collection would refit the HAPI tree on the samples so far (about one fit each); the
+    policy worth scoring (and saving as ``best_model.zip``) is the one fitted after the last sample. Other models
+    are evaluated as rl-zoo3 does.
     """
 
     _final_evaluated_at: int | None = None
