@@ -170,11 +170,12 @@ class ChainEnv(TemplateEnv[int]):
     sets are ``chain_transitions()`` (400 samples) and ``chain_uniform_samples(10_000, 0.1, rng)``.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}
+    screen_size = (2 * CHAIN_HALF_LENGTH + 1, 20)  # (width, height) of render(): one pixel column per state
 
     def __init__(self, slip: float = 0.0, render_mode: str | None = None) -> None:
-        if render_mode is not None:
-            raise ValueError("ChainEnv has no render modes")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.params = ChainParams(slip=slip)
         self.render_mode = render_mode
         bound = float(CHAIN_HALF_LENGTH)
@@ -184,6 +185,16 @@ class ChainEnv(TemplateEnv[int]):
 
     def _initial(self) -> int:
         return int(self.np_random.choice(chain_states()))
+
+    def render(self) -> np.ndarray | None:
+        """Return a (20, 201, 3) uint8 strip of the chain: the goal state 0 green, the current state red."""
+        if self.render_mode is None:
+            return None
+        width, height = self.screen_size
+        image = np.full((height, width, 3), 255, dtype=np.uint8)
+        image[:, CHAIN_HALF_LENGTH] = (0, 160, 0)
+        image[:, self.state + CHAIN_HALF_LENGTH] = (200, 0, 0)
+        return image
 
     def _parse_state(self, value: Any) -> int:
         problem = _start_state_problem(value)

@@ -284,7 +284,11 @@ class MountainCarEnv(TemplateEnv[np.ndarray]):
         """Return an (H, W, 3) uint8 picture of the hill ``h = sin(3p)``, the car and the goal flag."""
         if self.render_mode is None:
             return None
-        import pygame  # only rendering needs it; plain Surfaces work without a display
+        try:
+            import pygame  # only rendering needs it; plain Surfaces work without a display
+        except ImportError as error:
+            raise ImportError("rendering MountainCar-HAPI-v0 needs pygame: pip install 'sb3-hapi[render]' "
+                              "(or pip install pygame)") from error
 
         width, height = self.screen_size
         p = self.params
