@@ -58,3 +58,16 @@ P3ATTracker-HAPI-v0:
   exploration_fraction: 0.12
   exploration_final_eps: 0.1
   policy_kwargs: "dict(net_arch=[256, 256])"
+
+# Gymnasium's MountainCar-v0 with the paper's absorbing-goal reward (-1 per step, +100 at the flag): rl-zoo3's
+# env_wrapper, no new env id. Otherwise rl-zoo3 2.9.2's tuned MountainCar-v0 entry, unchanged (120,000 steps).
+MountainCar-v0:
+  <<: *mountain_car
+  env_wrapper: sb3_hapi.wrappers.GoalReward
+
+# The 3-D mountain car (4-D, 5 actions, 2000-step limit): the 2-D car's tuned settings, not tuned for it, with
+# 100,000 steps; the wider state asks for longer exploration (uniform random actions never reach its goal).
+MountainCar3D-HAPI-v0:
+  <<: *mountain_car
+  n_timesteps: !!float 1e5
+  exploration_fraction: 0.3

@@ -46,3 +46,12 @@ P3ATTracker-HAPI-v0:
   gamma: 0.99
   n_epochs: 10
   ent_coef: 0.0
+
+# Gymnasium's MountainCar-v0 with the paper's absorbing-goal reward, through rl-zoo3's env_wrapper (no new env id);
+# otherwise rl-zoo3 2.9.2's tuned MountainCar-v0 entry, unchanged.
+MountainCar-v0:
+  <<: *mountain_car
+  env_wrapper: sb3_hapi.wrappers.GoalReward
+
+# The 3-D mountain car: the 2-D car's tuned settings, not tuned for it.
+MountainCar3D-HAPI-v0: *mountain_car

@@ -17,6 +17,17 @@ Every run is an rl-zoo3 run (:class:`~sb3_hapi.zoo.HapiExperimentManager`) with 
   evaluation start (:func:`~sb3_hapi.evaluation.goal_rollout`, seeded with the run's seed; P3ATTracker-HAPI-v0 is
   evaluated on P3ATTrackerEval-HAPI-v0). A run records success, steps to goal, environment steps used and
   training wall time. Tables give 95% intervals: Wilson for success rates, Student t for mean steps to goal.
+- **``--starts N``**: evaluate every policy from N starts of the task's start distribution instead of the one
+  evaluation start, the same N starts for every algorithm, seed and budget (:func:`evaluation_starts`):
+  MountainCar-HAPI-v0 and its noisy models, p0 ~ U[-0.6, -0.4], v0 = 0 (Gymnasium's start distribution), as the
+  21 grid starts p0 = -0.60, -0.59, ..., -0.40 when N = 21 (their optimal steps are known for Model 1, REFERENCE.md),
+  else N seeded draws; every other task, N seeded resets of its own reset distribution (seeds 10,000 to
+  10,000 + N - 1; P3ATTracker-HAPI-v0 from its random collection starts, on the noise-free 400-step evaluation env).
+  Rates and steps then pool the runs' rollouts (runs x N). The report adds the **env steps to near-optimal**: the
+  first budget (or learning-curve point) at which success >= 0.9 and the mean steps to goal over the successful
+  rollouts is within 1.1 x the reference: the starts' mean optimum where known (MountainCar-HAPI-v0's grid;
+  MountainCar-v0 through GoalReward: 97.66, the optimum averaged over its start distribution), else the best
+  mean steps any algorithm and budget of the comparison reached with success >= 0.9.
 - **Steps to 0.9 success**: the first evaluation step at which the success rate across seeds reaches 0.9
   (baselines: along the zoo-budget learning curve, and for the multiples of HAPI's also at the smaller budget's
   runs; HAPI: the first scale that reaches it).
@@ -38,6 +49,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -54,15 +66,114 @@ from sb3_hapi.experiments.configs import config_dir
 from sb3_hapi.experiments.sweep import format_interval, markdown_table, run_sweep, summarise, t_interval, wilson_interval
 from sb3_hapi.experiments.zoo import HAPI_ALGOS, HapiExperimentManager, register
 
-__all__ = ["EVAL_ENVS", "GoalCurveCallback", "main", "run_one", "run_task", "scale_budget"]
+__all__ = ["EVAL_ENVS", "MOUNTAIN_CAR_GRID", "REFERENCE_MEAN_OPTIMUM", "GoalCurveCallback", "Start", "evaluate_starts",
+           "evaluation_starts", "main", "make_eval_env", "near_optimal_reference", "run_one", "run_task", "scale_budget"]
 
 #: Tasks whose evaluation start lives in another registered env.
 EVAL_ENVS: dict[str, str] = {"P3ATTracker-HAPI-v0": "P3ATTrackerEval-HAPI-v0"}
+#: Keyword arguments that give an evaluation env the task's start distribution (``--starts``).
+RANDOM_START_KWARGS: dict[str, dict[str, Any]] = {"P3ATTrackerEval-HAPI-v0": {"start": "random"}}
+#: MountainCar-HAPI-v0's 21 grid starts (p0, optimal steps to the goal from (p0, 0)), REFERENCE.md.
+MOUNTAIN_CAR_GRID: tuple[tuple[float, int], ...] = tuple(zip(
+    [round(-0.6 + 0.01 * i, 2) for i in range(21)],
+    (98, 98, 97, 97, 97, 96, 96, 95, 92, 88, 86, 84, 82, 81, 80, 79, 78, 77, 77, 76, 75), strict=True))
+#: Optimal steps averaged over a task's own start distribution, where only the mean is known (REFERENCE.md).
+REFERENCE_MEAN_OPTIMUM: dict[str, float] = {"MountainCar-v0": 97.66}
+MOUNTAIN_CAR_ENTRY = "hapi_envs.mountain_car:MountainCarEnv"
+START_SEED = 10_000
+NEAR_OPTIMAL_FACTOR = 1.1
 EPISODE_CALLBACK = "stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes"
 SUCCESS_TARGET = 0.9
 
 Rows = list[dict[str, Any]]
 METRICS = ("success", "steps_to_goal", "env_steps", "train_s", "tracking_error")
+
+
+# ------------------------------------------------------------------------------------ start distributions
+@dataclass(frozen=True)
+class Start:
+    """One evaluation start: ``reset(seed=seed, options={"state": state})`` (no options when ``state`` is None)."""
+
+    seed: int
+    state: tuple[float, ...] | None = None
+    optimum: float | None = None
+    """Optimal steps to the goal from this start, where known."""
+
+    @property
+    def options(self) -> dict[str, Any] | None:
+        return None if self.state is None else {"state": list(self.state)}
+
+
+def evaluation_starts(env_id: str, n: int, seed: int = START_SEED) -> list[Start]:
+    """``n`` starts of ``env_id``'s start distribution (see the module docstring, ``--starts``)."""
+    if n < 1:
+        raise ValueError(f"the number of starts must be >= 1, got {n}")
+    register()
+    if gym.spec(env_id).entry_point != MOUNTAIN_CAR_ENTRY:
+        return [Start(seed + i) for i in range(n)]  # the env's own reset distribution
+    if n == len(MOUNTAIN_CAR_GRID):
+        known = env_id == "MountainCar-HAPI-v0"  # the optima are for Model 1's deterministic dynamics
+        return [Start(seed + i, (p, 0.0), float(opt) if known else None) for i, (p, opt) in enumerate(MOUNTAIN_CAR_GRID)]
+    positions = np.random.default_rng(seed).uniform(-0.6, -0.4, size=n)
+    return [Start(seed + i, (float(p), 0.0)) for i, p in enumerate(positions)]
+
+
+def make_eval_env(env_id: str, config: Mapping[str, Any] | None = None, random_start: bool = False) -> gym.Env:
+    """The env policies of ``env_id`` are evaluated on, wrapped with the config's rl-zoo3 ``env_wrapper`` if any.
+
+    :param random_start: draw starts from the task's start distribution (P3-AT: its collection starts).
+    """
+    from rl_zoo3.utils import get_wrapper_class
+
+    register()
+    eval_id = EVAL_ENVS.get(env_id, env_id)
+    env = gym.make(eval_id, **(RANDOM_START_KWARGS.get(eval_id, {}) if random_start else {}))
+    wrapper = get_wrapper_class(dict(config or {}))
+    return wrapper(env) if wrapper is not None else env
+
+
+def evaluate_starts(model: Any, env: gym.Env, starts: Sequence[Start]) -> list[dict[str, Any]]:
+    """One greedy :func:`goal_rollout` of ``model`` per start: ``[{"success", "steps", "optimum", "tracking_error"}]``."""
+    rollouts = []
+    for start in starts:
+        result = goal_rollout(model, env, seed=start.seed, options=start.options)
+        rollouts.append({"success": bool(result.success), "steps": int(result.steps), "optimum": start.optimum,
+                         "tracking_error": float(result.tracking_error)})
+    return rollouts
+
+
+def rollout_summary(rollouts: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Success rate, mean steps to goal (successes) and mean optimum of those successes' starts (None if unknown)."""
+    reached = [r for r in rollouts if r["success"]]
+    optima = [float(r["optimum"]) for r in reached if r.get("optimum") is not None]
+    return {"success": len(reached) / len(rollouts) if rollouts else math.nan,
+            "steps_to_goal": float(np.mean([r["steps"] for r in reached])) if reached else None,
+            "optimum": float(np.mean(optima)) if reached and len(optima) == len(reached) else None}
+
+
+def near_optimal_reference(env_id: str, cells: Sequence[Mapping[str, Any]]) -> tuple[str, float | None]:
+    """How the near-optimal measure's reference is set for ``env_id``, and its value where it is one number.
+
+    ``cells`` are :func:`rollout_summary` results of every algorithm and budget. ``("per start", None)``: each
+    cell is compared with the mean optimum of its own successful starts; otherwise a mean (MountainCar-v0's known
+    average optimum) or the best mean steps to goal of the cells with success >= 0.9 (any success if none).
+    """
+    if cells and all(c.get("optimum") is not None for c in cells if c.get("steps_to_goal") is not None):
+        if any(c.get("steps_to_goal") is not None for c in cells):
+            return "per start", None
+    if env_id in REFERENCE_MEAN_OPTIMUM:
+        return "known mean optimum", REFERENCE_MEAN_OPTIMUM[env_id]
+    good = [c["steps_to_goal"] for c in cells if c.get("steps_to_goal") is not None and c["success"] >= SUCCESS_TARGET]
+    some = [c["steps_to_goal"] for c in cells if c.get("steps_to_goal") is not None]
+    best = min(good or some, default=None)
+    return ("best reached (success >= 0.9)" if good else "best reached"), best
+
+
+def is_near_optimal(cell: Mapping[str, Any], reference: float | None, factor: float = NEAR_OPTIMAL_FACTOR) -> bool:
+    """Success >= 0.9 and mean steps to goal within ``factor`` x the reference (the cell's own optimum if None)."""
+    steps = cell.get("steps_to_goal")
+    target = cell.get("optimum") if reference is None else reference
+    return steps is not None and target is not None and cell["success"] >= SUCCESS_TARGET and steps <= factor * target
 
 
 # ------------------------------------------------------------------------------------ one run
@@ -88,28 +199,46 @@ class GoalCurveCallback(BaseCallback):
     """Every ``every`` environment steps, one greedy :func:`goal_rollout` of the current model (a learning curve).
 
     Points are recorded at the nominal steps ``every, 2 every, ...`` (a vectorised env passes them in strides
-    of ``n_envs``), so that the curves of different seeds share their x values.
+    of ``n_envs``), so that the curves of different seeds share their x values. With ``starts`` (and the
+    ``eval_env`` to roll out on), each point evaluates every start (``rollouts``) and records ``train_s``, the
+    training wall time so far without the evaluations.
     """
 
-    def __init__(self, eval_env_id: str, seed: int, every: int, verbose: int = 0):
+    def __init__(self, eval_env_id: str, seed: int, every: int, verbose: int = 0, *,
+                 starts: Sequence[Start] | None = None, eval_env: gym.Env | None = None):
         super().__init__(verbose)
         if every < 1:
             raise ValueError(f"every must be a positive number of steps, got {every}")
         self.eval_env_id, self.seed, self.every = eval_env_id, seed, int(every)
+        self.starts, self.eval_env = starts, eval_env
         self.next_eval = self.every
         self.points: list[dict[str, Any]] = []
+        self._started = time.perf_counter()
+        self._eval_s = 0.0
+
+    def _on_training_start(self) -> None:
+        self._started, self._eval_s = time.perf_counter(), 0.0
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self.next_eval:
-            result = goal_rollout(_GreedyPolicy(self.model), self.eval_env_id, seed=self.seed)
-            self.points.append(_point(self.next_eval, result))
+            if self.starts is None:
+                result = goal_rollout(_GreedyPolicy(self.model), self.eval_env_id, seed=self.seed)
+                self.points.append(_point(self.next_eval, result))
+            else:
+                begin = time.perf_counter()
+                train_s = begin - self._started - self._eval_s
+                env = self.eval_env if self.eval_env is not None else make_eval_env(self.eval_env_id, random_start=True)
+                rollouts = evaluate_starts(_GreedyPolicy(self.model), env, self.starts)
+                self.points.append({"env_steps": self.next_eval, **rollout_summary(rollouts), "train_s": train_s,
+                                    "rollouts": rollouts})
+                self._eval_s += time.perf_counter() - begin
             while self.next_eval <= self.num_timesteps:
                 self.next_eval += self.every
         return True
 
 
 def run_one(algo: str, env_id: str, seed: int, budget: int | None, config: Mapping[str, Any], *,
-            eval_every: int | None = None, log_folder: str | None = None) -> dict[str, Any]:
+            eval_every: int | None = None, log_folder: str | None = None, starts: int | None = None) -> dict[str, Any]:
     """Train ``algo`` on ``env_id`` with the rl-zoo3 hyperparameters ``config`` and evaluate it; return the record.
 
     :param budget: environment steps (rl-zoo3's ``n_timesteps``); ``None``: the config's own ``n_timesteps``
@@ -118,6 +247,10 @@ def run_one(algo: str, env_id: str, seed: int, budget: int | None, config: Mappi
     :param eval_every: also evaluate every ``eval_every`` steps during training (``curve``); not for HAPI
         algorithms, whose policy is fitted at the end of ``learn()``.
     :param log_folder: rl-zoo3's log folder (``<log_folder>/<algo>/<env>_<n>/``); ``None``: a temporary one.
+    :param starts: evaluate (at the end and along the curve) from this many starts of the task's start
+        distribution (:func:`evaluation_starts`), adding ``rollouts`` (one ``{"success", "steps", "optimum",
+        "tracking_error"}`` per start) to the record and its curve points; ``success`` and ``steps_to_goal``
+        are then their rate and mean. ``None``: one rollout from the evaluation start.
     :return: ``{"eval_env_id", "env_steps", "train_s", "success", "steps_to_goal" (None on failure),
         "tracking_error", "curve": [{"env_steps", "success", "steps_to_goal"}, ...], "run_dir"}`` plus
         ``tree_nodes``, ``collection_s`` and ``fit_s`` for the HAPI algorithms.
@@ -140,8 +273,11 @@ def run_one(algo: str, env_id: str, seed: int, budget: int | None, config: Mappi
             model = setup[0]
             curve = None
             callbacks: list[BaseCallback] = list(manager.callbacks)
+            start_list = None if starts is None else evaluation_starts(env_id, starts)
+            eval_env = None if starts is None else stack.enter_context(
+                contextlib.closing(make_eval_env(env_id, config, random_start=True)))
             if eval_every is not None and algo not in HAPI_ALGOS:
-                curve = GoalCurveCallback(eval_env_id, seed, eval_every)
+                curve = GoalCurveCallback(eval_env_id, seed, eval_every, starts=start_list, eval_env=eval_env)
                 callbacks.append(curve)
             start = time.perf_counter()
             with threadpool_limits(limits=1, user_api="blas"):
@@ -151,9 +287,14 @@ def run_one(algo: str, env_id: str, seed: int, budget: int | None, config: Mappi
         assert model.env is not None
         model.env.close()
         result = goal_rollout(_GreedyPolicy(model), eval_env_id, seed=seed)
+        rollouts = None
+        if start_list is not None and eval_env is not None:
+            rollouts = evaluate_starts(_GreedyPolicy(model), eval_env, start_list)
         points = list(curve.points) if curve is not None else []
         if curve is not None and (not points or points[-1]["env_steps"] < manager.n_timesteps):
-            points.append(_point(manager.n_timesteps, result))
+            final = _point(manager.n_timesteps, result) if rollouts is None else {
+                "env_steps": manager.n_timesteps, **rollout_summary(rollouts), "train_s": train_s, "rollouts": rollouts}
+            points.append(final)
         record: dict[str, Any] = {
             "eval_env_id": eval_env_id,
             "env_steps": int(model.num_timesteps),
@@ -164,6 +305,10 @@ def run_one(algo: str, env_id: str, seed: int, budget: int | None, config: Mappi
             "curve": points,
             "run_dir": manager.save_path if log_folder is not None else None,
         }
+        if rollouts is not None:
+            summary = rollout_summary(rollouts)
+            record.update(success=summary["success"], steps_to_goal=summary["steps_to_goal"], rollouts=rollouts,
+                          tracking_error=float(np.mean([r["tracking_error"] for r in rollouts])))
         tree = getattr(model, "tree", None)
         if tree is not None:
             record.update(tree_nodes=len(tree), collection_s=model.collection_time, fit_s=model.fit_time)  # type: ignore[attr-defined]
@@ -173,7 +318,7 @@ def run_one(algo: str, env_id: str, seed: int, budget: int | None, config: Mappi
 def run_task(task: Mapping[str, Any]) -> dict[str, Any]:
     """:func:`run_one` on a sweep task ``{"algo", "env_id", "seed", "budget", "config", "eval_every", "log_folder", ...}``."""
     return run_one(task["algo"], task["env_id"], task["seed"], task["budget"], task["config"],
-                   eval_every=task.get("eval_every"), log_folder=task.get("log_folder"))
+                   eval_every=task.get("eval_every"), log_folder=task.get("log_folder"), starts=task.get("starts"))
 
 
 # ------------------------------------------------------------------------------------ configs and budgets
@@ -238,8 +383,25 @@ def _display(name: str) -> str:
     return algo.upper() if conf == algo else f"{algo.upper()} [{conf}]"
 
 
+def _per_rollout(items: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """Records (or curve points) evaluated from several starts (``--starts``), as one entry per rollout."""
+    expanded: list[Mapping[str, Any]] = []
+    for item in items:
+        rollouts = item.get("rollouts")
+        if not rollouts:
+            expanded.append(item)
+            continue
+        expanded += [{**item, "success": r["success"], "steps_to_goal": r["steps"] if r["success"] else None,
+                      "tracking_error": r["tracking_error"]} for r in rollouts]
+    return expanded
+
+
+def _rollouts(items: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    return [rollout for item in items for rollout in item.get("rollouts") or []]
+
+
 def _curve(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Success rate and steps to goal across seeds at each evaluation step of the runs' learning curves."""
+    """Success rate and steps to goal across seeds (and starts) at each evaluation step of the runs' learning curves."""
     by_step: dict[int, list[Mapping[str, Any]]] = {}
     for record in records:
         for point in record.get("curve") or []:
@@ -247,7 +409,11 @@ def _curve(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     rows = []
     for step in sorted(by_step):
         points = by_step[step]
-        rows.append(_rate_row(float(step), [p["success"] for p in points], [p["steps_to_goal"] for p in points]))
+        row = _rate_row(float(step), [p["success"] for p in _per_rollout(points)],
+                        [p["steps_to_goal"] for p in _per_rollout(points)])
+        if _rollouts(points):
+            row["quality"] = rollout_summary(_rollouts(points))
+        rows.append(row)
     return rows
 
 
@@ -337,8 +503,10 @@ def _summaries(records: Sequence[Mapping[str, Any]], algos: Sequence[str]) -> tu
             every_run = [r for r in records if _name(r) == name and r.get("variant") == variant]
             # a failed run (an exception, listed in the report) produced no policy: it counts as unsuccessful
             scored = [r if r.get("status", "ok") == "ok" else {**r, "status": "ok", "success": False} for r in every_run]
+            scored = _per_rollout(scored)  # --starts: rates and steps pool the runs' rollouts
             row = summarise(scored, by=["label"], metrics=METRICS)[0]
             row["name"], row["failed"] = display, len(every_run) - len(_ok(every_run))
+            row["runs"], row["rollouts_n"] = len(every_run), len(scored)
             row["hapi"] = algo in HAPI_ALGOS
             table_rows.append(row)
             ok = _ok(every_run)
@@ -347,12 +515,16 @@ def _summaries(records: Sequence[Mapping[str, Any]], algos: Sequence[str]) -> tu
                 continue
             final = _rate_row(float(np.mean([r["env_steps"] for r in ok])), [r["success"] for r in scored],
                               [r.get("steps_to_goal") for r in scored])
+            if _rollouts(ok):
+                final["quality"] = rollout_summary(_rollouts(ok))
+            row["quality_points"] = [final] if algo in HAPI_ALGOS or variant != "zoo" else []
             if algo in HAPI_ALGOS:
                 hapi_points.append(final)
                 hapi_rows.append(row)
             elif variant == "zoo":
                 curve = _curve(ok)
                 row["to_target"] = _reaching(curve)
+                row["quality_points"] = curve
                 evidence += curve
                 zoo_row = row
                 series.append({"name": name, "label": f"{display} ({row['label']}, learning curve)", "rows": curve,
@@ -367,6 +539,7 @@ def _summaries(records: Sequence[Mapping[str, Any]], algos: Sequence[str]) -> tu
         if hapi_points:
             for row in hapi_rows:
                 row["to_target"] = _reaching(hapi_points)
+                row["quality_points"] = hapi_points
             labels = ", ".join(row["label"] for row in hapi_rows)
             series.append({"name": name, "label": f"{display} ({labels})", "rows": hapi_points, "curve": False,
                            "marker": "o"})
@@ -380,6 +553,23 @@ def _steps_cell(row: Mapping[str, Any]) -> str:
 def _target_cell(row: Mapping[str, Any]) -> str:
     first, held = row["to_target"]
     return f"{_fmt_steps(first)} ({_fmt_steps(held)})"
+
+
+def _near_optimal_column(table_rows: Rows, env_id: str) -> tuple[str, Any] | None:
+    """The ``--starts`` quality column: env steps to near-optimal per row, and how its reference was set."""
+    points = [p for row in table_rows for p in row.get("quality_points", []) if "quality" in p]
+    if not points:
+        return None
+    kind, reference = near_optimal_reference(env_id, [p["quality"] for p in points])
+    what = "the per-start optima" if reference is None else f"{kind}: {reference:.1f}"
+    title = f"env steps to near-optimal (success >= {SUCCESS_TARGET}, steps <= {NEAR_OPTIMAL_FACTOR} x {what})"
+
+    def cell(row: Mapping[str, Any]) -> str:
+        mine = sorted((p for p in row.get("quality_points", []) if "quality" in p), key=lambda p: p["env_steps"])
+        first = next((p for p in mine if is_near_optimal(p["quality"], reference)), None)
+        return "-" if first is None else _fmt_steps(first["env_steps"])
+
+    return title, cell
 
 
 def _efficiency_lines(table_rows: Rows, reference: str) -> list[str]:
@@ -409,8 +599,8 @@ def _efficiency_lines(table_rows: Rows, reference: str) -> list[str]:
 
 
 def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Sequence[str], out: Path, command: str,
-                 elapsed_s: float, workers: int, matched: tuple[str, int] | None) -> None:
-    """Write ``results.md`` and the two PNG plots from the comparison's records."""
+                 elapsed_s: float, workers: int, matched: tuple[str, int] | None, starts: int | None = None) -> None:
+    """Write ``results.md`` and the two PNG plots from the comparison's records (``starts``: ``--starts``)."""
     table_rows, series = _summaries(records, algos)
     out.mkdir(parents=True, exist_ok=True)
     eval_env = EVAL_ENVS.get(env_id, env_id)
@@ -425,11 +615,26 @@ def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Seque
         "training wall time s, mean": lambda r: f"{r['train_s_mean']:.1f}",
         f"env steps to success >= {SUCCESS_TARGET}: first (held from)": _target_cell,
     }
+    if starts is not None:
+        def runs_x_starts(row: Mapping[str, Any]) -> str:
+            failed = f" ({row['failed']} failed)" if row["failed"] else ""
+            return f"{row['runs']} x {row['rollouts_n'] // max(row['runs'], 1)}{failed}"
+
+        columns = {("runs x starts" if key == "runs" else key): (runs_x_starts if key == "runs" else value)
+                   for key, value in columns.items()}
+        near_optimal = _near_optimal_column(table_rows, env_id)
+        if near_optimal is not None:
+            columns[near_optimal[0]] = near_optimal[1]
     if any(r.get("tracking_error") for r in records):  # the P3-AT tracker: Table III's summed |y - 5| per rollout
         columns["summed tracking error [95% CI]"] = lambda r: format_interval(r, "tracking_error", ".1f")
     table = markdown_table(table_rows, columns)
     run_s = sum(float(r.get("wall_s") or 0.0) for r in records)
     failures = [r for r in records if r.get("status") == "failed"]
+    evaluation = (f"one greedy rollout (`predict(deterministic=True)`) from the evaluation start of `{eval_env}`, "
+                  "seeded with the run's seed, gives *success* and *steps to goal*")
+    if starts is not None:
+        evaluation = (f"{_starts_description(env_id, starts)} (one greedy rollout each, the same starts for every "
+                      "run) give *success* and *steps to goal*, pooled over runs x starts")
     lines = [
         f"# {', '.join(_display(name) for name in algos)} on {env_id}",
         "",
@@ -438,9 +643,8 @@ def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Seque
         "a rerun resumes from `records.jsonl`).",
         "",
         "Protocol (`python -m sb3_hapi.compare --help`): each run trains with the algorithm's rl-zoo3 entry in "
-        "`zoo_configs/<algo>.yml` for its env (`ALGO [conf]`: `zoo_configs/<conf>.yml`), then one greedy rollout "
-        f"(`predict(deterministic=True)`) from the evaluation start of `{eval_env}`, seeded with the run's seed, "
-        "gives *success* and *steps to goal*. *env steps* are the environment steps used for training; the wall "
+        f"`zoo_configs/<algo>.yml` for its env (`ALGO [conf]`: `zoo_configs/<conf>.yml`), then {evaluation}. "
+        "*env steps* are the environment steps used for training; the wall "
         "time covers training only, on one thread per run. A failed run (an exception, listed at the end) counts "
         "as unsuccessful. Success rates: Wilson 95% intervals; steps to goal: mean over the successful runs with "
         f"a Student-t 95% interval. *Env steps to success >= {SUCCESS_TARGET}*: baselines, the first evaluation "
@@ -463,6 +667,20 @@ def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Seque
         lines += [f"- {_display(_name(r))} {r['label']} seed {r['seed']}: {r.get('error', '')[:200]}" for r in failures]
         lines.append("")
     (out / "results.md").write_text("\n".join(lines))
+
+
+def _starts_description(env_id: str, n: int) -> str:
+    """Which starts ``--starts n`` used, in words, for the report."""
+    starts = evaluation_starts(env_id, n)
+    if starts[0].state is not None and n == len(MOUNTAIN_CAR_GRID):
+        known = " (optimal steps known per start, REFERENCE.md)" if starts[0].optimum is not None else ""
+        return f"the {n} grid starts p0 = -0.60, -0.59, ..., -0.40, v0 = 0{known}"
+    if starts[0].state is not None:
+        return f"{n} starts p0 ~ U[-0.6, -0.4], v0 = 0 (drawn with seed {START_SEED})"
+    eval_id = EVAL_ENVS.get(env_id, env_id)
+    kwargs = RANDOM_START_KWARGS.get(eval_id)
+    where = f"`{eval_id}`" + (f" with {kwargs}" if kwargs else "")
+    return f"{n} seeded resets (seeds {START_SEED:,} to {START_SEED + n - 1:,}) of {where}'s start distribution"
 
 
 # ------------------------------------------------------------------------------------ command line
@@ -503,6 +721,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--matched-to", default="hklspi",
                         help="the --algos entry whose mean env steps (scale 1) set the baselines' second budget; 'none': skip")
     parser.add_argument("--curve-points", type=int, default=20, help="evaluations along each zoo-budget baseline run")
+    parser.add_argument("--starts", type=int, default=None, metavar="N",
+                        help="evaluate every policy from N starts of the task's start distribution (21 on "
+                             "MountainCar-HAPI-v0: its grid, with known optima); default: one rollout from the "
+                             "evaluation start")
     parser.add_argument("--workers", type=int, default=2, help="parallel runs (processes; 1 runs inline)")
     return parser
 
@@ -516,6 +738,8 @@ def main(argv: list[str] | None = None) -> None:
     if unknown:
         raise SystemExit(f"--baseline-seeds names {', '.join(unknown)}, which is not a baseline in --algos")
     counts = (args.seeds, *baseline_seeds.values(), args.curve_points)
+    if args.starts is not None and args.starts < 1:
+        raise SystemExit(f"--starts must be >= 1, got {args.starts}")
     if min(counts) < 1 or args.budget_scale <= 0 or min(args.hapi_scales) <= 0:
         raise SystemExit("--seeds, --baseline-seeds and --curve-points must be >= 1, --budget-scale and --hapi-scales > 0")
     out: Path = args.out or default_out(args.env, args.log_folder)
@@ -535,7 +759,7 @@ def main(argv: list[str] | None = None) -> None:
         log_folder = args.log_folder / args.env / "-".join([variant, *named.values()]) / f"seed{seed}"
         return {"algo": algo, **named, "env_id": args.env, "seed": seed, "variant": variant, "label": label,
                 "budget": budget, "config": configs[name] if config is None else config, "eval_every": eval_every,
-                "log_folder": str(log_folder)}
+                "log_folder": str(log_folder), **({} if args.starts is None else {"starts": args.starts})}
 
     seeds = range(args.seeds)
     hapi_tasks = []
@@ -562,7 +786,7 @@ def main(argv: list[str] | None = None) -> None:
     if baseline_tasks:
         records = [*records, *run_sweep(baseline_tasks, run_task, records_path, workers=args.workers)]
     write_report(records, args.env, args.algos, out, command, time.perf_counter() - start, args.workers,
-                 None if matched is None else (args.matched_to, matched))
+                 None if matched is None else (args.matched_to, matched), args.starts)
     print(f"wrote {out / 'results.md'} and its plots ({len(records)} runs, {time.perf_counter() - start:.0f} s)")
 
 
