@@ -75,6 +75,10 @@ class Task:
     episodes: tuple[int, ...]
     budgets: Mapping[str, int]
     starts: int = 20
+    hapi_seeds: int | None = None
+    """At most this many HKLSPI/KLSPI seeds (None: ``--seeds``)."""
+    slow_from: int | None = None
+    """HAPI budgets of at least this many episodes run after the baselines (minutes each on a shared CPU)."""
 
 
 TASKS: dict[str, Task] = {
@@ -82,8 +86,9 @@ TASKS: dict[str, Task] = {
                                 {"dqn": 120_000, "ppo": 200_000}, starts=21),
     "MountainCar-v0": Task("MountainCar-v0", "MountainCar-v0 + GoalReward", (5, 10, 30),
                            {"dqn": 120_000, "ppo": 200_000}),
+    # HKLSPI's online solves cost minutes per 2,000-step episode here (5 min at N = 1 on the shared machine)
     "MountainCar3D-HAPI-v0": Task("MountainCar3D-HAPI-v0", "MountainCar3D-HAPI-v0 (4-D)", (1, 2),
-                                  {"dqn": 100_000, "ppo": 200_000}),
+                                  {"dqn": 100_000, "ppo": 200_000}, hapi_seeds=2, slow_from=2),
     "P3ATTracker-HAPI-v0": Task("P3ATTracker-HAPI-v0", "P3-AT tracker", (100, 300, 1000),
                                 {"dqn": 30_000, "ppo": 100_000}),
 }
@@ -157,16 +162,20 @@ def run_any(task: Mapping[str, Any]) -> dict[str, Any]:
 
 def make_tasks(names: Sequence[str], algos: Sequence[str], seeds: int, baseline_seeds: int,
                quick: bool) -> list[dict[str, Any]]:
-    """The sweep's tasks: HAPI first (seconds), then the baselines seed by seed (so every cell fills early)."""
+    """The sweep's tasks: HAPI first (seconds), then the baselines seed by seed (so every cell fills early), then
+    the slow HAPI budgets (:attr:`Task.slow_from`)."""
     tasks: list[dict[str, Any]] = []
+    slow: list[dict[str, Any]] = []
     hapi_algos = [a for a in HAPI if a in algos]
     for name in names:
         spec = TASKS[name]
         starts = QUICK_STARTS if quick else spec.starts
         episodes = (QUICK_EPISODES[name],) if quick else spec.episodes
-        if hapi_algos:
-            tasks += [{"kind": "hapi", "env_id": spec.env_id, "episodes": n, "seed": seed, "starts": starts,
-                       "algos": hapi_algos} for n in episodes for seed in range(1 if quick else seeds)]
+        n_seeds = 1 if quick else min(seeds, spec.hapi_seeds or seeds)
+        for n in episodes if hapi_algos else ():
+            late = not quick and spec.slow_from is not None and n >= spec.slow_from
+            (slow if late else tasks).extend({"kind": "hapi", "env_id": spec.env_id, "episodes": n, "seed": seed,
+                                              "starts": starts, "algos": hapi_algos} for seed in range(n_seeds))
     for seed in range(1 if quick else baseline_seeds):
         for name in names:
             spec = TASKS[name]
@@ -174,7 +183,7 @@ def make_tasks(names: Sequence[str], algos: Sequence[str], seeds: int, baseline_
                 budget = QUICK_BUDGET if quick else spec.budgets[algo]
                 tasks.append({"kind": "baseline", "algo": algo, "env_id": spec.env_id, "budget": budget, "seed": seed,
                               "starts": QUICK_STARTS if quick else spec.starts})
-    return tasks
+    return tasks + slow
 
 
 def drop_records(path: Path, algos: Sequence[str]) -> int:
@@ -216,7 +225,8 @@ def cells(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             for algo in HAPI:
                 if algo in record:
                     result = record[algo]
-                    add(record["env_id"], algo, record["episodes"], f"{record['episodes']} episodes",
+                    episodes = record["episodes"]
+                    add(record["env_id"], algo, episodes, f"{episodes} episode{'s' if episodes != 1 else ''}",
                         result["env_steps"], result["train_s"], result["rollouts"])
         else:
             for point in record["curve"]:
@@ -230,10 +240,12 @@ def cells(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     return result
 
 
-def _interval(values: Sequence[float], spec: str) -> str:
+def _interval(values: Sequence[float], spec: str, floor: float | None = 0.0) -> str:
+    """``mean [lo, hi]`` (Student t), the lower bound clipped at ``floor`` (counts and times are not negative)."""
     if not values:
         return "-"
     lo, hi = t_interval(values)
+    lo = lo if floor is None else max(lo, floor)
     mean = float(np.mean(values))
     return f"{mean:{spec}}" if math.isnan(lo) else f"{mean:{spec}} [{lo:{spec}}, {hi:{spec}}]"
 
@@ -250,13 +262,16 @@ def _over_optimum(cell: Mapping[str, Any]) -> str:
     if reached and all(r.get("optimum") is not None for r in reached):
         return _interval([r["steps"] - r["optimum"] for r in reached], ".1f")
     if reached and mean_optimum is not None:
-        return _interval([r["steps"] - mean_optimum for r in reached], ".1f") + " (vs the mean)"
+        return _interval([r["steps"] - mean_optimum for r in reached], ".1f", floor=None) + " (vs the mean)"
     return "-"
 
 
 def _near_optimal_lines(task_cells: Sequence[Mapping[str, Any]], env_id: str) -> list[str]:
     kind, reference = near_optimal_reference(env_id, task_cells)
-    what = "each cell's mean optimum over its successful starts" if reference is None else f"{kind}, {reference:.1f} steps"
+    if reference is not None:
+        what = f"{kind}, {reference:.1f} steps"
+    else:
+        what = "each cell's mean optimum over its successful starts" if kind == "per start" else "none, no success"
     lines = [f"Env steps to near-optimal (success >= {SUCCESS_TARGET} and mean steps to goal <= {NEAR_OPTIMAL_FACTOR} x "
              f"the reference: {what}):", ""]
     for algo in dict.fromkeys(c["algo"] for c in task_cells):
@@ -363,7 +378,9 @@ def _plot(all_cells: Sequence[Mapping[str, Any]], out: Path, stem: str) -> list[
             if kind == "success":
                 ax.set_ylim(-0.03, 1.03)
         axes[0][0].set_ylabel(ylabel)
-        axes[0][-1].legend(fontsize="small")
+        labelled = [ax for ax in axes[0] if ax.get_legend_handles_labels()[0]]
+        if labelled:  # the panel with the most algorithms carries the legend
+            max(labelled, key=lambda ax: len(ax.get_legend_handles_labels()[0])).legend(fontsize="small")
         fig.tight_layout()
         path = out / f"{stem}_{kind}.png"
         fig.savefig(path, dpi=100)
@@ -380,7 +397,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS))
     parser.add_argument("--algos", nargs="+", choices=[*HAPI, *BASELINES], default=[*HAPI, *BASELINES])
     parser.add_argument("--seeds", type=int, default=3, help="HKLSPI/KLSPI seeds per budget (default 3)")
-    parser.add_argument("--baseline-seeds", type=int, default=2, help="DQN/PPO seeds (default 2)")
+    parser.add_argument("--baseline-seeds", type=int, default=1,
+                        help="DQN/PPO seeds (default 1: minutes per run on the shared 2-core machine; more where it fits)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--rerun", action="store_true", help="drop the records of --algos first and run them again")
     parser.add_argument("--report-only", action="store_true", help="render the report from the records, run nothing")

@@ -561,7 +561,10 @@ def _near_optimal_column(table_rows: Rows, env_id: str) -> tuple[str, Any] | Non
     if not points:
         return None
     kind, reference = near_optimal_reference(env_id, [p["quality"] for p in points])
-    what = "the per-start optima" if reference is None else f"{kind}: {reference:.1f}"
+    if reference is not None:
+        what = f"{kind}: {reference:.1f}"
+    else:
+        what = "the per-start optima" if kind == "per start" else "no reference: no success"
     title = f"env steps to near-optimal (success >= {SUCCESS_TARGET}, steps <= {NEAR_OPTIMAL_FACTOR} x {what})"
 
     def cell(row: Mapping[str, Any]) -> str:
