@@ -41,6 +41,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from hapi_envs import register_envs
 from sb3_hapi.experiments.compare import (
     NEAR_OPTIMAL_FACTOR,
     REFERENCE_MEAN_OPTIMUM,
@@ -109,8 +110,9 @@ def constructor_kwargs(env_id: str, algo: str) -> dict[str, Any]:
 
 
 def make_train_env(env_id: str) -> gym.Env:
-    """The training env: MountainCar-v0 through GoalReward, the others as registered."""
-    env = make_eval_env(env_id)
+    """The training (collection) env: MountainCar-v0 through GoalReward, the others as registered."""
+    register_envs()
+    env = gym.make(env_id)
     return env if env_id != "MountainCar-v0" else _goal_reward(env)
 
 
@@ -187,13 +189,17 @@ def make_tasks(names: Sequence[str], algos: Sequence[str], seeds: int, baseline_
     return tasks + slow
 
 
-def drop_records(path: Path, algos: Sequence[str]) -> int:
-    """Remove the records of ``algos`` (HAPI: the paired HKLSPI/KLSPI runs) from ``path``; return how many."""
+def drop_records(path: Path, algos: Sequence[str], env_ids: Sequence[str] | None = None) -> int:
+    """Remove the records of ``algos`` (HAPI: the paired HKLSPI/KLSPI runs) on ``env_ids`` (None: all) from ``path``.
+
+    :return: how many lines were removed.
+    """
     if not path.exists():
         return 0
     lines = [line for line in path.read_text().splitlines() if line.strip()]
     records = load_records(path, latest=False)
-    keep = [line for line, record in zip(lines, records, strict=True) if not _belongs(record, algos)]
+    keep = [line for line, record in zip(lines, records, strict=True)
+            if not (_belongs(record, algos) and (env_ids is None or record.get("env_id") in env_ids))]
     path.write_text("".join(line + "\n" for line in keep))
     return len(lines) - len(keep)
 
@@ -411,7 +417,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--baseline-seeds", type=int, default=1,
                         help="DQN/PPO seeds (default 1: minutes per run on the shared 2-core machine; more where it fits)")
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--rerun", action="store_true", help="drop the records of --algos first and run them again")
+    parser.add_argument("--rerun", action="store_true",
+                        help="drop the records of --algos on --tasks first and run them again")
     parser.add_argument("--report-only", action="store_true", help="render the report from the records, run nothing")
     args = parser.parse_args(argv)
     stem = "generality_quick" if args.quick else "generality"
@@ -420,7 +427,8 @@ def main(argv: list[str] | None = None) -> None:
     command = "python benchmarks/generality.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     if not args.report_only:
         if args.rerun:
-            print(f"dropped {drop_records(records_path, args.algos)} record(s) of {' '.join(args.algos)}")
+            dropped = drop_records(records_path, args.algos, args.tasks)
+            print(f"dropped {dropped} record(s) of {' '.join(args.algos)} on {' '.join(args.tasks)}")
         tasks = make_tasks(args.tasks, args.algos, args.seeds, args.baseline_seeds, args.quick)
         run_sweep(tasks, run_any, records_path, workers=args.workers)
     records = load_records(records_path) if records_path.exists() else []

@@ -146,6 +146,8 @@ def test_tasks_put_hapi_first_and_baselines_seed_by_seed(generality: ModuleType)
         ("hapi", 3, None, 5), ("baseline", None, 2_000, 5)]
     assert generality.constructor_kwargs("P3ATTracker-HAPI-v0", "hklspi")["kernel_widths"] == [4.0, 4.0]
     assert generality.constructor_kwargs("MountainCar3D-HAPI-v0", "hklspi") == {}
+    collection = generality.make_train_env("P3ATTracker-HAPI-v0")  # trained on the collection env, not the evaluation one
+    assert collection.spec is not None and collection.spec.max_episode_steps == 10
 
 
 def test_cells_report_and_rerun(generality: ModuleType, tmp_path: Path) -> None:
@@ -165,5 +167,6 @@ def test_cells_report_and_rerun(generality: ModuleType, tmp_path: Path) -> None:
     assert (tmp_path / "generality_test_success.png").is_file() and (tmp_path / "generality_test_steps.png").is_file()
     records = tmp_path / "records.jsonl"
     records.write_text("".join(json.dumps({**r, "key": str(i)}) + "\n" for i, r in enumerate([hapi, dqn])))
+    assert generality.drop_records(records, ["hklspi", "klspi"], ["MountainCar-v0"]) == 0  # another task's
     assert generality.drop_records(records, ["hklspi", "klspi"]) == 1
     assert [json.loads(line)["kind"] for line in records.read_text().splitlines()] == ["baseline"]
