@@ -132,6 +132,22 @@ def test_first_candidate_is_the_single_fit(collected: HKLSPI) -> None:
             np.testing.assert_array_equal(a, b)
 
 
+def test_one_goal_sample_fits_the_first_candidate_alone(collected: HKLSPI) -> None:
+    """With a single terminal sample the model cannot predict a goal (every candidate would tie): one tree, no rollouts."""
+    from sb3_hapi.core import pipeline
+
+    batch = batch_from_buffer(collected.replay_buffer)
+    keep = np.flatnonzero(batch.terminated)[1:]
+    one_goal = batch.subset(~np.isin(np.arange(len(batch)), keep))
+    assert int(one_goal.terminated.sum()) == pipeline.MIN_MODEL_GOALS - 1
+    result = pipeline.fit_tree(one_goal, collected.solver, collected.hierarchy, np.random.default_rng(0), seed=0)
+    alone = pipeline.fit_tree(one_goal, collected.solver, collected.hierarchy.replace(selection=None),
+                              np.random.default_rng(0), seed=0)
+    assert result.selection_report is None and "rollouts_s" not in result.timings
+    for a, b in zip(weights_of(result), weights_of(alone), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_selection_is_deterministic_across_threads(collected: HKLSPI) -> None:
     one = HKLSPI(MC, seed=0, selection_threads=1).fit(collected.replay_buffer)
     two = HKLSPI(MC, seed=0, selection_threads=2).fit(collected.replay_buffer)

@@ -28,6 +28,10 @@ from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, 
 
 __all__ = ["FitResult", "NoTerminalSamples", "diagnose", "fit_tree", "grow_tree"]
 
+#: The model-based choice needs at least this many terminal samples: with one, the k-NN model's terminal fit (over the
+#: 16 nearest successors) cannot predict a goal, every candidate fails in the model and the tie keeps the first one,
+#: the tree a single fit gives, so that tree is fitted alone (without the rollouts' cost).
+MIN_MODEL_GOALS = 2
 SELECTION_HORIZON = 1_000  # longest model rollout of a candidate tree (or the env's time limit, if shorter)
 #: Batches above this many samples compare the candidates on a random subsample of this size (the trees and the k-NN
 #: model), then refit the chosen candidate on the whole batch: the choice's cost stops growing with the batch.
@@ -264,7 +268,7 @@ def fit_tree(
         q_function, info = _timed(result.timings, "root_s", lambda: solver.solve(batch, rng))
         tree = DecompositionTree([TreeNode(0, 0, -np.inf, len(batch), 0, float(q_function.value(batch.obs).max()),
                                            q_function, info, np.bincount(batch.actions, minlength=n_actions))])
-    elif hierarchy.selection == "model" and len(hierarchy.candidates) > 1 and batch.terminated.any() \
+    elif hierarchy.selection == "model" and len(hierarchy.candidates) > 1 and batch.terminated.sum() >= MIN_MODEL_GOALS \
             and len(starts := _timed(result.timings, "starts_s", lambda: episode_starts(batch))):
         solvers = {scale: solver if scale == 1.0 or width_solver is None else width_solver(scale)
                    for _, scale in hierarchy.candidates}
