@@ -87,13 +87,13 @@ TASKS: dict[str, Task] = {
                                 {"dqn": 120_000, "ppo": 200_000}, starts=21),
     "MountainCar-v0": Task("MountainCar-v0", "MountainCar-v0 + GoalReward", (5, 10, 30),
                            {"dqn": 120_000, "ppo": 200_000}),
-    # HKLSPI's online solves cost minutes per 2,000-step episode here (5 min at N = 1 on the shared machine)
-    "MountainCar3D-HAPI-v0": Task("MountainCar3D-HAPI-v0", "MountainCar3D-HAPI-v0 (4-D)", (1, 2),
-                                  {"dqn": 100_000, "ppo": 200_000}, hapi_seeds=2, slow_from=2),
+    # Collection explores with held random actions until the first goal; the fits cost tens of seconds to minutes here
+    "MountainCar3D-HAPI-v0": Task("MountainCar3D-HAPI-v0", "MountainCar3D-HAPI-v0 (4-D)", (3, 10),
+                                  {"dqn": 100_000, "ppo": 200_000}, hapi_seeds=2, slow_from=10),
     "P3ATTracker-HAPI-v0": Task("P3ATTracker-HAPI-v0", "P3-AT tracker", (100, 300, 1000),
                                 {"dqn": 30_000, "ppo": 100_000}),
 }
-QUICK_EPISODES = {"MountainCar-HAPI-v0": 3, "MountainCar-v0": 10, "MountainCar3D-HAPI-v0": 1, "P3ATTracker-HAPI-v0": 100}
+QUICK_EPISODES = {"MountainCar-HAPI-v0": 3, "MountainCar-v0": 10, "MountainCar3D-HAPI-v0": 3, "P3ATTracker-HAPI-v0": 100}
 QUICK_BUDGET, QUICK_STARTS = 2_000, 5
 CHECKPOINTS = 4
 RUN_COMMAND = "python benchmarks/generality.py --seeds 3 --baseline-seeds 1"
