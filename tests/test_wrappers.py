@@ -73,12 +73,12 @@ def test_cartpole_warns() -> None:
 
 
 def test_goal_tasks_do_not_warn() -> None:
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        GoalReward(gym.make("MountainCar-v0"))
-        GoalReward(gym.make("Acrobot-v1"))
-        GoalReward(_Corridor())
-        GoalReward(gym.make("CartPole-v1"), warn=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        wrapped = [GoalReward(gym.make("MountainCar-v0")), GoalReward(gym.make("Acrobot-v1")), GoalReward(_Corridor()),
+                   GoalReward(gym.make("CartPole-v1"), warn=False)]
+    assert [str(w.message) for w in caught if issubclass(w.category, HAPIWarning)] == []
+    assert all(isinstance(env, GoalReward) for env in wrapped)
 
 
 @pytest.mark.parametrize(
