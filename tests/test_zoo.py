@@ -21,7 +21,8 @@ from rl_zoo3.exp_manager import ExperimentManager  # noqa: E402
 
 from sb3_hapi import HKLSPI  # noqa: E402
 from sb3_hapi.core.lstdq import NumericalError  # noqa: E402
-from sb3_hapi.experiments.compare import _efficiency_lines, _reaching, load_config, scale_budget  # noqa: E402
+from sb3_hapi.experiments.compare import load_config, scale_budget  # noqa: E402
+from sb3_hapi.experiments.report import _efficiency_lines, _reaching  # noqa: E402
 from sb3_hapi.experiments.zoo import HapiExperimentManager, main, pruning_objective, sample_hapi_params  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
