@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from sb3_hapi.core import lstdq as lstdq_module
 from sb3_hapi.core.features import (
     KernelFeatures,
     PolynomialFeatures,
@@ -14,7 +15,7 @@ from sb3_hapi.core.features import (
     ald_residuals,
     gaussian_kernel,
 )
-from sb3_hapi.core.lstdq import LSTDQSystem, lstdq, policy_iteration
+from sb3_hapi.core.lstdq import LSTDQSystem, low_rank_solve, lstdq, policy_iteration
 from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
 from sb3_hapi.core.tree import combine_policies, decompose, split_samples
 
@@ -162,6 +163,43 @@ def test_incremental_policy_update_equals_fresh_system() -> None:
     sys_c.set_policy(pol)
     np.testing.assert_allclose(sys_c.matrix(), sys_b.matrix(), atol=1e-10)
     np.testing.assert_allclose(sys_c.rhs, sys_b.rhs, atol=1e-10)
+
+
+def test_low_rank_solve_is_the_woodbury_identity() -> None:
+    rng = np.random.default_rng(7)
+    a0 = rng.normal(size=(60, 60)) + 20 * np.eye(60)
+    u, v, b = rng.normal(size=(60, 5)), rng.normal(size=(60, 5)), rng.normal(size=60)
+    factor = lstdq_module.lu_factor(a0)
+    assert factor is not None
+    w = low_rank_solve(factor, u, v, a0 + u @ v.T, b)
+    assert w is not None
+    np.testing.assert_allclose(w, np.linalg.solve(a0 + u @ v.T, b), rtol=1e-10)
+    # a change that is not u v^T is caught by the residual check, not returned
+    assert low_rank_solve(factor, u, v, a0 + u @ v.T + np.eye(60), b) is None
+    assert lstdq_module.lu_factor(np.zeros((4, 4))) is None  # exactly singular: no factor, no warning
+
+
+def test_policy_iteration_solves_by_low_rank_updates_equal_fresh_solves(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Successive policies' systems reuse one factorisation (Woodbury) and give the weights a fresh solve gives."""
+    rng = np.random.default_rng(5)
+    f, f2 = rng.normal(size=(3000, 20)), rng.normal(size=(3000, 20))
+    a, r = rng.integers(0, 3, 3000), rng.normal(size=3000)
+    system = LSTDQSystem(f, a, r, f2, 3, 0.9)
+    policy = rng.integers(0, 3, 3000)
+    system.set_policy(policy)
+    system.solve()
+    updates = []
+    original = lstdq_module.low_rank_solve
+    monkeypatch.setattr(lstdq_module, "low_rank_solve", lambda *args: updates.append(1) or original(*args))
+    for changes in (3, 6):  # a few samples' next actions change: a rank-3, then rank-9 change of A
+        rows = rng.choice(3000, changes, replace=False)
+        policy = policy.copy()
+        policy[rows] = (policy[rows] + 1) % 3
+        system.set_policy(policy)
+        fresh = LSTDQSystem(f, a, r, f2, 3, 0.9)
+        fresh.set_policy(policy)
+        np.testing.assert_allclose(system.solve(), fresh.solve(), rtol=1e-9, atol=1e-12)
+    assert len(updates) == 2
 
 
 def value_iteration(nxt: np.ndarray, reward: np.ndarray, gamma: float) -> np.ndarray:

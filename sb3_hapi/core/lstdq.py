@@ -8,6 +8,10 @@ With state-action features ``phi(x, a) = e_a (x) f(x)``:
   so :meth:`LSTDQSystem.set_policy` updates them with the changed samples alone;
 * ``Phi^T R`` has blocks ``b_a = F_a^T r_a``.
 
+Within one policy iteration only the cross blocks change, a low-rank change of ``A`` (one rank-one term per
+changed sample), so a system keeps its last LU factorisation and solves the next policy's system by the
+Woodbury identity (:func:`low_rank_solve`, checked by its residual) while few samples changed.
+
 Next-state features are zero on terminated samples (true absorbing transitions and HAPI boundary
 samples); time-limit truncations are not termination and bootstrap.
 """
@@ -21,12 +25,15 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from scipy.linalg import lu_solve
+from scipy.linalg.lapack import dgetrf
 
 __all__ = [
     "LSTDQSystem",
     "NumericalError",
     "PolicyIterationInfo",
     "greedy_actions",
+    "low_rank_solve",
     "lstdq",
     "policy_iteration",
     "q_values",
@@ -73,6 +80,57 @@ def _absorbing_rows(next_features: np.ndarray, absorbing: np.ndarray | None) -> 
     if absorbing.shape != (len(next_features),):
         raise ValueError(f"absorbing has shape {absorbing.shape}, expected ({len(next_features)},)")
     return absorbing.copy()
+
+
+#: A low-rank update (:func:`low_rank_solve`) is tried while the samples whose next action changed since the last
+#: factorisation number at most ``n / LOW_RANK_FRACTION`` (``n``: unknowns); beyond that a new factorisation is
+#: cheaper. Its ``(n, r)`` triangular solves cost about ``3 r / n`` of a factorisation.
+LOW_RANK_FRACTION = 6
+#: A low-rank solve is accepted at this relative residual ``|b - A w| / |b|`` (after one refinement step).
+LOW_RANK_RTOL = 1e-12
+
+Factor = tuple[np.ndarray, np.ndarray]  # scipy's LU factorisation (lu, piv)
+
+
+def lu_factor(a_mat: np.ndarray) -> Factor | None:
+    """LAPACK's LU of ``a_mat`` (as :func:`scipy.linalg.lu_factor`), or None when it is exactly singular.
+
+    Called directly so that a singular matrix is an answer, not a ``LinAlgWarning`` (the caller falls back to
+    least squares and says so), and without the thread-unsafe ``warnings.catch_warnings``.
+    """
+    lu, piv, info = dgetrf(a_mat)
+    return None if info != 0 else (lu, piv)
+
+
+def low_rank_solve(factor: Factor, u: np.ndarray, v: np.ndarray, a_mat: np.ndarray, b: np.ndarray,
+                   rtol: float = LOW_RANK_RTOL) -> np.ndarray | None:
+    """``w`` with ``a_mat w = b``, where ``a_mat = A0 + u v^T`` and ``factor`` is the LU of ``A0`` (Woodbury identity).
+
+    ``(A0 + U V^T)^-1 b = y - Z (I + V^T Z)^-1 V^T y`` with ``y = A0^-1 b`` and ``Z = A0^-1 U``: ``r`` triangular
+    solves and an ``r x r`` system instead of a new ``O(n^3)`` factorisation. One step of iterative refinement
+    follows; ``None`` when the true residual stays above ``rtol * |b|`` (the caller then factorises ``a_mat``).
+    """
+    z = lu_solve(factor, u, check_finite=False)
+    capacitance = v.T @ z
+    capacitance[np.diag_indices_from(capacitance)] += 1.0
+    inner = lu_factor(capacitance) if np.all(np.isfinite(capacitance)) else None
+    if inner is None:
+        return None
+
+    def apply(rhs: np.ndarray) -> np.ndarray:
+        y = lu_solve(factor, rhs, check_finite=False)
+        return y - z @ lu_solve(inner, v.T @ y, check_finite=False)
+
+    limit = rtol * max(float(np.linalg.norm(b)), np.finfo(float).tiny)
+    w = apply(b)
+    for _ in range(2):
+        residual = b - a_mat @ w
+        if not np.all(np.isfinite(residual)):
+            return None
+        if float(np.linalg.norm(residual)) <= limit:
+            return w
+        w = w + apply(residual)
+    return None
 
 
 class _GrowingRows:
@@ -140,8 +198,15 @@ class LSTDQSystem:
         self._absorbing = _GrowingRows(_absorbing_rows(self._next_features.view, absorbing))
         self.gram = np.zeros((self.n_actions, k, k))
         self.rhs = np.zeros((self.n_actions, k))
-        self.cross = np.zeros((self.n_actions, self.n_actions, k, k))
+        # Stored as A's (n_actions, k, n_actions, k) layout, so matrix() is one scaled copy; cross[a, b] is a view.
+        self._cross = np.zeros((self.n_actions, k, self.n_actions, k))
+        self._factored: tuple[Factor, np.ndarray, float] | None = None  # see _solve_updated
         self._add_fixed_blocks(self.features, self.actions, self.rewards)
+
+    @property
+    def cross(self) -> np.ndarray:
+        """The policy-dependent blocks ``C[a, a']`` ``(n_actions, n_actions, k, k)`` (a view: writes go through)."""
+        return self._cross.transpose(0, 2, 1, 3)
 
     @property
     def features(self) -> np.ndarray:
@@ -227,6 +292,7 @@ class LSTDQSystem:
         """Append samples: only their rows enter the fixed blocks; the cross blocks pick them up at the
         next :meth:`set_policy` (their next action is unset)."""
         self._require_root("add_samples")
+        self._factored = None
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
         self._add_fixed_blocks(features, actions, rewards)
@@ -243,6 +309,7 @@ class LSTDQSystem:
         Costs ``O(m k dk)``: the old ``k x k`` blocks are kept and bordered with the new rows/columns.
         """
         self._require_root("add_features")
+        self._factored = None
         k, dk = self.n_features, new_features.shape[1]
         n_a = self.n_actions
         f, f2, acts, nxt = self.features, self.next_features, self.actions, self.next_actions
@@ -250,7 +317,8 @@ class LSTDQSystem:
         gram[:, :k, :k] = self.gram
         rhs = np.zeros((n_a, k + dk))
         rhs[:, :k] = self.rhs
-        cross = np.zeros((n_a, n_a, k + dk, k + dk))
+        storage = np.zeros((n_a, k + dk, n_a, k + dk))
+        cross = storage.transpose(0, 2, 1, 3)
         cross[:, :, :k, :k] = self.cross
         for a in range(n_a):
             rows = np.flatnonzero(acts == a)
@@ -268,7 +336,7 @@ class LSTDQSystem:
                 cross[a, b, :k, k:] = f[sel].T @ g2
                 cross[a, b, k:, :k] = g.T @ f2[sel]
                 cross[a, b, k:, k:] = g.T @ g2
-        self.gram, self.rhs, self.cross = gram, rhs, cross
+        self.gram, self.rhs, self._cross = gram, rhs, storage
         self._features.append_columns(new_features)
         self._next_features.append_columns(new_next_features)
 
@@ -291,7 +359,8 @@ class LSTDQSystem:
         relabel_idx = keep_idx[relabel_local]
         child = object.__new__(LSTDQSystem)
         child.n_actions, child.gamma = self.n_actions, self.gamma
-        child.gram, child.rhs, child.cross = self.gram.copy(), self.rhs.copy(), self.cross.copy()
+        child.gram, child.rhs, child._cross = self.gram.copy(), self.rhs.copy(), self._cross.copy()
+        child._factored = None
         child._features, child._next_features = self._features, self._next_features
         child._rows = keep_idx if self._rows is None else self._rows[keep_idx]
         step = _chunk_rows(self.n_features)
@@ -355,10 +424,40 @@ class LSTDQSystem:
     def matrix(self) -> np.ndarray:
         """The dense ``A = Phi^T (Phi - gamma Phi')``, ``(n_actions * k, n_actions * k)``."""
         n_a, k = self.n_actions, self.n_features
-        a_mat = -self.gamma * self.cross.transpose(0, 2, 1, 3).reshape(n_a * k, n_a * k)
+        a_mat = (-self.gamma) * self._cross.reshape(n_a * k, n_a * k)
         for a in range(n_a):
             a_mat[a * k : (a + 1) * k, a * k : (a + 1) * k] += self.gram[a]
         return a_mat
+
+    def _solve_updated(self, a_mat: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray | None:
+        """The solve as a low-rank update of the last factorisation (None: factorise afresh).
+
+        Within one policy iteration only the cross blocks change, and only in the samples whose next action
+        changed since the matrix was factorised: sample ``i`` moves ``-gamma f(x_i) f(x'_i)^T`` from block
+        ``(a_i, old_i)`` to ``(a_i, new_i)``, a rank-one change ``u_i v_i^T`` of ``A``.
+        """
+        if self._factored is None:
+            return None
+        factor, factored_actions, factored_lam = self._factored
+        if factored_lam != lam or len(factored_actions) != self.n_samples:
+            return None
+        changed = np.flatnonzero((self.next_actions != factored_actions) & ~self.absorbing)
+        if changed.size == 0:
+            return np.asarray(lu_solve(factor, b, check_finite=False))
+        n, k = len(b), self.n_features
+        if changed.size > n // LOW_RANK_FRACTION:
+            return None
+        cols = np.arange(changed.size)
+        f, f_next = self._take(self._features, changed), self._take(self._next_features, changed)
+        u = np.zeros((n, changed.size))
+        v = np.zeros((n, changed.size))
+        block = np.arange(k)
+        u[self.actions[changed][:, None] * k + block, cols[:, None]] = f
+        v[self.next_actions[changed][:, None] * k + block, cols[:, None]] = -self.gamma * f_next
+        old = factored_actions[changed]
+        counted = old >= 0
+        v[old[counted][:, None] * k + block, cols[counted][:, None]] += self.gamma * f_next[counted]
+        return low_rank_solve(factor, u, v, a_mat, b)
 
     def solve(self, ridge: float = 1e-3) -> np.ndarray:
         """Weights ``(n_actions, k)`` solving ``(A + lambda I) W = b`` with ``lambda = ridge * mean(diag(Phi^T Phi))``."""
@@ -368,10 +467,12 @@ class LSTDQSystem:
         lam = ridge * (scale if scale > 0 else 1.0)
         a_mat[np.diag_indices_from(a_mat)] += lam
         b = self.rhs.reshape(-1)
-        try:
-            w = np.linalg.solve(a_mat, b)
-        except np.linalg.LinAlgError:
-            w = np.full_like(b, np.nan)
+        w = self._solve_updated(a_mat, b, lam)
+        if w is None:
+            factor = lu_factor(a_mat) if np.all(np.isfinite(a_mat)) else None
+            w = np.full_like(b, np.nan) if factor is None else lu_solve(factor, b, check_finite=False)
+            finite = factor is not None and bool(np.all(np.isfinite(w)))
+            self._factored = (factor, self.next_actions.copy(), lam) if finite and factor is not None else None
         if not np.all(np.isfinite(w)):
             logger.warning("LSTDQ system singular at ridge %.3g; falling back to least squares", ridge)
             w = np.linalg.lstsq(a_mat, b, rcond=None)[0]
