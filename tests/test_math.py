@@ -202,6 +202,41 @@ def test_policy_iteration_solves_by_low_rank_updates_equal_fresh_solves(monkeypa
     assert len(updates) == 2
 
 
+def test_float32_kernel_features_are_the_float64_ones_rounded() -> None:
+    from sb3_hapi.core.features import featurise
+
+    rng = np.random.default_rng(2)
+    states, centres = rng.uniform(-1, 1, (1500, 2)), rng.uniform(-1, 1, (40, 2))
+    widths = np.array([0.3, 0.2])
+    exact = gaussian_kernel(states, centres, widths)
+    narrow = featurise(KernelFeatures(centres, widths), states, np.float32)
+    assert narrow.dtype == np.float32
+    np.testing.assert_array_equal(narrow, exact.astype(np.float32))
+    poly = PolynomialFeatures(2, np.ones(2), 2)
+    np.testing.assert_array_equal(featurise(poly, states, np.float32), poly(states).astype(np.float32))
+
+
+def test_float32_feature_storage_gives_the_float64_weights(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A large batch stores its features in float32; its weights, values and splits match float64 storage."""
+    from sb3_hapi.core import features as features_module
+    from sb3_hapi.core.solver import AldKernelSpec
+
+    batch = goal_batch(np.random.default_rng(3), 3000)
+    solver = ApiSolver(AldKernelSpec((0.2, 0.014), 0.1), 2)
+    fmap = solver.feature_spec.build(batch)
+    wide = solver.build_system(batch, fmap)
+    monkeypatch.setattr(features_module, "FLOAT32_MIN_ENTRIES", 1)
+    narrow = solver.build_system(batch, fmap)
+    assert wide._features.view.dtype == np.float64 and narrow._features.view.dtype == np.float32
+    np.testing.assert_allclose(narrow.gram, wide.gram, rtol=1e-5, atol=1e-6)
+    w_wide, _ = policy_iteration(wide, np.zeros((2, fmap.n_features)), 10)
+    w_narrow, _ = policy_iteration(narrow, np.zeros((2, fmap.n_features)), 10)
+    v_wide, v_narrow = wide.values(w_wide), narrow.values(w_narrow)
+    np.testing.assert_allclose(v_narrow, v_wide, rtol=1e-3, atol=1e-2 * np.abs(v_wide).max())
+    child = narrow.restrict(v_narrow < 0.3 * v_narrow.max(), np.zeros(int((v_narrow < 0.3 * v_narrow.max()).sum()), bool), 100.0)
+    assert np.all(np.isfinite(child.solve()))
+
+
 def value_iteration(nxt: np.ndarray, reward: np.ndarray, gamma: float) -> np.ndarray:
     v = np.zeros(len(nxt))
     for _ in range(2000):

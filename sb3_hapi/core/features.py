@@ -17,6 +17,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 __all__ = [
+    "FLOAT32_MIN_ENTRIES",
     "AldDictionary",
     "FeatureMap",
     "KernelFeatures",
@@ -24,6 +25,8 @@ __all__ = [
     "ald_dictionary",
     "ald_residuals",
     "as_states",
+    "feature_dtype",
+    "featurise",
     "gaussian_kernel",
 ]
 
@@ -84,18 +87,20 @@ class PolynomialFeatures:
         return np.hstack([np.ones((len(x), 1)), powers.reshape(len(x), -1)])
 
 
-def gaussian_kernel(x: FloatArray, y: FloatArray, widths: FloatArray) -> FloatArray:
+def gaussian_kernel(x: FloatArray, y: FloatArray, widths: FloatArray, dtype: type = np.float64) -> FloatArray:
     """Gaussian kernel matrix of eqs. (47) and (50): ``exp(-sum_j ((x_j - y_j) / sigma_j)^2)``.
 
     :param x: states ``(m, d)``.
     :param y: states ``(n, d)``.
     :param widths: kernel widths ``sigma`` ``(d,)``, one per state dimension.
+    :param dtype: of the result (``np.float32``: computed in float64 a block at a time, stored rounded).
     :return: kernel matrix ``(m, n)``.
     """
     x = np.asarray(x, dtype=np.float64)
     ys = np.asarray(y, dtype=np.float64) / widths
     y_sq = (ys * ys).sum(1)
-    k = np.empty((len(x), len(ys)))
+    k = np.empty((len(x), len(ys)), dtype=dtype)
+    scratch = None if k.dtype == np.float64 else np.empty((min(_KERNEL_ROWS, len(x)), len(ys)))
     # Row blocks keep the temporaries in cache: full-size ones (m x n each) page-fault on every allocation. The values
     # do not depend on the block size (each entry's operations are the same).
     for lo in range(0, len(x), _KERNEL_ROWS):
@@ -106,14 +111,40 @@ def gaussian_kernel(x: FloatArray, y: FloatArray, widths: FloatArray) -> FloatAr
         cross *= 2.0
         sq -= cross  # in place, the same operations in the same order as |x|^2 + |y|^2 - 2 x.y
         np.maximum(sq, 0.0, out=sq)
-        block = k[lo : lo + _KERNEL_ROWS]
+        block = k[lo : lo + _KERNEL_ROWS] if scratch is None else scratch[: len(sq)]
         np.negative(sq, out=block)
         np.exp(block, out=block)
         # Values below e^-50 are zeroed: left in, their products are subnormal numbers, which make every
         # later matrix product of the features two orders of magnitude slower (measured: 0.2 s vs 1 ms).
         # A multiply by the mask is a third of the cost of a masked assignment.
         np.multiply(block, sq <= _KERNEL_CUTOFF, out=block)
+        if scratch is not None:
+            k[lo : lo + _KERNEL_ROWS] = block
     return k
+
+
+#: Batches whose feature matrix has at least this many entries store the LSTDQ system's features in float32 (half
+#: the memory and memory traffic; every product over them is taken in float64, a cache-sized chunk at a time).
+FLOAT32_MIN_ENTRIES = 1 << 25
+
+
+def feature_dtype(n_samples: int, n_features: int) -> type:
+    """``np.float32`` for the features of a batch of at least :data:`FLOAT32_MIN_ENTRIES` entries, else float64."""
+    return np.float32 if n_samples * n_features >= FLOAT32_MIN_ENTRIES else np.float64
+
+
+def featurise(feature_map: FeatureMap, states: FloatArray, dtype: type = np.float64) -> FloatArray:
+    """``feature_map(states)`` stored as ``dtype``; float32 is filled a block of rows at a time (no float64 copy)."""
+    if np.dtype(dtype) == np.float64:
+        return feature_map(states)
+    states = as_states(states)
+    if isinstance(feature_map, KernelFeatures) and len(states) > 4:
+        return gaussian_kernel(states, feature_map.centres, feature_map.widths, dtype)
+    out = np.empty((len(states), feature_map.n_features), dtype=dtype)
+    step = max(_KERNEL_ROWS, (1 << 19) // max(feature_map.n_features, 1))
+    for lo in range(0, len(states), step):
+        out[lo : lo + step] = feature_map(states[lo : lo + step])
+    return out
 
 
 @dataclass(frozen=True)

@@ -48,6 +48,22 @@ def _chunk_rows(n_features: int) -> int:
     return max(1024, _CHUNK_BYTES // (8 * max(n_features, 1)))
 
 
+def _as_float64(rows: np.ndarray) -> np.ndarray:
+    """Gathered feature rows as float64 (float32 storage of a large batch; no copy when already float64)."""
+    return rows.astype(np.float64, copy=False)
+
+
+def _stored_q(store: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``q_values(store, weights)`` for features stored as float32 or float64; float32 is cast a chunk at a time."""
+    if store.dtype == np.float64:
+        return q_values(store, weights)
+    step = _chunk_rows(store.shape[1])
+    out = np.empty((len(store), len(weights)))
+    for lo in range(0, len(store), step):
+        out[lo : lo + step] = q_values(_as_float64(store[lo : lo + step]), weights)
+    return out
+
+
 class NumericalError(ArithmeticError):
     """The least-squares system could not be solved to finite weights."""
 
@@ -178,18 +194,20 @@ class LSTDQSystem:
     :param features: state features of the samples, ``(m, k)``.
     :param actions: actions ``(m,)`` in ``0..n_actions-1``.
     :param rewards: rewards ``(m,)``.
-    :param next_features: next-state features ``(m, k)``; rows of terminated samples must be zero.
+    :param next_features: next-state features ``(m, k)``; rows of terminated samples must be zero. Features given
+        as float32 (a large batch) are stored so; every product over them is taken in float64.
     :param n_actions: number of discrete actions.
     :param gamma: discount factor.
     """
 
     def __init__(self, features: np.ndarray, actions: np.ndarray, rewards: np.ndarray, next_features: np.ndarray,
                  n_actions: int, gamma: float, absorbing: np.ndarray | None = None):
-        features = np.asarray(features, dtype=np.float64)
+        dtype = np.float32 if np.asarray(features).dtype == np.float32 else np.float64
+        features = np.asarray(features, dtype=dtype)
         m, k = features.shape
         self.n_actions, self.gamma = int(n_actions), float(gamma)
         self._features = _GrowingRows(features)
-        self._next_features = _GrowingRows(np.asarray(next_features, dtype=np.float64))
+        self._next_features = _GrowingRows(np.asarray(next_features, dtype=dtype))
         self._rows: np.ndarray | None = None  # a HAPI child's rows of the shared storage (None: all of it)
         self._actions = _GrowingRows(np.asarray(actions, dtype=np.int64).reshape(-1))
         self._rewards = _GrowingRows(np.asarray(rewards, dtype=np.float64).reshape(-1))
@@ -227,8 +245,8 @@ class LSTDQSystem:
         return idx if self._rows is None else self._rows[idx]
 
     def _take(self, store: _GrowingRows, idx: np.ndarray) -> np.ndarray:
-        """Rows ``idx`` (this system's numbering) of a shared feature store, gathered."""
-        return store.view[self._store_rows(idx)]
+        """Rows ``idx`` (this system's numbering) of a shared feature store, gathered (as float64)."""
+        return _as_float64(store.view[self._store_rows(idx)])
 
     def _q_at(self, store: _GrowingRows, weights: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Q-values ``(len(rows), n_actions)`` at this system's ``rows`` (None: all) of a shared feature store.
@@ -237,14 +255,14 @@ class LSTDQSystem:
         rows from the small ``(m, n_actions)`` result; a small child gathers its rows in chunks instead.
         """
         if self._rows is None and rows is None:
-            return q_values(store.view, weights)
+            return _stored_q(store.view, weights)
         wanted = self._store_rows(np.arange(self.n_samples) if rows is None else np.asarray(rows))
         if 2 * len(wanted) >= store.rows:
-            return q_values(store.view, weights)[wanted]
+            return _stored_q(store.view, weights)[wanted]
         step = _chunk_rows(self.n_features)
         out = np.empty((len(wanted), len(weights)))
         for lo in range(0, len(wanted), step):
-            out[lo : lo + step] = q_values(store.view[wanted[lo : lo + step]], weights)
+            out[lo : lo + step] = q_values(_as_float64(store.view[wanted[lo : lo + step]]), weights)
         return out
 
     def values(self, weights: np.ndarray, *, next_states: bool = False, rows: np.ndarray | None = None) -> np.ndarray:
@@ -283,7 +301,7 @@ class LSTDQSystem:
         for a in range(self.n_actions):
             rows = np.flatnonzero(actions == a)
             for lo in range(0, len(rows), chunk):
-                f_a = features[rows[lo : lo + chunk]]
+                f_a = _as_float64(features[rows[lo : lo + chunk]])
                 self.gram[a] += sign * (f_a.T @ f_a)
                 self.rhs[a] += sign * (f_a.T @ rewards[rows[lo : lo + chunk]])
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from sb3_hapi.core.features import FeatureMap, ald_dictionary, as_states
+from sb3_hapi.core.features import FeatureMap, ald_dictionary, as_states, feature_dtype, featurise
 from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, policy_iteration, q_values
 
 __all__ = [
@@ -181,9 +181,13 @@ class ApiSolver:
         return self.solve_system(self.build_system(batch, fmap), fmap, rng, initial_weights)
 
     def build_system(self, batch: SampleBatch, feature_map: FeatureMap) -> LSTDQSystem:
-        """The LSTDQ normal equations of ``batch`` under ``feature_map`` (next features zeroed where terminated)."""
-        features = feature_map(batch.obs)
-        next_features = feature_map(batch.next_obs)
+        """The LSTDQ normal equations of ``batch`` under ``feature_map`` (next features zeroed where terminated).
+
+        Large batches store their features in float32 (:func:`~sb3_hapi.core.features.feature_dtype`).
+        """
+        dtype = feature_dtype(len(batch), feature_map.n_features)
+        features = featurise(feature_map, batch.obs, dtype)
+        next_features = featurise(feature_map, batch.next_obs, dtype)
         next_features[batch.terminated] = 0.0
         return LSTDQSystem(features, batch.actions, batch.rewards, next_features, self.n_actions, self.gamma,
                            absorbing=batch.terminated)
