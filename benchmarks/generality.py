@@ -85,7 +85,8 @@ class Task:
 TASKS: dict[str, Task] = {
     "MountainCar-HAPI-v0": Task("MountainCar-HAPI-v0", "MountainCar-HAPI-v0 (2-D, paper)", (3, 10, 30),
                                 {"dqn": 120_000, "ppo": 200_000}, starts=21),
-    "MountainCar-v0": Task("MountainCar-v0", "MountainCar-v0 + GoalReward", (5, 10, 30),
+    # 100 episodes: about 20,000 steps (the 200-step time limit), the budget of issue 14's target
+    "MountainCar-v0": Task("MountainCar-v0", "MountainCar-v0 + GoalReward", (5, 10, 30, 100),
                            {"dqn": 120_000, "ppo": 200_000}),
     # Collection explores with held random actions until the first goal; the fits cost tens of seconds to minutes here
     "MountainCar3D-HAPI-v0": Task("MountainCar3D-HAPI-v0", "MountainCar3D-HAPI-v0 (4-D)", (3, 10),
