@@ -233,7 +233,8 @@ def test_float32_feature_storage_gives_the_float64_weights(monkeypatch: pytest.M
     w_narrow, _ = policy_iteration(narrow, np.zeros((2, fmap.n_features)), 10)
     v_wide, v_narrow = wide.values(w_wide), narrow.values(w_narrow)
     np.testing.assert_allclose(v_narrow, v_wide, rtol=1e-3, atol=1e-2 * np.abs(v_wide).max())
-    child = narrow.restrict(v_narrow < 0.3 * v_narrow.max(), np.zeros(int((v_narrow < 0.3 * v_narrow.max()).sum()), bool), 100.0)
+    below = v_narrow < 0.3 * v_narrow.max()
+    child = narrow.restrict(below, np.zeros(int(below.sum()), dtype=bool), 100.0)
     assert np.all(np.isfinite(child.solve()))
 
 

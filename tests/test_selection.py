@@ -6,6 +6,7 @@ candidate fits then reuse its replay buffer.
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from stable_baselines3.common.callbacks import CallbackList
 from hapi_envs.chain import chain_transitions
 from sb3_hapi import HKLSPI, HLSPI, HAPIWarning, TreeRecorder, batch_from_buffer
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, local_linear_predict, predicted_steps
-from sb3_hapi.core.solver import SampleBatch
+from sb3_hapi.core.solver import FixedFeatureSpec, SampleBatch
 from sb3_hapi.evaluation import goal_rollout
 
 MC = "MountainCar-HAPI-v0"
@@ -217,8 +218,14 @@ def test_large_batches_compare_candidates_on_a_subsample(monkeypatch: pytest.Mon
         return
     beta, scale = model.hierarchy.candidates[chosen]
     solver = model.solver if scale == 1.0 else model._solver(scale)
+    # the refit keeps the compared fit's dictionary (an ALD pass over a random half of the batch), not its own
+    dictionary = result.tree.nodes[0].q_function.features
+    rows = np.sort(np.random.default_rng([1, 6]).choice(len(batch), len(batch) // 2, replace=False))  # the compared ones
+    compared = {tuple(state) for state in batch.obs[rows]}
+    assert all(tuple(centre) in compared for centre in dictionary.centres)
     rng = np.random.default_rng(0) if chosen == 0 else np.random.default_rng([1, 4, chosen])
-    alone = pipeline.grow_tree(batch, solver, rng, model.hierarchy, beta)
+    alone = pipeline.grow_tree(batch, dataclasses.replace(solver, feature_spec=FixedFeatureSpec(dictionary)), rng,
+                               model.hierarchy, beta)
     assert result.tree.nodes[0].n_samples == len(batch) and len(result.tree) == len(alone)
     for a, b in zip(result.tree.nodes, alone.nodes, strict=True):
         np.testing.assert_array_equal(a.q_function.weights, b.q_function.weights)

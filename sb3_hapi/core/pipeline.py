@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -23,7 +23,7 @@ from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
 from sb3_hapi.core.goal import terminal_looks_like_failure
 from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, predicted_steps
-from sb3_hapi.core.solver import ApiSolver, QFunction, SampleBatch
+from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root
 
 __all__ = ["FitResult", "NoTerminalSamples", "diagnose", "fit_tree", "grow_tree"]
@@ -185,8 +185,10 @@ def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: Hie
     """The model-based choice (beyond the paper): fit every candidate, keep the one with the fewest predicted steps.
 
     Above :data:`SELECTION_MAX_SAMPLES` samples the candidates are compared on a random subsample of that size (from
-    their own generators) and the chosen one is refitted on ``batch`` from the generator a whole-batch fit uses, so
-    that the choice costs a bounded amount beside one whole-batch tree. Fills ``result``'s report and timings.
+    their own generators) and the chosen one is refitted on ``batch`` from the generator a whole-batch fit uses, with
+    the features (ALD dictionary) of its compared fit: a dictionary over a random subsample of that size covers the
+    visited states as one over every sample does, without an ALD pass over the whole batch. The choice then costs a
+    bounded amount beside one whole-batch tree. Fills ``result``'s report and timings.
     """
     n_actions = next(iter(solvers.values())).n_actions
     rngs = [rng] + [np.random.default_rng([seed, 4, i]) for i in range(1, len(config.candidates))]
@@ -205,8 +207,11 @@ def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: Hie
         compared, trees, config, n_actions, horizon, result.timings, starts))
     if compared is batch:
         return trees[chosen]
+    def reusing(solver: ApiSolver) -> ApiSolver:  # the compared fit's features, kept for the whole-batch refit
+        return replace(solver, feature_spec=FixedFeatureSpec(trees[chosen].nodes[0].q_function.features))
+
     if chosen >= len(config.candidates):  # the flat fit, refitted on the whole batch
-        q_function, info = _timed(result.timings, "refit_s", lambda: solvers[1.0].solve(batch, rngs[0]))
+        q_function, info = _timed(result.timings, "refit_s", lambda: reusing(solvers[1.0]).solve(batch, rngs[0]))
         result.notes.append(f"the candidates were compared on {len(compared)} of the {len(batch)} samples; the chosen "
                             "flat fit was refitted on all of them")
         return flat_tree(q_function, info, q_function.value(batch.obs), batch)
@@ -214,7 +219,7 @@ def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: Hie
     result.notes.append(f"the {len(config.candidates)} candidate trees were compared on {len(compared)} of the "
                         f"{len(batch)} samples (a random subsample); the chosen one (beta={beta:g}, width_scale={scale:g}) "
                         "was refitted on all of them")
-    return _timed(result.timings, "refit_s", lambda: grow_tree(batch, solvers[scale], rngs[chosen], config, beta))
+    return _timed(result.timings, "refit_s", lambda: grow_tree(batch, reusing(solvers[scale]), rngs[chosen], config, beta))
 
 
 def fit_tree(
