@@ -99,7 +99,7 @@ def gaussian_kernel(x: FloatArray, y: FloatArray, widths: FloatArray, dtype: typ
     x = np.asarray(x, dtype=np.float64)
     ys = np.asarray(y, dtype=np.float64) / widths
     y_sq = (ys * ys).sum(1)
-    k = np.empty((len(x), len(ys)), dtype=dtype)
+    k: FloatArray = np.empty((len(x), len(ys)), dtype=dtype)
     scratch = None if k.dtype == np.float64 else np.empty((min(_KERNEL_ROWS, len(x)), len(ys)))
     # Row blocks keep the temporaries in cache: full-size ones (m x n each) page-fault on every allocation. The values
     # do not depend on the block size (each entry's operations are the same).
@@ -140,7 +140,7 @@ def featurise(feature_map: FeatureMap, states: FloatArray, dtype: type = np.floa
     states = as_states(states)
     if isinstance(feature_map, KernelFeatures) and len(states) > 4:
         return gaussian_kernel(states, feature_map.centres, feature_map.widths, dtype)
-    out = np.empty((len(states), feature_map.n_features), dtype=dtype)
+    out: FloatArray = np.empty((len(states), feature_map.n_features), dtype=dtype)
     step = max(_KERNEL_ROWS, (1 << 19) // max(feature_map.n_features, 1))
     for lo in range(0, len(states), step):
         out[lo : lo + step] = feature_map(states[lo : lo + step])
