@@ -8,8 +8,9 @@ COMMON_DOC = """
     :param max_iterations: cap on policy iterations per API solve.
     :param tol: relative weight-change tolerance that stops policy iteration.
     :param exploration_rate: eta of the epsilon-greedy collection (paper: 0.1).
-    :param sticky_steps: a random exploratory action is held this many steps (default 10; 1: the paper's plain
-        epsilon-greedy). Held actions explore a swing-up much further than single random steps.
+    :param sticky_steps: a random exploratory action is held this many steps (default ``None``: 10 up to 2-D,
+        ``5 * obs_dim`` above, e.g. 20 on the 3-D car; 1: the paper's plain epsilon-greedy). Held actions explore a
+        swing-up much further than single random steps.
     :param collection_episodes: episodes (per environment) collected by ``learn()`` without ``total_timesteps`` (paper: 10).
     :param collection_policy: ``"online"`` (the paper: online flat API) or ``"tree"`` (hierarchical algorithms:
         collect with the combined policy once a goal was reached, refitted at most every ``tree_refit_freq`` steps and

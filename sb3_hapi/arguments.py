@@ -26,7 +26,7 @@ class _Common(TypedDict, total=False):
     max_iterations: int
     tol: float
     exploration_rate: float
-    sticky_steps: int
+    sticky_steps: int | None
     collection_episodes: int
     collection_policy: str
     tree_refit_freq: int

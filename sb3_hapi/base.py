@@ -30,7 +30,7 @@ from threadpoolctl import threadpool_limits
 from sb3_hapi.arguments import explicit_signature, validate
 from sb3_hapi.buffers import batch_from_buffer, check_batch, newest_rows
 from sb3_hapi.callbacks import FinalFitCallback, dispatch_tree_event, prepend_callbacks
-from sb3_hapi.collection import CollectionConfig, OnlineCollection, StickyEpsilonGreedy
+from sb3_hapi.collection import CollectionConfig, OnlineCollection, StickyEpsilonGreedy, default_sticky_steps
 from sb3_hapi.core.config import HierarchyConfig, SolverConfig, config_fields
 from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_tree, grow_tree
 from sb3_hapi.core.solver import ApiSolver, FeatureSpec, SampleBatch
@@ -79,7 +79,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     max_iterations: int = SolverConfig.max_iterations
     tol: float = SolverConfig.tol
     exploration_rate: float = CollectionConfig.exploration_rate
-    sticky_steps: int = CollectionConfig.sticky_steps
+    sticky_steps: int | None = CollectionConfig.sticky_steps
     collection_episodes: int = CollectionConfig.collection_episodes
     collection_policy: str = CollectionConfig.collection_policy
     tree_refit_freq: int = CollectionConfig.tree_refit_freq
@@ -156,8 +156,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         fresh = int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> 1)
         self._rng_seed = int(self.seed) if self.seed is not None else fresh
         self._fit_rng = np.random.default_rng([self._rng_seed, 1])
+        sticky = self.sticky_steps if self.sticky_steps is not None else default_sticky_steps(self.obs_dim)
         self._explore = StickyEpsilonGreedy(self.n_envs, int(self.action_space.n), self.exploration_rate,  # type: ignore
-                                            self.sticky_steps, np.random.default_rng([self._rng_seed, 2]))
+                                            sticky, np.random.default_rng([self._rng_seed, 2]))
         self._collector: OnlineCollection | None = None
         self._rows_seen = self._rows_added = 0
         self._fitted_at: int | None = getattr(self, "num_timesteps", 0)

@@ -12,7 +12,21 @@ from sb3_hapi.core.solver import ApiSolver, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
 from sb3_hapi.core.validation import check_choice, check_integer, check_real
 
-__all__ = ["CollectionConfig", "OnlineCollection", "StickyEpsilonGreedy"]
+__all__ = ["CollectionConfig", "OnlineCollection", "StickyEpsilonGreedy", "default_sticky_steps"]
+
+#: Steps a random exploratory action is held in up to 2 dimensions (the mountain car's swing-up).
+DEFAULT_STICKY_STEPS = 10
+
+
+def default_sticky_steps(obs_dim: int) -> int:
+    """The default hold of a random exploratory action: ``10`` up to 2-D, ``5 * obs_dim`` above (20 in 4-D).
+
+    With more state dimensions a random action drives one of more axes (the 3-D car: 5 actions, two axes to pump),
+    so a held action must last longer to build a swing on its axis. Measured on ``MountainCar3D-HAPI-v0``, 10
+    collection episodes, seeds 0-7: held 10 steps, 0 to 7 episodes reached the goal (seed 1: none, so a flat fit
+    without a goal; seed 5: one, the last); held 20 steps, 4 to 6 in every seed (30 steps: 4 to 7).
+    """
+    return DEFAULT_STICKY_STEPS if obs_dim <= 2 else 5 * int(obs_dim)
 
 
 def _set(config: object, name: str, value: object) -> None:
@@ -24,7 +38,8 @@ class CollectionConfig:
     """How ``learn()`` collects: exploration, budget, the online re-solve schedule, buffer and BLAS threads."""
 
     exploration_rate: float = 0.1
-    sticky_steps: int = 10
+    #: ``None``: :func:`default_sticky_steps` of the observation dimension (10 up to 2-D).
+    sticky_steps: int | None = None
     collection_episodes: int = 10
     collection_policy: str = "online"
     tree_refit_freq: int = 250
@@ -37,8 +52,9 @@ class CollectionConfig:
     def __post_init__(self) -> None:
         _set(self, "exploration_rate", check_real("exploration_rate", self.exploration_rate, 0.0, 1.0, closed_low=True,
                                                   hint="pass eta such as exploration_rate=0.1 (the paper's)"))
-        _set(self, "sticky_steps", check_integer("sticky_steps", self.sticky_steps,
-                                                 hint="pass e.g. sticky_steps=10, or 1 for the paper's plain epsilon-greedy"))
+        if self.sticky_steps is not None:
+            _set(self, "sticky_steps", check_integer("sticky_steps", self.sticky_steps, hint="pass e.g. sticky_steps=10, "
+                                                     "1 for the paper's plain epsilon-greedy, or None (by dimension)"))
         _set(self, "collection_episodes", check_integer("collection_episodes", self.collection_episodes,
                                                         hint="pass a number of episodes, e.g. the paper's 10"))
         check_choice("collection_policy", self.collection_policy, ("online", "tree"),

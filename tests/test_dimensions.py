@@ -8,6 +8,7 @@ import pytest
 from gymnasium import spaces
 
 from sb3_hapi import HKLSPI, KLSPI
+from sb3_hapi.collection import default_sticky_steps
 from sb3_hapi.core.config import default_width_fraction
 from sb3_hapi.evaluation import goal_rollout
 
@@ -23,6 +24,14 @@ def test_default_widths_keep_the_kernel_grid_as_fine_as_in_2d() -> None:
     space = model.observation_space
     widths = model._feature_spec().widths  # type: ignore[attr-defined]
     np.testing.assert_allclose(widths, default_width_fraction(4) * (space.high - space.low), rtol=1e-6)
+
+
+def test_default_sticky_steps_grow_with_the_dimension_above_2d() -> None:
+    assert default_sticky_steps(1) == default_sticky_steps(2) == 10  # the 2-D defaults are unchanged
+    assert default_sticky_steps(4) == 20
+    assert KLSPI(CAR3D, seed=0)._explore.sticky_steps == 20
+    assert KLSPI("MountainCar-HAPI-v0", seed=0)._explore.sticky_steps == 10
+    assert KLSPI(CAR3D, seed=0, sticky_steps=3)._explore.sticky_steps == 3
 
 
 class Flat(gym.Env):
@@ -53,7 +62,9 @@ def test_collection_explores_with_held_actions_until_the_samples_can_rank_polici
 @pytest.mark.slow
 def test_the_3d_car_is_learned_from_three_collection_episodes() -> None:
     """Held random exploration reaches the 4-D goal; HKLSPI's tree then succeeds where flat KLSPI on the same samples fails."""
-    model = HKLSPI(CAR3D, seed=0, collection_episodes=3, selection=None).learn()
+    # sticky_steps=10 pins the samples this check was written on (the 4-D default holds 20 steps; seed 0's three
+    # episodes then reach the goal once too, and that single-goal tree fails from all 10 starts)
+    model = HKLSPI(CAR3D, seed=0, collection_episodes=3, selection=None, sticky_steps=10).learn()
     assert model.replay_buffer.dones[: model.replay_buffer.pos].sum() >= 3 and len(model.tree) > 1
     flat = KLSPI(CAR3D, seed=0).fit(model.replay_buffer)
     hapi_wins = sum(goal_rollout(model, CAR3D, seed=s).success for s in range(10))
