@@ -88,9 +88,9 @@ TASKS: dict[str, Task] = {
     # 100 episodes: about 20,000 steps (the 200-step time limit), the budget of issue 14's target
     "MountainCar-v0": Task("MountainCar-v0", "MountainCar-v0 + GoalReward", (5, 10, 30, 100),
                            {"dqn": 120_000, "ppo": 200_000}),
-    # Collection explores with held random actions until the first goal; the fits cost tens of seconds to minutes here
-    "MountainCar3D-HAPI-v0": Task("MountainCar3D-HAPI-v0", "MountainCar3D-HAPI-v0 (4-D)", (3, 10),
-                                  {"dqn": 100_000, "ppo": 200_000}, hapi_seeds=2, slow_from=10),
+    # Collection explores with held random actions until the first goal; the fits cost one to a few minutes here
+    "MountainCar3D-HAPI-v0": Task("MountainCar3D-HAPI-v0", "MountainCar3D-HAPI-v0 (4-D)", (3, 10, 20),
+                                  {"dqn": 100_000, "ppo": 200_000}, slow_from=10),
     "P3ATTracker-HAPI-v0": Task("P3ATTracker-HAPI-v0", "P3-AT tracker", (100, 300, 1000),
                                 {"dqn": 30_000, "ppo": 100_000}),
 }

@@ -137,7 +137,8 @@ def test_tasks_put_hapi_first_and_baselines_seed_by_seed(generality: ModuleType)
     kinds = [t["kind"] for t in tasks]
     first_baseline = kinds.index("baseline")
     assert set(kinds[:first_baseline]) == {"hapi"} and kinds[first_baseline:first_baseline + 8] == ["baseline"] * 8
-    assert [(t["env_id"], t["episodes"]) for t in tasks[first_baseline + 8:]] == [("MountainCar3D-HAPI-v0", 10)] * 2
+    assert [(t["env_id"], t["episodes"]) for t in tasks[first_baseline + 8:]] == [
+        ("MountainCar3D-HAPI-v0", 10)] * 2 + [("MountainCar3D-HAPI-v0", 20)] * 2
     baselines = [t for t in tasks if t["kind"] == "baseline"]
     assert [t["seed"] for t in baselines] == [0] * 4 + [1] * 4
     assert next(t for t in tasks if t["env_id"] == "MountainCar-HAPI-v0")["starts"] == 21
