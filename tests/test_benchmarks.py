@@ -1,4 +1,5 @@
-"""The benchmark scripts: benchmarks/speed.py records each measured part as soon as it is measured."""
+"""The benchmark scripts: benchmarks/speed.py records each measured part as soon as it is measured, and
+benchmarks/speed_report.py renders the report from those records alone."""
 
 from __future__ import annotations
 
@@ -18,6 +19,8 @@ def test_speed_keeps_each_measured_part_when_the_report_fails(tmp_path: Path, mo
     assert spec is not None and spec.loader is not None
     speed = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(speed)
+    report = importlib.import_module("speed_report")  # speed.py puts benchmarks/ on sys.path and imports it by name
+    assert speed.PARTS.keys() == report.REPORTS.keys() == report.PART_TITLES.keys()
     measured: list[bool] = []
 
     def fake_part(quick: bool) -> dict[str, Any]:  # a measured part in microseconds instead of minutes
@@ -29,7 +32,7 @@ def test_speed_keeps_each_measured_part_when_the_report_fails(tmp_path: Path, mo
 
     monkeypatch.setattr(speed, "ROOT", tmp_path)  # the records and the report go under tmp_path, not the repository
     monkeypatch.setattr(speed, "part_lstdq", fake_part)
-    monkeypatch.setattr(speed, "plot_all", failing_plots)
+    monkeypatch.setattr(report, "plot_all", failing_plots)  # render_report looks plot_all up in speed_report
     monkeypatch.setattr(sys, "argv", ["speed.py", "--quick", "--parts", "1"])
     with pytest.raises(RuntimeError, match="plotting step failed"):
         speed.main()
@@ -39,8 +42,8 @@ def test_speed_keeps_each_measured_part_when_the_report_fails(tmp_path: Path, mo
     assert [path.name for path in records_dir.iterdir() if path.is_file()] == ["speed_quick.json"]  # no temp file left
 
     rendered: list[dict[str, Any]] = []
-    monkeypatch.setattr(speed, "plot_all", lambda results, out_dir: rendered.append(results) or [])
-    monkeypatch.setattr(speed, "write_markdown", lambda results, meta, plots, path: path.write_text(str(sorted(results))))
+    monkeypatch.setattr(report, "plot_all", lambda results, out_dir: rendered.append(results) or [])
+    monkeypatch.setattr(report, "write_markdown", lambda results, meta, plots, path: path.write_text(str(sorted(results))))
     monkeypatch.setattr(sys, "argv", ["speed.py", "--quick", "--report-only"])
     speed.main()
     assert measured == [True] and rendered == [records["results"]]  # rendered from the records, nothing measured again
