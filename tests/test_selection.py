@@ -17,7 +17,15 @@ from stable_baselines3.common.callbacks import CallbackList
 
 from hapi_envs.chain import chain_transitions
 from sb3_hapi import HKLSPI, HLSPI, HAPIWarning, TreeRecorder, batch_from_buffer
-from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, local_linear_predict, predicted_steps
+from sb3_hapi.core.selection import (
+    TransitionModel,
+    choose,
+    episode_starts,
+    informative,
+    jittered,
+    local_linear_predict,
+    predicted_steps,
+)
 from sb3_hapi.core.solver import FixedFeatureSpec, SampleBatch
 from sb3_hapi.evaluation import goal_rollout
 
@@ -102,6 +110,13 @@ def test_predicted_steps_and_choice() -> None:
     assert exact.all(axis=1).tolist() == [False, True, False]  # the others stop once they cannot beat 11 steps in all
     assert choose(steps, 20) == 1
     assert choose(np.array([[5, 21], [7, 7], [7, 7]]), 20) == 1  # fewer failures first, then total, then order
+
+
+def test_a_model_in_which_every_candidate_mostly_fails_keeps_the_first() -> None:
+    mostly_failing = np.array([[21, 21, 9], [21, 3, 21]])  # each fails from 2 of 3 starts: the model cannot rank them
+    assert not informative(mostly_failing, 20) and choose(mostly_failing, 20) == 0
+    one_reaches = np.array([[21, 21, 9], [21, 3, 4]])  # the second reaches the goal from 2 of 3 starts
+    assert informative(one_reaches, 20) and choose(one_reaches, 20) == 1
 
 
 def test_selection_keeps_the_fewest_predicted_steps(collected: HKLSPI) -> None:

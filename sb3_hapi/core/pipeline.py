@@ -22,7 +22,7 @@ from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
 from sb3_hapi.core.goal import terminal_looks_like_failure
 from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo
-from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, predicted_steps
+from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, informative, jittered, predicted_steps
 from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root
 
@@ -166,12 +166,12 @@ def select_tree(batch: SampleBatch, trees: list[DecompositionTree], config: Hier
     timings["model_s"] = time.perf_counter() - start
     steps, exact = _timed(timings, "rollouts_s", lambda: predicted_steps(
         model, [tree.predict for tree in trees], jittered(starts, span), horizon))
-    chosen = choose(steps, horizon)
+    chosen, ranked = choose(steps, horizon), informative(steps, horizon)
     labels = [*config.candidates, *[(None, 1.0)] * (len(trees) - len(config.candidates))]  # then the flat fit
     # predicted_steps: mean over the (jittered) starts that reach the goal in the model; a lower bound where not exact
     report = [
         {"beta": beta, "width_scale": scale, "flat": beta is None, "nodes": len(tree), "chosen": i == chosen,
-         "predicted_failures": int((row > horizon).sum()), "exact": bool(ok.all()),
+         "informative_model": ranked, "predicted_failures": int((row > horizon).sum()), "exact": bool(ok.all()),
          "predicted_steps": float(row[row <= horizon].mean()) if (row <= horizon).any() else None,
          "first_start_steps": int(row[0]) if row[0] <= horizon else None, "first_start_exact": bool(ok[0])}
         for i, ((beta, scale), tree, row, ok) in enumerate(zip(labels, trees, steps, exact, strict=True))
@@ -205,6 +205,9 @@ def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: Hie
     trees = [*trees, *flat[:1]]
     chosen, result.selection_report = _timed(result.timings, "selection_s", lambda: select_tree(
         compared, trees, config, n_actions, horizon, result.timings, starts))
+    if not result.selection_report[0]["informative_model"]:
+        result.notes.append("every candidate fails from most starts in the model of the samples, so the model cannot "
+                            "rank them: the first candidate (the tree selection=None fits) was kept")
     if compared is batch:
         return trees[chosen]
     def reusing(solver: ApiSolver) -> ApiSolver:  # the compared fit's features, kept for the whole-batch refit

@@ -6,9 +6,10 @@ steps). At gamma = 0.9 the start-state value cannot rank them, but a model can: 
 policy is rolled out in a k-nearest-neighbour *local-linear* model of the collected transitions, from
 the collected episodes' start states, and the candidate with the fewest predicted steps to a terminal
 (goal) transition is kept. No environment interaction is used beyond the collection. Each start is also
-rolled out displaced by +-0.5% of the observed range along each axis (:func:`jittered`): a policy that
-reaches the goal in the model only from the exact start is a knife-edge one (the model's error over a
-rollout is about that size), and it then counts a failure.
+rolled out displaced by +-3% of the observed range along each axis (:func:`jittered`): the rollouts then
+cover a neighbourhood of each collected start, not the point, so a policy that reaches the goal in the
+model only from the exact start (a knife-edge one, or one that fails from starts between the collected
+ones) counts a failure.
 
 The model: for a state ``s`` and action ``a``, the ``k`` nearest samples taken with ``a`` (in states scaled
 to the observed range) give a least-squares affine fit of the step ``x' - x``, evaluated at ``s``. The
@@ -28,7 +29,16 @@ from scipy.spatial import cKDTree
 
 from sb3_hapi.core.solver import SampleBatch
 
-__all__ = ["TransitionModel", "choose", "episode_starts", "jittered", "local_linear_predict", "predicted_steps", "row_ids"]
+__all__ = [
+    "TransitionModel",
+    "choose",
+    "episode_starts",
+    "informative",
+    "jittered",
+    "local_linear_predict",
+    "predicted_steps",
+    "row_ids",
+]
 
 #: Ridge of the local affine fits of the step (in scaled coordinates), so that collinear neighbours stay solvable.
 LOCAL_RIDGE = 1e-6
@@ -39,6 +49,11 @@ TERMINAL_RIDGE = 1e-3
 #: midpoint, so that a car that only creeps up to the goal's edge in the model is not credited with reaching it
 #: (Model 1, 100 seeds: 96.2 -> 94.8 steps with 0.5 -> 0.7; 0.9: 94.9; Model 5, 60 seeds: 96.7 / 96.8 / 97.9).
 TERMINAL_LEVEL = 0.7
+#: Displacement of the jittered starts, as a fraction of the observed range along each axis.
+START_JITTER = 0.03
+#: A model in which every candidate fails from more than this fraction of the starts cannot follow the dynamics well
+#: enough to rank them (its rollouts drift off the data, as on the 4-D car): the first candidate is then kept.
+UNINFORMATIVE_FAILURES = 0.5
 
 
 def local_linear_predict(query: np.ndarray, inputs: np.ndarray, targets: np.ndarray, ridge: float = LOCAL_RIDGE) -> np.ndarray:
@@ -143,7 +158,7 @@ def episode_starts(batch: SampleBatch, limit: int = 16) -> np.ndarray:
     return batch.obs[starts[np.sort(first)]][:limit]
 
 
-def jittered(starts: np.ndarray, span: np.ndarray, fraction: float = 0.005) -> np.ndarray:
+def jittered(starts: np.ndarray, span: np.ndarray, fraction: float = START_JITTER) -> np.ndarray:
     """Each start, then the start displaced by ``+-fraction * span`` along each axis: ``(n * (1 + 2 d), d)``."""
     starts = np.asarray(starts, dtype=np.float64)
     shifts = np.concatenate([np.zeros((1, starts.shape[1])), np.kron(np.eye(starts.shape[1]), [[1.0], [-1.0]])])
@@ -189,8 +204,18 @@ def predicted_steps(model: TransitionModel, policies: Sequence[Callable[[np.ndar
     return steps, exact
 
 
+def informative(steps: np.ndarray, horizon: int) -> bool:
+    """Whether some candidate fails from at most :data:`UNINFORMATIVE_FAILURES` of the starts in the model."""
+    return bool((steps > horizon).mean(axis=1).min() <= UNINFORMATIVE_FAILURES)
+
+
 def choose(steps: np.ndarray, horizon: int) -> int:
-    """The candidate with the fewest predicted failures (``> horizon``), then the fewest total steps; ties: the first."""
+    """The candidate with the fewest predicted failures (``> horizon``), then the fewest total steps; ties: the first.
+
+    The first candidate also when the model is not :func:`informative`.
+    """
+    if not informative(steps, horizon):
+        return 0
     failures = (steps > horizon).sum(axis=1)
     total = np.where(steps > horizon, 0, steps).sum(axis=1)
     return int(np.lexsort((np.arange(len(steps)), total, failures))[0])
