@@ -8,6 +8,7 @@ import pathlib
 import secrets
 import warnings
 import zipfile
+import zlib
 from collections.abc import Callable
 from typing import Any
 
@@ -63,14 +64,14 @@ def saved_data(raw: bytes, path: Any, cls: type, attributes: tuple[str, ...], hi
         return ValueError(f"{path} is not a valid saved {cls.__name__} model: {reason}. Pass a .zip written by "
                           f"{cls.__name__}.save()")
 
+    problem = zip_problem(raw)
+    if problem is not None:
+        raise invalid(f"it is not a readable zip archive ({problem})")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
             data, _, _ = load_from_zip_file(io.BytesIO(raw), device="cpu", custom_objects=custom_objects)
-        except Exception as error:  # any failure to parse it (zip, JSON, pickle, torch) means it is no usable model
-            cause = error.__cause__ if isinstance(error.__cause__, zipfile.BadZipFile) else error
-            if isinstance(cause, zipfile.BadZipFile):
-                raise invalid(f"it is not a readable zip archive ({cause})") from error
+        except Exception as error:  # any failure to parse it (JSON, pickle, torch) means it is no usable model
             raise invalid(f"{type(error).__name__}: {error}") from error
     # SB3 only warns when an attribute cannot be unpickled and then loads a model without it; other warnings
     # come again from SB3's own parse in load().
@@ -97,6 +98,17 @@ def saved_data(raw: bytes, path: Any, cls: type, attributes: tuple[str, ...], hi
         raise invalid(f"it holds a {'flat' if hierarchical else 'hierarchical'} model, not a {kind} one; load it "
                       "with the class that saved it (LSPI/KLSPI are flat, HLSPI/HKLSPI hierarchical)")
     return data
+
+
+def zip_problem(raw: bytes) -> str | None:
+    """Why ``raw`` is not a readable zip archive (every entry read and CRC-checked), or ``None`` when it is one."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(raw)) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, ValueError) as error:
+        # NotImplementedError: a corrupted header naming an unknown compression method
+        return f"{type(error).__name__}: {error}"
+    return None if bad is None else f"its entry {bad!r} fails its CRC check"
 
 
 def check_same_spaces(data: dict[str, Any], env: Any, path: Any) -> None:

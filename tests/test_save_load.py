@@ -72,11 +72,15 @@ def test_loading_something_that_is_not_a_model(saved_model: Path, tmp_path: Path
     for i in range(200, len(flipped) - 200, 101):
         flipped[i] ^= 0xFF
     corrupted.write_bytes(bytes(flipped))
+    unsupported = tmp_path / "unsupported.zip"  # a corrupted compression-method field in the central directory
+    directory = raw.index(b"PK\x01\x02")
+    unsupported.write_bytes(raw[: directory + 10] + (99).to_bytes(2, "little") + raw[directory + 12 :])
     other_zip = tmp_path / "other.zip"
     with zipfile.ZipFile(other_zip, "w") as archive:
         archive.writestr("readme.txt", "hello")
-    for path, reason in [(text, r"it is not a readable zip archive"), (truncated, r"it is not a readable zip archive"),
-                         (corrupted, r"it is not a readable zip archive"), (other_zip, r"it holds no 'data' entry")]:
+    unreadable = r"it is not a readable zip archive"
+    for path, reason in [(text, unreadable), (truncated, unreadable), (corrupted, unreadable), (unsupported, unreadable),
+                         (other_zip, r"it holds no 'data' entry")]:
         with pytest.raises(ValueError, match=rf"is not a valid saved HKLSPI model: {reason}.*HKLSPI.save\(\)"):
             HKLSPI.load(path)
     renamed = tmp_path / "renamed.zip"  # its tree pickles a class that no longer exists (an incompatible version)
