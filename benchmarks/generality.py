@@ -117,6 +117,12 @@ def make_train_env(env_id: str) -> gym.Env:
     return env if env_id != "MountainCar-v0" else _goal_reward(env)
 
 
+def make_task_eval_env(env_id: str) -> gym.Env:
+    """The env a task's policies are evaluated on, drawing from its start distribution (MountainCar-v0: GoalReward)."""
+    config = {"env_wrapper": "sb3_hapi.wrappers.GoalReward"} if env_id == "MountainCar-v0" else None
+    return make_eval_env(env_id, config, random_start=True)
+
+
 def _goal_reward(env: gym.Env) -> gym.Env:
     from sb3_hapi import GoalReward
 
@@ -132,8 +138,7 @@ def run_hapi(task: Mapping[str, Any]) -> dict[str, Any]:
     torch.set_num_threads(1)
     env_id, seed = task["env_id"], task["seed"]
     starts = evaluation_starts(env_id, task["starts"])
-    eval_env = make_eval_env(env_id, {"env_wrapper": "sb3_hapi.wrappers.GoalReward"} if env_id == "MountainCar-v0" else None,
-                             random_start=True)
+    eval_env = make_task_eval_env(env_id)
     begin = time.perf_counter()
     model = HKLSPI(make_train_env(env_id), seed=seed, collection_episodes=task["episodes"],
                    **constructor_kwargs(env_id, "hklspi")).learn()

@@ -1,5 +1,6 @@
 """The benchmark scripts: benchmarks/speed.py records each measured part as soon as it is measured, and
-benchmarks/speed_report.py renders the report from those records alone."""
+benchmarks/speed_report.py renders the report from those records alone; benchmarks/selection_oracle.py's summaries
+by hand and one quick seed of it end to end."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import importlib.util
 import json
 import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import pytest
@@ -48,3 +50,73 @@ def test_speed_keeps_each_measured_part_when_the_report_fails(tmp_path: Path, mo
     speed.main()
     assert measured == [True] and rendered == [records["results"]]  # rendered from the records, nothing measured again
     assert (records_dir / "speed_quick" / "speed.md").read_text() == "['1']"
+
+
+@pytest.fixture(scope="module")
+def oracle() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("selection_oracle_benchmark", ROOT / "benchmarks" / "selection_oracle.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclass looks its module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def _candidate(beta: float | None, success: list[bool], steps: list[int], optimum: list[float], chosen: bool = False,
+               width_scale: float = 1.0) -> dict[str, Any]:
+    return {"beta": beta, "width_scale": width_scale, "chosen": chosen, "success": success, "steps": steps,
+            "optimum": optimum}
+
+
+def test_selection_oracle_summaries_by_hand(oracle: ModuleType) -> None:
+    """benchmarks/selection_oracle.py's oracle, rows and agreement check on two hand-made seeds of three candidates."""
+    records = [
+        {"seed": 0, "cands": [_candidate(0.3, [True, True], [10, 12], [9.0, 10.0]),
+                              _candidate(0.4, [True, False], [8, 50], [9.0, 10.0]),
+                              _candidate(None, [True, True], [9, 11], [9.0, 10.0], chosen=True)]},
+        {"seed": 1, "cands": [_candidate(0.3, [True, True], [20, 20], [18.0, 19.0], chosen=True),
+                              _candidate(0.4, [True, True], [20, 20], [18.0, 19.0]),
+                              _candidate(None, [False, False], [50, 50], [18.0, 19.0])]},
+    ]
+    # the most successes, then the fewest mean steps; a tie keeps the first candidate
+    assert [oracle.oracle_pick(r) for r in records] == [2, 0]
+    assert [oracle.recorded_pick(r) for r in records] == [2, 0]
+    fixed = oracle.summary_row("fixed", records, [1, 1])
+    assert (fixed["successes"], fixed["episodes"], fixed["failing_seeds"]) == (3, 4, 1)
+    assert (fixed["success_lo"], fixed["success_hi"]) == oracle.wilson_interval(3, 4)
+    assert fixed["steps"] == pytest.approx(16.0) and fixed["over"] == pytest.approx(2 / 3)  # over: -1, 2, 1
+    assert (fixed["same_as_recorded"], fixed["same_as_oracle"]) == (0, 0)
+    best = oracle.summary_row("oracle", records, [2, 0])
+    assert (best["success"], best["steps"], best["over"], best["failing_seeds"]) == (1.0, 15.0, 1.0, 0)
+    no_optima = [{**r, "cands": [{**c, "optimum": [None, None]} for c in r["cands"]]} for r in records]
+    assert oracle.summary_row("fixed", no_optima, [1, 1])["over"] is None
+    choices = {oracle.LIBRARY_JITTER: [2, 1]}
+    rows = oracle.summary_rows(records, choices)
+    assert [row["choice"] for row in rows] == [
+        "fixed: beta 0.3", "fixed: beta 0.4", "fixed: flat fit (KLSPI)", "model-based choice as recorded",
+        f"model-based choice, jitter {oracle.LIBRARY_JITTER:g} (library default)", "oracle (best candidate per seed)"]
+    assert oracle.agreement_line(records, choices).endswith("recorded one on 1 of 2 seeds; it differs on seeds 1.")
+    assert oracle.candidate_label(_candidate(0.3, [], [], [], width_scale=1.25)) == "beta 0.3, widths x 1.25"
+    assert oracle.parse_seeds("3") == [0, 1, 2] and oracle.parse_seeds("5-7") == [5, 6, 7]
+
+
+def test_selection_oracle_quick_run_replays_the_recorded_choice(oracle: ModuleType, tmp_path: Path) -> None:
+    """One quick seed end to end: the candidates are captured and restored, and the offline choice is the fit's."""
+    pipeline = importlib.import_module("sb3_hapi.core.pipeline")
+    select_tree = pipeline.select_tree
+    with pytest.raises(RuntimeError, match="inside"), oracle.capture_comparisons():
+        assert pipeline.select_tree is not select_tree
+        raise RuntimeError("inside the block")
+    assert pipeline.select_tree is select_tree  # restored on an exception too
+
+    oracle.main(["--quick", "--seeds", "1", "--out", str(tmp_path)])
+    assert pipeline.select_tree is select_tree
+    records_path = tmp_path / "records" / "MountainCar-HAPI-v0_3.jsonl"
+    (record,) = [json.loads(line) for line in records_path.read_text().splitlines()]
+    assert record["status"] == "ok" and len(record["cands"]) == 5 and record["cands"][-1]["beta"] is None
+    assert sum(c["chosen"] for c in record["cands"]) == 1 and all(len(c["success"]) == 5 for c in record["cands"])
+    assert (tmp_path / "records" / "MountainCar-HAPI-v0_3" / "0.pkl").is_file()
+    text = (tmp_path / "selection_oracle_MountainCar-HAPI-v0_3.md").read_text()
+    assert "the offline choice is the recorded one on 1 of 1 seeds." in text
+    oracle.main(["--quick", "--seeds", "1", "--out", str(tmp_path), "--report-only"])  # nothing refitted
+    assert len(records_path.read_text().splitlines()) == 1
