@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import inspect
 import json
 import math
 import pickle
@@ -67,7 +66,14 @@ from generality import QUICK_EPISODES, QUICK_STARTS, TASKS, constructor_kwargs, 
 import sb3_hapi.core.pipeline as pipeline  # noqa: E402
 from hapi_envs import register_envs  # noqa: E402
 from sb3_hapi.core.config import HierarchyConfig  # noqa: E402
-from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, jittered, predicted_steps  # noqa: E402
+from sb3_hapi.core.selection import (  # noqa: E402
+    START_JITTER,
+    TransitionModel,
+    choose,
+    episode_starts,
+    jittered,
+    predicted_steps,
+)
 from sb3_hapi.core.solver import SampleBatch  # noqa: E402
 from sb3_hapi.core.tree import DecompositionTree  # noqa: E402
 from sb3_hapi.experiments.starts import evaluate_starts, evaluation_starts  # noqa: E402
@@ -82,7 +88,7 @@ DEFAULT_TASK, DEFAULT_EPISODES, DEFAULT_SEEDS = "MountainCar-HAPI-v0", 10, "100"
 QUICK_SEEDS = "2"
 JITTERS = (0.005, 0.01, 0.02, 0.03, 0.05)
 #: The library's start jitter fraction: ``select_tree`` calls ``jittered`` with its default.
-LIBRARY_JITTER = float(inspect.signature(jittered).parameters["fraction"].default)
+LIBRARY_JITTER = START_JITTER
 
 
 # ------------------------------------------------------------------------------------ 1. fits
@@ -308,9 +314,9 @@ def summary_row(name: str, records: Sequence[Mapping[str, Any]], picks: Sequence
             "same_as_oracle": sum(i == oracle_pick(r) for r, i in zip(records, picks, strict=True))}
 
 
-def jitter_label(fraction: float) -> str:
-    default = " (library default)" if fraction == LIBRARY_JITTER else ""
-    return f"model-based choice, jitter {fraction:g}{default}"
+def jitter_label(fraction: float, recorded: float | None = None) -> str:
+    notes = [note for note, value in (("library default", LIBRARY_JITTER), ("recorded with", recorded)) if fraction == value]
+    return f"model-based choice, jitter {fraction:g}" + (f" ({', '.join(notes)})" if notes else "")
 
 
 def summary_rows(records: Sequence[Mapping[str, Any]], choices: Mapping[float, Sequence[int]]) -> list[Record]:
@@ -320,7 +326,8 @@ def summary_rows(records: Sequence[Mapping[str, Any]], choices: Mapping[float, S
         raise ValueError("the records do not all hold the same candidates")
     rows = [summary_row(f"fixed: {label}", records, [i] * len(records)) for i, label in enumerate(labels)]
     rows.append(summary_row("model-based choice as recorded", records, [recorded_pick(r) for r in records]))
-    rows += [summary_row(jitter_label(fraction), records, picks) for fraction, picks in sorted(choices.items())]
+    recorded = recorded_jitter(records)
+    rows += [summary_row(jitter_label(fraction, recorded), records, picks) for fraction, picks in sorted(choices.items())]
     rows.append(summary_row("oracle (best candidate per seed)", records, [oracle_pick(r) for r in records]))
     return rows
 
@@ -343,11 +350,20 @@ COLUMNS: dict[str, str | Callable[[Mapping[str, Any]], Any]] = {
 }
 
 
+def recorded_jitter(records: Sequence[Mapping[str, Any]]) -> float | None:
+    """The start jitter the records were made with (``None`` if unknown or mixed)."""
+    values = {r.get("jitter") for r in records}
+    return float(values.pop()) if len(values) == 1 and None not in values else None
+
+
 def agreement_line(records: Sequence[Mapping[str, Any]], choices: Mapping[float, Sequence[int]]) -> str:
-    """Whether the offline choice at the library's jitter is the recorded one, seed by seed."""
+    """Whether the offline choice at the records' jitter is the recorded one, seed by seed."""
+    jitter = recorded_jitter(records)
+    if jitter is None or jitter not in choices:
+        return "The records' start jitter is unknown or mixed, so the offline choice is not checked against them."
     recorded = [recorded_pick(r) for r in records]
-    differ = [r["seed"] for r, pick, kept in zip(records, choices[LIBRARY_JITTER], recorded, strict=True) if pick != kept]
-    line = (f"At the library's current start jitter ({LIBRARY_JITTER:g}) the offline choice is the recorded one on "
+    differ = [r["seed"] for r, pick, kept in zip(records, choices[jitter], recorded, strict=True) if pick != kept]
+    line = (f"At the start jitter the records were made with ({jitter:g}) the offline choice is the recorded one on "
             f"{len(records) - len(differ)} of {len(records)} seeds")
     return line + (f"; it differs on seeds {', '.join(map(str, differ))}." if differ else ".")
 
@@ -421,9 +437,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
-def report_name(task: str, episodes: int) -> str:
-    return "selection_oracle.md" if (task, episodes) == (DEFAULT_TASK, DEFAULT_EPISODES) else \
-        f"selection_oracle_{task}_{episodes}.md"
+def report_name(task: str, episodes: int, seeds: Sequence[int] = ()) -> str:
+    """``selection_oracle.md`` for the default task and budget, else named by them; seeds not from 0 add their range."""
+    default = (task, episodes) == (DEFAULT_TASK, DEFAULT_EPISODES)
+    stem = "selection_oracle" if default else f"selection_oracle_{task}_{episodes}"
+    return stem + (f"_seeds{min(seeds)}-{max(seeds)}" if seeds and min(seeds) > 0 else "") + ".md"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -451,11 +469,12 @@ def main(argv: list[str] | None = None) -> None:
         source = f"`{records_path.relative_to(ROOT) if records_path.is_relative_to(ROOT) else records_path}`"
     if not records:
         raise SystemExit("no records to report on")
-    choices = offline_choices(records, fractions)
+    jitter = recorded_jitter(records)
+    choices = offline_choices(records, sorted({*fractions, *([] if jitter is None else [jitter])}))
     print(agreement_line(records, choices))
     fit_command = (f"python benchmarks/selection_oracle.py --task {args.task} --episodes {episodes} --seeds "
                    f"{args.seeds or (QUICK_SEEDS if args.quick else DEFAULT_SEEDS)}")
-    path = report(records, failed, choices, out / report_name(args.task, episodes), source, command, fit_command)
+    path = report(records, failed, choices, out / report_name(args.task, episodes, seeds), source, command, fit_command)
     print(f"wrote {path}")
 
 

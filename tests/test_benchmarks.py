@@ -71,10 +71,10 @@ def _candidate(beta: float | None, success: list[bool], steps: list[int], optimu
 def test_selection_oracle_summaries_by_hand(oracle: ModuleType) -> None:
     """benchmarks/selection_oracle.py's oracle, rows and agreement check on two hand-made seeds of three candidates."""
     records = [
-        {"seed": 0, "cands": [_candidate(0.3, [True, True], [10, 12], [9.0, 10.0]),
+        {"seed": 0, "jitter": 0.005, "cands": [_candidate(0.3, [True, True], [10, 12], [9.0, 10.0]),
                               _candidate(0.4, [True, False], [8, 50], [9.0, 10.0]),
                               _candidate(None, [True, True], [9, 11], [9.0, 10.0], chosen=True)]},
-        {"seed": 1, "cands": [_candidate(0.3, [True, True], [20, 20], [18.0, 19.0], chosen=True),
+        {"seed": 1, "jitter": 0.005, "cands": [_candidate(0.3, [True, True], [20, 20], [18.0, 19.0], chosen=True),
                               _candidate(0.4, [True, True], [20, 20], [18.0, 19.0]),
                               _candidate(None, [False, False], [50, 50], [18.0, 19.0])]},
     ]
@@ -90,12 +90,14 @@ def test_selection_oracle_summaries_by_hand(oracle: ModuleType) -> None:
     assert (best["success"], best["steps"], best["over"], best["failing_seeds"]) == (1.0, 15.0, 1.0, 0)
     no_optima = [{**r, "cands": [{**c, "optimum": [None, None]} for c in r["cands"]]} for r in records]
     assert oracle.summary_row("fixed", no_optima, [1, 1])["over"] is None
-    choices = {oracle.LIBRARY_JITTER: [2, 1]}
+    choices = {0.005: [2, 1], oracle.LIBRARY_JITTER: [0, 0]}  # the records' jitter is checked, not the library's
     rows = oracle.summary_rows(records, choices)
     assert [row["choice"] for row in rows] == [
         "fixed: beta 0.3", "fixed: beta 0.4", "fixed: flat fit (KLSPI)", "model-based choice as recorded",
+        "model-based choice, jitter 0.005 (recorded with)",
         f"model-based choice, jitter {oracle.LIBRARY_JITTER:g} (library default)", "oracle (best candidate per seed)"]
     assert oracle.agreement_line(records, choices).endswith("recorded one on 1 of 2 seeds; it differs on seeds 1.")
+    assert oracle.agreement_line([{**r, "jitter": None} for r in records], choices).startswith("The records' start jitter")
     assert oracle.candidate_label(_candidate(0.3, [], [], [], width_scale=1.25)) == "beta 0.3, widths x 1.25"
     assert oracle.parse_seeds("3") == [0, 1, 2] and oracle.parse_seeds("5-7") == [5, 6, 7]
 
