@@ -83,7 +83,7 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     import torch
 
     from sb3_hapi import HKLSPI, KLSPI
-    from sb3_hapi.base import HIERARCHY_ARGUMENTS
+    from sb3_hapi.arguments import HIERARCHY_ARGUMENTS
     from sb3_hapi.evaluation import goal_rollout
 
     torch.set_num_threads(1)

@@ -122,3 +122,23 @@ def test_selection_oracle_quick_run_replays_the_recorded_choice(oracle: ModuleTy
     assert "the offline choice is the recorded one on 1 of 1 seeds." in text
     oracle.main(["--quick", "--seeds", "1", "--out", str(tmp_path), "--report-only"])  # nothing refitted
     assert len(records_path.read_text().splitlines()) == 1
+
+
+def _load_benchmark(name: str) -> ModuleType:
+    sys.path.insert(0, str(ROOT / "benchmarks"))  # the benchmarks import their siblings by bare name
+    spec = importlib.util.spec_from_file_location(f"{name}_benchmark", ROOT / "benchmarks" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_table_and_ablation_runs_work_at_a_small_budget() -> None:
+    """One paired run of each (their imports are lazy, inside the run: only a run shows a stale one)."""
+    tables = _load_benchmark("mountain_car_tables")
+    record = tables.run_one({"config": "default", "model": 1, "episodes": 2, "seed": 0})
+    assert record["samples"] > 0 and isinstance(record["hklspi_success"], bool) and isinstance(record["klspi_success"], bool)
+    ablation = _load_benchmark("ablation")
+    record = ablation.run_one({"variant": "flat", "env_id": "MountainCar-HAPI-v0", "seed": 0})
+    assert record["samples"] > 0
