@@ -4,7 +4,7 @@ by hand and one quick seed of it end to end."""
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -12,15 +12,12 @@ from types import ModuleType
 from typing import Any
 
 import pytest
-from helpers import ROOT
+from helpers import load_benchmark
 
 
 def test_speed_keeps_each_measured_part_when_the_report_fails(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A report step that raises loses no measurement, and ``--report-only`` renders the records alone."""
-    spec = importlib.util.spec_from_file_location("speed_benchmark", ROOT / "benchmarks" / "speed.py")
-    assert spec is not None and spec.loader is not None
-    speed = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(speed)
+    speed = load_benchmark("speed")
     report = importlib.import_module("speed_report")  # speed.py puts benchmarks/ on sys.path and imports it by name
     assert speed.PARTS.keys() == report.REPORTS.keys() == report.PART_TITLES.keys()
     measured: list[bool] = []
@@ -54,12 +51,7 @@ def test_speed_keeps_each_measured_part_when_the_report_fails(tmp_path: Path, mo
 
 @pytest.fixture(scope="module")
 def oracle() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("selection_oracle_benchmark", ROOT / "benchmarks" / "selection_oracle.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # its dataclass looks its module up there
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("selection_oracle")
 
 
 def _candidate(beta: float | None, success: list[bool], steps: list[int], optimum: list[float], chosen: bool = False,
@@ -124,21 +116,11 @@ def test_selection_oracle_quick_run_replays_the_recorded_choice(oracle: ModuleTy
     assert len(records_path.read_text().splitlines()) == 1
 
 
-def _load_benchmark(name: str) -> ModuleType:
-    sys.path.insert(0, str(ROOT / "benchmarks"))  # the benchmarks import their siblings by bare name
-    spec = importlib.util.spec_from_file_location(f"{name}_benchmark", ROOT / "benchmarks" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_the_table_and_ablation_runs_work_at_a_small_budget() -> None:
     """One paired run of each (their imports are lazy, inside the run: only a run shows a stale one)."""
-    tables = _load_benchmark("mountain_car_tables")
+    tables = load_benchmark("mountain_car_tables")
     record = tables.run_one({"config": "default", "model": 1, "episodes": 2, "seed": 0})
     assert record["samples"] > 0 and isinstance(record["hklspi_success"], bool) and isinstance(record["klspi_success"], bool)
-    ablation = _load_benchmark("ablation")
+    ablation = load_benchmark("ablation")
     record = ablation.run_one({"variant": "flat", "env_id": "MountainCar-HAPI-v0", "seed": 0})
     assert record["samples"] > 0

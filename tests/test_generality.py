@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -14,6 +12,8 @@ import pytest
 import yaml
 
 pytest.importorskip("rl_zoo3")
+
+from helpers import ROOT, load_benchmark  # noqa: E402
 
 from sb3_hapi.experiments.compare import (  # noqa: E402
     MOUNTAIN_CAR_GRID,
@@ -25,8 +25,6 @@ from sb3_hapi.experiments.compare import (  # noqa: E402
     rollout_summary,
     run_one,
 )
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 class PumpEnergy:
@@ -41,12 +39,7 @@ class PumpEnergy:
 
 @pytest.fixture(scope="module")
 def generality() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("generality_benchmark", ROOT / "benchmarks" / "generality.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("generality")
 
 
 # ------------------------------------------------------------------------------------ starts
