@@ -40,6 +40,9 @@ HIERARCHY_DOC = """
         ALD dictionary from its samples, as KLSPI run on the sub-MDP would (measured: no loss in success, fewer steps).
     :param node_init: initial policy of each node's policy iteration: ``"parent"`` (the parent's final policy, a warm
         start; default) or ``"random"`` (a fresh seeded random policy, as the root's).
+    :param split_tolerance: beyond the paper: a node whose greedy action differs from its parent's on fewer than this
+        fraction of its samples (its split changed almost nothing) becomes the last node (default 0.01; 0: the paper's
+        rule, stop at ``n_min`` samples only). Each node's fraction is ``TreeNode.changed_actions``.
 
     Choice of the final tree (beyond the paper; **model-based**, :mod:`sb3_hapi.core.selection`):
 

@@ -50,6 +50,7 @@ class _Hierarchy(TypedDict, total=False):
     terminal_reward: float | str
     shared_features: bool
     node_init: str
+    split_tolerance: float
     selection: str | None
     candidates: Sequence[Mapping[str, float]]
     model_neighbours: int

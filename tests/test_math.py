@@ -459,6 +459,37 @@ def test_trees_grown_from_one_root_equal_separate_decompositions() -> None:
         decompose(batch, solver, np.random.default_rng(2), root=root, shared_features=False)
 
 
+@pytest.mark.parametrize("shared", [True, False])
+def test_a_split_that_changes_too_few_actions_ends_the_tree(shared: bool) -> None:
+    """split_tolerance: each node records the fraction of its samples whose greedy action its split changed; a
+    node below the tolerance is the last one. 0 keeps the paper's rule (the same tree as without the option)."""
+    from sb3_hapi.core.solver import AldKernelSpec
+
+    batch = goal_batch(np.random.default_rng(9))
+    solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
+    paper = decompose(batch, solver, np.random.default_rng(1), shared_features=shared)
+    assert len(paper) > 2 and paper.stop_reason in ("n_min", "empty_split", "no_positive_value")
+    assert paper.nodes[0].changed_actions is None
+    changes = np.array([node.changed_actions for node in paper.nodes[1:]])
+    assert np.all((changes >= 0) & (changes <= 1)) and changes.max() > 0
+    # A node's fraction is what its greedy policy and its parent's disagree on over D_i (eqs. 20-21).
+    region = paper.region(batch.obs)
+    policies = paper.local_policies(batch.obs)
+    for i in range(1, len(paper)):
+        own = region >= i
+        assert paper.nodes[i].changed_actions == pytest.approx(np.mean(policies[i][own] != policies[i - 1][own]))
+    # Tolerance just above the first split's change: the tree ends at that node, with its own (root-side) weights.
+    tolerance = float(changes[0]) + 1e-9
+    stopped = decompose(batch, solver, np.random.default_rng(1), shared_features=shared, split_tolerance=tolerance)
+    assert len(stopped) == 2 and stopped.stop_reason == "split_tolerance" and stopped.nodes[-1].is_last
+    np.testing.assert_array_equal(stopped.nodes[1].q_function.weights, paper.nodes[1].q_function.weights)
+    assert "stopped: split_tolerance" in str(stopped) and "changed=" in str(stopped)
+    # Below every change, nothing stops early.
+    kept = decompose(batch, solver, np.random.default_rng(1), shared_features=shared,
+                     split_tolerance=float(changes[:-1].min()) - 1e-9)
+    assert len(kept) == len(paper) and kept.stop_reason == paper.stop_reason
+
+
 def test_stacked_node_features_give_the_node_by_node_q_values() -> None:
     """A dictionary per node: _q featurises once over the stacked centres, with the same numbers as each node alone."""
     import pickle

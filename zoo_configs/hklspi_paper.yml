@@ -23,6 +23,7 @@ MountainCar-HAPI-v0: &mountain_car
   kernel_widths: [0.5, 0.05]      # the paper's sigma
   beta: 0.3
   n_min: 100
+  split_tolerance: 0.0            # the paper's stopping rule: n_min samples only
   terminal_reward: 100.0          # r_T of eq. (16): the goal reward
   shared_features: false          # one KLSPI (own ALD dictionary) per sub-MDP
   node_init: 'random'             # each node's API starts from a random policy
@@ -53,6 +54,7 @@ Chain-HAPI-v0: &chain
                10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0]
   beta: 0.3
   n_min: 20
+  split_tolerance: 0.0            # the paper's stopping rule: n_min samples only
   terminal_reward: 100.0          # r_T of eq. (16): the goal reward
   shared_features: false          # one KLSPI (own ALD dictionary) per sub-MDP
   node_init: 'random'             # each node's API starts from a random policy
@@ -75,6 +77,7 @@ P3ATTracker-HAPI-v0:
   ald_threshold: 0.01
   beta: 0.3
   n_min: 50
+  split_tolerance: 0.0            # the paper's stopping rule: n_min samples only
   terminal_reward: 100.0          # r_T of eq. (16): the goal reward
   shared_features: false          # one KLSPI (own ALD dictionary) per sub-MDP
   node_init: 'random'             # each node's API starts from a random policy

@@ -186,6 +186,8 @@ class HierarchyConfig:
     terminal_reward: float | str = "auto"
     shared_features: bool = True
     node_init: str = "parent"
+    #: A node whose greedy policy differs from its parent's on fewer than this fraction of its samples ends the tree.
+    split_tolerance: float = 0.01
     #: ``"model"``: fit one tree per candidate and keep the one with the fewest steps to the goal predicted in a
     #: model of the samples (:mod:`sb3_hapi.core.selection`); ``None``: one tree with the settings above.
     selection: str | None = "model"
@@ -207,6 +209,10 @@ class HierarchyConfig:
         if not isinstance(self.terminal_reward, str):
             _set(self, "terminal_reward", check_real("terminal_reward", self.terminal_reward, -np.inf,
                                                      hint="pass the goal reward, e.g. terminal_reward=100.0, or 'auto'"))
+        _set(self, "split_tolerance", check_real(
+            "split_tolerance", self.split_tolerance, 0.0, 1.0, closed_low=True, closed_high=True,
+            hint="pass a fraction of a node's samples, e.g. split_tolerance=0.01, or 0 for the paper's rule (stop at "
+                 "n_min samples only)"))
         _set(self, "shared_features", bool(self.shared_features))
         check_choice("node_init", self.node_init, ("parent", "random"), hint="'parent' warm-starts from the parent "
                      "node's policy (the default), 'random' draws a fresh random policy per node")

@@ -269,6 +269,10 @@ class LSTDQSystem:
         """``V(x) = max_a Q(x, a)`` (eq. 20) at the samples' states (or successors, ``next_states``), at ``rows``."""
         return self._q_at(self._next_features if next_states else self._features, weights, rows).max(axis=1)
 
+    def state_q_values(self, weights: np.ndarray) -> np.ndarray:
+        """Q-values ``(m, n_actions)`` (eq. 6) at the samples' states; their row maxima are :meth:`values`."""
+        return self._q_at(self._features, weights)
+
     @property
     def actions(self) -> np.ndarray:
         return self._actions.view

@@ -70,7 +70,7 @@ def grow_tree(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator, c
     """Algorithm 1 on ``batch`` with the settings of ``config`` and threshold factor ``beta``."""
     return decompose(batch, solver, rng, beta=beta, n_min=config.n_min, max_depth=config.max_depth,
                      terminal_reward=config.terminal_reward, shared_features=config.shared_features,
-                     node_init=config.node_init, on_node=on_node, root=root)
+                     node_init=config.node_init, on_node=on_node, root=root, split_tolerance=config.split_tolerance)
 
 
 #: Batches up to this many samples fit their width groups' roots side by side; larger ones one group at a time, so

@@ -14,6 +14,9 @@ Decisions on the paper's open points (documented in the README too):
   draws a fresh random policy per node.
 * **Terminal reward r_T** of the boundary relabel (eq. 16): by default the largest reward seen on a
   terminated sample of the root data (100 on the paper's tasks); any float may be given.
+* **A split that stopped helping** (beyond the paper; ``split_tolerance``): a node whose greedy policy differs
+  from its parent's on fewer than this fraction of its samples changed (almost) nothing by its split, so it
+  becomes the last node. ``split_tolerance=0`` keeps the paper's rule (stop at ``n_min`` samples only).
 """
 
 from __future__ import annotations
@@ -53,6 +56,9 @@ class TreeNode:
     info: PolicyIterationInfo
     #: Samples of ``D_i`` per action ``(n_actions,)``, recorded by :func:`decompose` (``None``: not recorded).
     action_counts: np.ndarray | None = field(default=None, repr=False, compare=False)
+    #: Fraction of ``D_i`` where this node's greedy action differs from its parent's (``None``: the root, or not
+    #: recorded): what the split changed.
+    changed_actions: float | None = field(default=None, compare=False)
 
     @property
     def is_last(self) -> bool:
@@ -122,6 +128,10 @@ class DecompositionTree:
     """The HAPI binary tree: nodes ``1..n`` with thresholds, and the last sub-MDP's node ``n+1``."""
 
     nodes: list[TreeNode] = field(default_factory=list)
+    #: Why :func:`decompose` stopped growing: ``"n_min"`` (the last sub-MDP fitted on at most ``n_min`` samples),
+    #: ``"max_depth"``, ``"no_positive_value"`` (``max V <= 0``), ``"empty_split"`` (no sample below ``mu``),
+    #: ``"split_tolerance"`` (a split that changed too few actions) or ``""`` (not grown by :func:`decompose`).
+    stop_reason: str = ""
     # How _q featurises the nodes, rebuilt when the nodes' feature maps change; not pickled.
     _plan: _FeaturePlan | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -168,13 +178,15 @@ class DecompositionTree:
         return np.stack([np.argmax(q, axis=1) for q in self._q(obs)])
 
     def __str__(self) -> str:
-        lines = [f"DecompositionTree with {len(self.nodes)} nodes"]
+        stop = f" (stopped: {self.stop_reason})" if self.stop_reason else ""
+        lines = [f"DecompositionTree with {len(self.nodes)} nodes{stop}"]
         for node in self.nodes:
             mu = "   (last: acts elsewhere)" if node.is_last else f"mu={node.threshold:9.3f}"
             lines.append(
                 f"  {'  ' * node.depth}node {node.index}: depth={node.depth} {mu} "
                 f"samples={node.n_samples} boundary={node.n_boundary} maxV={node.max_value:.3f} "
                 f"features={node.q_function.features.n_features} iterations={node.info.iterations} ({node.info.stop_reason})"
+                + ("" if node.changed_actions is None else f" changed={node.changed_actions:.3f}")
             )
         return "\n".join(lines)
 
@@ -243,6 +255,7 @@ def decompose(
     node_init: str = "parent",
     on_node: Callable[[TreeNode], None] | None = None,
     root: RootFit | None = None,
+    split_tolerance: float = 0.0,
 ) -> DecompositionTree:
     """Algorithm 1: fit API on ``D_i``, split at ``mu_i = beta * max V_i``, relabel boundaries, recurse on ``D_{i+1}``.
 
@@ -259,6 +272,8 @@ def decompose(
     :param root: the root already fitted on ``batch`` by :func:`fit_root` (needs ``shared_features``); it is
         not modified, so several trees may grow from one root. ``fit_root(batch, solver, rng)`` followed by
         ``decompose(..., rng, root=...)`` gives the same tree as ``decompose(..., rng)``.
+    :param split_tolerance: a node whose greedy action differs from its parent's on fewer than this fraction of its
+        samples (:attr:`TreeNode.changed_actions`) becomes the last node (0: never, the paper's rule).
     """
     if node_init not in ("parent", "random"):
         raise ValueError(f"node_init must be 'parent' or 'random', got {node_init!r}")
@@ -275,6 +290,7 @@ def decompose(
         system = solver.build_system(batch, shared_map) if shared_map is not None else None
     data, n_boundary, depth = batch, 0, 0
     weights: np.ndarray | None = None
+    parent: QFunction | None = None
 
     def add(node: TreeNode) -> None:
         tree.nodes.append(node)
@@ -283,26 +299,36 @@ def decompose(
 
     while True:
         init = weights if node_init == "parent" else None
+        changed: float | None = None
         if depth == 0 and root is not None:
             q_function, info, values = root.q_function, root.info, root.values
         elif system is not None and shared_map is not None:
             q_function, info = solver.solve_system(system, shared_map, rng, init)
-            values = system.values(q_function.weights)
+            q = system.state_q_values(q_function.weights)
+            values = q.max(axis=1)
+            if parent is not None:
+                changed = float(np.mean(np.argmax(q, axis=1) != np.argmax(system.state_q_values(parent.weights), axis=1)))
         else:
             fmap = solver.feature_spec.build(data)
             q_function, info = solver.solve(data, rng, feature_map=fmap, initial_weights=None)
             values = q_function.value(data.obs)
-        weights = q_function.weights
+            if parent is not None:
+                changed = float(np.mean(q_function.greedy(data.obs) != parent.greedy(data.obs)))
+        weights, parent = q_function.weights, q_function
         counts = system.action_counts if system is not None else np.bincount(data.actions, minlength=solver.n_actions)
         node = TreeNode(len(tree.nodes), depth, -np.inf, len(values), n_boundary, float(values.max()), q_function, info,
-                        counts)
+                        counts, changed)
         mu = beta * node.max_value
         below = values < mu
-        is_last = depth + 1 >= max_depth or node.max_value <= 0.0 or not below.any()
-        if not is_last:
+        stops = {"max_depth": depth + 1 >= max_depth, "no_positive_value": node.max_value <= 0.0,
+                 "empty_split": not below.any(),
+                 "split_tolerance": changed is not None and changed < split_tolerance}
+        stop = next((reason for reason, applies in stops.items() if applies), "")
+        if not stop:
             node.threshold = mu
         add(node)
-        if is_last:
+        if stop:
+            tree.stop_reason = stop
             break
         # Eq. (22): samples of D_{i+1} whose successor reaches mu_i become terminal with reward r_T (eq. 16).
         if system is not None:
@@ -317,13 +343,17 @@ def decompose(
             # The last sub-MDP M_2n (at most n_min samples) gets its own API fit and acts wherever no node does.
             if system is not None and shared_map is not None:
                 q_function, info = solver.solve_system(system, shared_map, rng, weights if node_init == "parent" else None)
-                last_values = system.values(q_function.weights)
+                q = system.state_q_values(q_function.weights)
+                last_values = q.max(axis=1)
+                changed = float(np.mean(np.argmax(q, axis=1) != np.argmax(system.state_q_values(parent.weights), axis=1)))
                 counts = system.action_counts
             else:
                 q_function, info = solver.solve(data, rng)
                 last_values = q_function.value(data.obs)
+                changed = float(np.mean(q_function.greedy(data.obs) != parent.greedy(data.obs)))
                 counts = np.bincount(data.actions, minlength=solver.n_actions)
             add(TreeNode(len(tree.nodes), depth, -np.inf, len(last_values), n_boundary, float(last_values.max()),
-                         q_function, info, counts))
+                         q_function, info, counts, changed))
+            tree.stop_reason = "n_min"
             break
     return tree
