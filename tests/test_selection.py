@@ -148,10 +148,11 @@ def test_an_unrankable_first_candidate_skips_the_other_candidates(collected: HKL
                                    width_solver=collected._solver)
         report = result.selection_report
         assert report is not None and [c["flat"] for c in report] == [False, True] and report[0]["chosen"]
-        assert not report[0]["informative_model"] and "without fitting the other 3" in " ".join(result.notes)
+        notes = " ".join(result.notes)
+        assert not report[0]["informative_model"] and "of the other 3 were stopped before they were grown" in notes
         assert "rollouts_s" not in result.timings and "early_check_s" in result.timings
-        if threads == 1:
-            assert not any(f"candidate_{i}_s" in result.timings for i in (1, 2, 3))
+        if threads == 1:  # inline: the others are never started
+            assert "3 of the other 3" in notes and not any(f"candidate_{i}_s" in result.timings for i in (1, 2, 3))
         for a, b in zip(weights_of(result), weights_of(single), strict=True):
             np.testing.assert_array_equal(a, b)
 

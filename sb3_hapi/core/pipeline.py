@@ -109,7 +109,7 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
                    flat: list[DecompositionTree] | None = None,
                    progress: Callable[[str], None] | None = None,
                    enough: Callable[[DecompositionTree, DecompositionTree | None], bool] | None = None,
-                   ) -> list[DecompositionTree]:
+                   stopped: list[int] | None = None) -> list[DecompositionTree]:
     """One tree per ``(beta, width_scale)`` candidate of ``config`` on ``batch``.
 
     Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.core.tree.fit_root`); the first
@@ -119,6 +119,7 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
 
     :param enough: called with the first candidate and the flat fit as soon as the first candidate is grown (the
         others keep growing meanwhile); ``True`` stops the others, and only the first candidate is returned.
+    :param stopped: receives the indices of the candidates that ``enough`` stopped before they were grown.
     """
     timings = {} if timings is None else timings
     candidates = list(config.candidates)
@@ -128,6 +129,7 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
     threads = config.selection_threads or min(len(candidates), os.cpu_count() or 1)
     trees: list[DecompositionTree | None] = [None] * len(candidates)
     stop = threading.Event()
+    unused: list[int] = []  # grown before the stop, then dropped
 
     def root_of(scale: float) -> RootFit | None:
         if not config.shared_features:
@@ -163,10 +165,13 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
             jobs = {i: (pool.submit(grow, i, roots[candidates[i][1]]) if pool is not None else None) for i in members}
             for i, job in jobs.items():
                 if stop.is_set():
+                    grown = None
                     if job is not None:
                         job.cancel()
                         with contextlib.suppress(CancelledError):
-                            job.result()  # a started growth stops at its next node
+                            grown = job.result()  # a started growth stops at its next node (None)
+                    if grown is not None:
+                        unused.append(i)
                     continue
                 trees[i] = job.result() if job is not None else grow(i, roots[candidates[i][1]])
                 if i == 0 and enough is not None and enough(trees[0], flat[0] if flat else None):  # type: ignore[arg-type]
@@ -174,6 +179,8 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
             del roots, jobs
             if stop.is_set():
                 break
+    if stopped is not None and stop.is_set():  # the stopped ones and those of width groups never started
+        stopped.extend(i for i in range(1, len(candidates)) if i not in unused)
     return [tree for tree in trees if tree is not None]
 
 
@@ -252,16 +259,18 @@ def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: Hie
         early["unrankable"] = not informative(early["steps"], horizon)
         return bool(early["unrankable"])
 
-    trees = _timed(result.timings, "candidates_s", lambda: fit_candidates(compared, solvers, config, compare_rngs,
-                                                                           result.timings, flat, progress, unrankable))
+    stopped: list[int] = []
+    trees = _timed(result.timings, "candidates_s", lambda: fit_candidates(
+        compared, solvers, config, compare_rngs, result.timings, flat, progress, unrankable, stopped))
     if early.get("unrankable"):  # the first candidate, without fitting (or rolling out) the others
         chosen, trees = 0, early["trees"]
         labels = [config.candidates[0], *[(None, 1.0)] * (len(trees) - 1)]
         result.selection_report = selection_report(labels, trees, early["steps"], early["exact"], 0, horizon)
+        others = len(config.candidates) - 1
         result.notes.append(f"the first candidate{' and the flat fit' if len(trees) > 1 else ''} fail from most starts "
                             "in the model of the samples, so the model cannot rank the candidates: the first candidate "
-                            f"(the tree selection=None fits) was kept without fitting the other "
-                            f"{len(config.candidates) - 1}")
+                            f"(the tree selection=None fits) was kept, and {len(stopped)} of the other {others} were "
+                            "stopped before they were grown")
     else:
         # The flat fit is a candidate too (last: a tie keeps a tree), so the choice never predicts worse than KLSPI.
         trees = [*trees, *flat[:1]]
