@@ -126,3 +126,20 @@ def test_the_table_and_ablation_runs_work_at_a_small_budget() -> None:
     ablation = load_benchmark("ablation")
     record = ablation.run_one({"variant": "flat", "env_id": "MountainCar-HAPI-v0", "seed": 0})
     assert record["samples"] > 0
+
+
+def test_split_changes_lockstep_rollouts_are_the_envs() -> None:
+    """benchmarks/split_changes.py rolls tree prefixes out on the vectorised dynamics: the env's rollouts, all at once."""
+    from sb3_hapi import HKLSPI
+    from sb3_hapi.experiments.starts import evaluate_starts, evaluation_starts
+
+    changes = load_benchmark("split_changes")
+    generality = load_benchmark("generality")
+    for env_id, n_starts in (("MountainCar-HAPI-v0", 4), ("MountainCar3D-HAPI-v0", 2)):
+        model = HKLSPI(env_id, seed=0, collection_episodes=2, selection=None).learn()
+        env, starts = generality.make_task_eval_env(env_id), evaluation_starts(env_id, n_starts)
+        for length in {1, len(model.tree)} if n_starts > 2 else {len(model.tree)}:
+            tree = changes.prefix(model.tree, length)
+            assert len(tree) == length and tree.nodes[-1].is_last
+            rollouts = evaluate_starts(changes.TreePolicy(tree), env, starts)
+            assert changes.lockstep_rollouts(tree, env, starts) == [(r["success"], r["steps"]) for r in rollouts]
