@@ -31,7 +31,7 @@ from sb3_hapi.arguments import explicit_signature, validate
 from sb3_hapi.buffers import batch_from_buffer, check_batch, newest_rows
 from sb3_hapi.callbacks import FinalFitCallback, dispatch_tree_event, prepend_callbacks
 from sb3_hapi.collection import CollectionConfig, OnlineCollection, StickyEpsilonGreedy, default_sticky_steps
-from sb3_hapi.core.config import HierarchyConfig, SolverConfig, config_fields
+from sb3_hapi.core.config import HierarchyConfig, KernelConfig, SolverConfig, config_fields
 from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_tree, grow_tree
 from sb3_hapi.core.solver import ApiSolver, FeatureSpec, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree
@@ -45,6 +45,7 @@ from sb3_hapi.env_util import (
     observation_dim,
     outside_fraction,
     resolve_policy_and_env,
+    unbounded_dims,
 )
 from sb3_hapi.logging_util import record_fit
 from sb3_hapi.policies import HAPIPolicy
@@ -137,7 +138,10 @@ class ApiAlgorithm(OffPolicyAlgorithm):
 
     def _feature_spec(self, width_scale: float = 1.0) -> FeatureSpec:
         config = self.feature_config(**{name: getattr(self, name) for name in config_fields(self.feature_config)})
-        return config.feature_spec(*observation_bounds(self.observation_space), width_scale)  # type: ignore[no-any-return]
+        low, high = observation_bounds(self.observation_space)
+        if isinstance(config, KernelConfig):  # unbounded dimensions: widths from the data's range
+            return config.feature_spec(low, high, width_scale, unbounded_dims(self.observation_space))
+        return config.feature_spec(low, high, width_scale)  # type: ignore[no-any-return]
 
     def _solver(self, width_scale: float = 1.0) -> ApiSolver:
         """The API solver over the features with kernel widths scaled by ``width_scale``."""

@@ -76,6 +76,13 @@ def observation_bounds(space: spaces.Space) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
+def unbounded_dims(space: spaces.Space) -> np.ndarray:
+    """Per flat observation dimension, whether the space has no finite range there (an infinite bound)."""
+    if not isinstance(space, spaces.Box):
+        return np.zeros(1, dtype=bool)
+    return np.asarray(~(np.isfinite(space.low) & np.isfinite(space.high))).reshape(-1)
+
+
 def outside_fraction(obs: np.ndarray, space: spaces.Space, margin: float = 0.5) -> tuple[float, float]:
     """The fraction of rows of ``obs`` further than ``margin`` ranges outside a bounded Box, and the largest excess.
 

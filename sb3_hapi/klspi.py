@@ -21,7 +21,8 @@ class KLSPI(ApiAlgorithm):
     :param env: the environment (an instance or a registered id).
     :param kernel_widths: one Gaussian width per state dimension, or one for all (eq. 50; paper, mountain car:
         (0.5, 0.05)); ``None``: a tenth of each dimension's range up to 2-D ((0.2, 0.014) on mountain car), and
-        ``100 ** (-1/d)`` of it in ``d > 2`` dimensions (0.32 in 4-D), so the dictionary stays about as large.
+        ``100 ** (-1/d)`` of it in ``d > 2`` dimensions (0.32 in 4-D), so the dictionary stays about as large; where
+        the observation space is unbounded, of the range the samples span.
     :param dictionary: a fixed dictionary of states ``(n, d)`` (eq. 47) instead of ALD sparsification.
     :param ald_threshold: ALD threshold delta (paper, robot: 0.01).
     :param max_dictionary_size: cap on the ALD dictionary.

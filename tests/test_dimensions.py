@@ -26,6 +26,41 @@ def test_default_widths_keep_the_kernel_grid_as_fine_as_in_2d() -> None:
     np.testing.assert_allclose(widths, default_width_fraction(4) * (space.high - space.low), rtol=1e-6)
 
 
+def test_unbounded_dimensions_take_their_widths_from_the_data() -> None:
+    """An infinite bound has no range to take a tenth of: such a dimension's width is that fraction of the observed
+    (1%-99% quantile) range of the batch each dictionary is built from; bounded ones keep theirs."""
+    from sb3_hapi.core.solver import SampleBatch, data_widths
+
+    space = spaces.Box(np.array([-1.5, -np.inf]), np.array([0.5, np.inf]), dtype=np.float64)
+    env = gym.make("MountainCar-HAPI-v0")
+    env.observation_space = space
+    spec = KLSPI(env, seed=0)._feature_spec(1.25)
+    assert spec.data_fractions == (None, 0.125)  # type: ignore[attr-defined]
+    obs = np.column_stack([np.linspace(-1, 0, 201), np.linspace(-30.0, 70.0, 201)])
+    batch = SampleBatch(obs, np.zeros(201, dtype=np.int64), -np.ones(201), obs, np.zeros(201, dtype=bool))
+    widths = spec.build(batch).widths  # type: ignore[attr-defined]
+    np.testing.assert_allclose(widths, [0.25, 0.125 * 98.0])  # 0.1 x 1.25 of the bound range, of the q1-q99 range
+    np.testing.assert_array_equal(data_widths(np.array([2.0, 3.0]), (None, 0.1), obs[:, :1].repeat(2, 1) * 0),
+                                  [2.0, 3.0])  # no spread: the width stays
+    assert KLSPI(env, seed=0, kernel_widths=0.3)._feature_spec().data_fractions is None  # type: ignore[attr-defined]
+
+
+def test_a_task_with_unbounded_observations_in_its_own_units_is_learned() -> None:
+    """Mountain car observed in centimetres and thousandths (x100, x1000) through a Box(-inf, inf) space: with the
+    widths from the data HKLSPI reaches the goal from every start (placeholder bounds [-1, 1] gave 0 of 5)."""
+    from gymnasium.wrappers import TransformObservation
+
+    scale = np.array([100.0, 1000.0])
+
+    def make() -> gym.Env:
+        return TransformObservation(gym.make("MountainCar-HAPI-v0"), lambda o: (o * scale).astype(np.float32),
+                                    spaces.Box(-np.inf, np.inf, (2,), np.float32))
+
+    model = HKLSPI(make(), seed=0).learn()
+    rollouts = [goal_rollout(model, make(), options={"state": (p, 0.0)}) for p in np.linspace(-0.6, -0.4, 5)]
+    assert all(r.success for r in rollouts)
+
+
 def test_default_sticky_steps_grow_with_the_dimension_above_2d() -> None:
     assert default_sticky_steps(1) == default_sticky_steps(2) == 10  # the 2-D defaults are unchanged
     assert default_sticky_steps(4) == 20

@@ -145,13 +145,23 @@ class KernelConfig:
             return tuple(float(w) for w in np.maximum(default_width_fraction(len(low)) * (high - low), 1e-12))
         return tuple(float(w) for w in np.broadcast_to(np.asarray(self.kernel_widths, dtype=float), low.shape))
 
-    def feature_spec(self, low: np.ndarray, high: np.ndarray, width_scale: float = 1.0) -> FeatureSpec:
-        """ALD kernel features (or fixed centres) with the widths scaled by ``width_scale``."""
+    def feature_spec(self, low: np.ndarray, high: np.ndarray, width_scale: float = 1.0,
+                     unbounded: np.ndarray | None = None) -> FeatureSpec:
+        """ALD kernel features (or fixed centres) with the widths scaled by ``width_scale``.
+
+        :param unbounded: per dimension, whether the observation space has no finite range there; without given
+            ``kernel_widths`` such a dimension's width is :func:`default_width_fraction` of the observed range
+            (of the batch each dictionary is built from), not of the placeholder bounds ``low``/``high``.
+        """
         self.check_dimension(len(low))
         widths = tuple(w * width_scale for w in self.widths(low, high))
         if self.dictionary is not None:
             return FixedFeatureSpec(KernelFeatures(self.dictionary, np.asarray(widths)))
-        return AldKernelSpec(widths, self.ald_threshold, self.max_dictionary_size)
+        fractions = None
+        if self.kernel_widths is None and unbounded is not None and np.any(unbounded):
+            fraction = default_width_fraction(len(low)) * width_scale
+            fractions = tuple(fraction if free else None for free in np.asarray(unbounded, dtype=bool))
+        return AldKernelSpec(widths, self.ald_threshold, self.max_dictionary_size, fractions)
 
 
 def candidate_pairs(candidates: Sequence[Mapping[str, float]] | Sequence[tuple[float, float]], beta: float,

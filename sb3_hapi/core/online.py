@@ -84,7 +84,8 @@ class OnlineApi:
             self.batch = new if self.batch is None else self._concat([self.batch, new])
             spec = self.solver.feature_spec
             if isinstance(spec, AldKernelSpec):
-                widths = np.asarray(spec.widths, dtype=np.float64)
+                # Widths from the data where the spec asks for them: fixed at the first solve, as the dictionary grows.
+                widths = self.dictionary.widths if self.dictionary is not None else spec.resolved_widths(new.obs)
                 grown = ald_dictionary(new.obs, widths, spec.threshold, spec.max_size, initial=self.dictionary,
                                        index_offset=old_size)
                 if self.system is not None and self.dictionary is not None and grown.size > self.dictionary.size:

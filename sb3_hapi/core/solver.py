@@ -21,6 +21,7 @@ __all__ = [
     "FixedFeatureSpec",
     "QFunction",
     "SampleBatch",
+    "data_widths",
 ]
 
 
@@ -123,15 +124,44 @@ class FixedFeatureSpec(FeatureSpec):
 
 @dataclass(frozen=True)
 class AldKernelSpec(FeatureSpec):
-    """Gaussian kernel features over an ALD dictionary built from the batch's states (KLSPI)."""
+    """Gaussian kernel features over an ALD dictionary built from the batch's states (KLSPI).
+
+    ``data_fractions``: per dimension, ``None`` keeps ``widths``; a fraction sets the width to that fraction of the
+    batch's observed range there (:func:`data_widths`; for dimensions whose observation space is unbounded).
+    """
 
     widths: tuple[float, ...]
     threshold: float = 0.1
     max_size: int | None = 500
+    data_fractions: tuple[float | None, ...] | None = None
+
+    def resolved_widths(self, obs: np.ndarray) -> np.ndarray:
+        """The widths for states like ``obs`` (``(m, d)``): ``widths``, with the data-range ones filled in."""
+        return data_widths(np.asarray(self.widths, dtype=np.float64), self.data_fractions, obs)
 
     def build(self, batch: SampleBatch) -> FeatureMap:
-        widths = np.asarray(self.widths, dtype=np.float64)
-        return ald_dictionary(batch.obs, widths, self.threshold, self.max_size).features()
+        return ald_dictionary(batch.obs, self.resolved_widths(batch.obs), self.threshold, self.max_size).features()
+
+
+#: Quantiles of the observed values whose distance is a dimension's range for :func:`data_widths` (robust to outliers).
+DATA_RANGE_QUANTILES = (0.01, 0.99)
+
+
+def data_widths(widths: np.ndarray, fractions: tuple[float | None, ...] | None, obs: np.ndarray) -> np.ndarray:
+    """``widths`` with each dimension that has a fraction set to ``fraction * (q99 - q1)`` of ``obs`` there.
+
+    A dimension whose observed values do not spread keeps its width (or 1 times the fraction where it has none).
+    """
+    out = np.array(widths, dtype=np.float64)
+    if fractions is None or len(obs) == 0:
+        return out
+    dims = [i for i, fraction in enumerate(fractions) if fraction is not None]
+    if dims:
+        low, high = np.quantile(np.asarray(obs, dtype=np.float64)[:, dims], DATA_RANGE_QUANTILES, axis=0)
+        for i, span in zip(dims, high - low, strict=True):
+            fraction = float(fractions[i])  # type: ignore[arg-type]
+            out[i] = fraction * span if span > 0 else (out[i] if np.isfinite(out[i]) and out[i] > 0 else fraction)
+    return out
 
 
 @dataclass(frozen=True)
