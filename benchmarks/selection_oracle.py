@@ -71,7 +71,6 @@ from sb3_hapi.core.selection import (  # noqa: E402
     TransitionModel,
     choose,
     episode_starts,
-    informative,
     jittered,
     predicted_steps,
 )
@@ -111,31 +110,23 @@ def capture_comparisons() -> Iterator[list[Comparison]]:
     """Record every call of :func:`sb3_hapi.core.pipeline.select_tree` inside the ``with`` block; restored on exit.
 
     :class:`~sb3_hapi.core.pipeline.FitResult` keeps only the chosen tree, so the candidates are taken where
-    ``choose_tree`` hands them to ``select_tree`` (a module attribute it looks up at each call). Inside the block
-    ``fit_candidates`` fits every candidate: the library's early stop (the first candidate kept at once when it and
-    the flat fit fail from most starts in the model) is off, so that ``select_tree`` runs on every seed, and
-    :func:`model_choices` applies it offline.
+    ``choose_tree`` hands them to ``select_tree`` (a module attribute it looks up at each call).
     """
     comparisons: list[Comparison] = []
     original = pipeline.select_tree
 
     def recording(batch: SampleBatch, trees: list[DecompositionTree], config: HierarchyConfig, n_actions: int,
-                  horizon: int, timings: dict[str, float] | None = None, starts: np.ndarray | None = None,
-                  *given_rollouts: Any) -> tuple[int, list[dict[str, Any]]]:
-        chosen, report = original(batch, trees, config, n_actions, horizon, timings, starts, *given_rollouts)
+                  horizon: int, timings: dict[str, float] | None = None,
+                  starts: np.ndarray | None = None) -> tuple[int, list[dict[str, Any]]]:
+        chosen, report = original(batch, trees, config, n_actions, horizon, timings, starts)
         comparisons.append(Comparison(batch, list(trees), n_actions, horizon, config.model_neighbours, chosen, report))
         return chosen, report
 
-    def every_candidate(*args: Any, **kwargs: Any) -> list[DecompositionTree]:
-        # no early stop (positional ``enough`` is the 8th argument): every candidate is fitted, to be evaluated
-        return fit_all(*args[:7], **{**kwargs, "enough": None})
-
-    fit_all = pipeline.fit_candidates
-    pipeline.select_tree, pipeline.fit_candidates = recording, every_candidate
+    pipeline.select_tree = recording
     try:
         yield comparisons
     finally:
-        pipeline.select_tree, pipeline.fit_candidates = original, fit_all
+        pipeline.select_tree = original
 
 
 class TreePolicy:
@@ -242,35 +233,14 @@ def imported_records(path: Path, env_id: str, episodes: int, seeds: Sequence[int
 # ------------------------------------------------------------------------------------ 2. offline choice
 def model_choices(batch: SampleBatch, trees: Sequence[DecompositionTree], n_actions: int, horizon: int,
                   neighbours: int, fractions: Sequence[float]) -> list[int]:
-    """The candidate the library keeps at each start jitter fraction: its k-NN model and rollouts, rebuilt.
-
-    As ``choose_tree``: the first candidate and the flat fit (the last tree) are rolled out first; when both fail
-    from most starts the first is kept (:func:`early_stop`), else every tree is compared with their rollouts given.
-    """
+    """The candidate ``select_tree`` keeps at each start jitter fraction: its k-NN model and rollouts, rebuilt."""
     starts = episode_starts(batch)
     span = batch.obs.max(axis=0) - batch.obs.min(axis=0)
     span = np.where(span > 0, span, 1.0)
     model = TransitionModel.fit(batch, n_actions, 1.0 / span, neighbours)
     policies = [tree.predict for tree in trees]
-    picks = []
-    for fraction in fractions:
-        jittered_starts = jittered(starts, span, fraction)
-        first = predicted_steps(model, [policies[0], policies[-1]], jittered_starts, horizon)
-        if not informative(first[0], horizon):
-            picks.append(EARLY_STOP)
-            continue
-        steps = predicted_steps(model, policies, jittered_starts, horizon, given=([0, len(trees) - 1], *first))[0]
-        picks.append(choose(steps, horizon))
-    return picks
-
-
-#: :func:`model_choices`' pick where the early stop keeps the first candidate (index 0, marked apart for the report).
-EARLY_STOP = -1
-
-
-def early_stop(pick: int) -> int:
-    """The index of a :func:`model_choices` pick (the early stop keeps candidate 0)."""
-    return 0 if pick == EARLY_STOP else pick
+    return [choose(predicted_steps(model, policies, jittered(starts, span, fraction), horizon)[0], horizon)
+            for fraction in fractions]
 
 
 def offline_choices(records: Sequence[Mapping[str, Any]], fractions: Sequence[float]) -> dict[float, list[int]]:
@@ -357,8 +327,7 @@ def summary_rows(records: Sequence[Mapping[str, Any]], choices: Mapping[float, S
     rows = [summary_row(f"fixed: {label}", records, [i] * len(records)) for i, label in enumerate(labels)]
     rows.append(summary_row("model-based choice as recorded", records, [recorded_pick(r) for r in records]))
     recorded = recorded_jitter(records)
-    rows += [summary_row(jitter_label(fraction, recorded), records, [early_stop(pick) for pick in picks])
-             for fraction, picks in sorted(choices.items())]
+    rows += [summary_row(jitter_label(fraction, recorded), records, picks) for fraction, picks in sorted(choices.items())]
     rows.append(summary_row("oracle (best candidate per seed)", records, [oracle_pick(r) for r in records]))
     return rows
 
@@ -393,17 +362,10 @@ def agreement_line(records: Sequence[Mapping[str, Any]], choices: Mapping[float,
     if jitter is None or jitter not in choices:
         return "The records' start jitter is unknown or mixed, so the offline choice is not checked against them."
     recorded = [recorded_pick(r) for r in records]
-    picks = choices[jitter]
-    stopped = [r["seed"] for r, pick in zip(records, picks, strict=True) if pick == EARLY_STOP]
-    differ = [r["seed"] for r, pick, kept in zip(records, picks, recorded, strict=True)
-              if pick != EARLY_STOP and pick != kept]
+    differ = [r["seed"] for r, pick, kept in zip(records, choices[jitter], recorded, strict=True) if pick != kept]
     line = (f"At the start jitter the records were made with ({jitter:g}) the offline choice is the recorded one on "
-            f"{len(records) - len(differ) - len(stopped)} of {len(records) - len(stopped)} seeds")
-    line += f"; it differs on seeds {', '.join(map(str, differ))}." if differ else "."
-    if stopped:  # the records' choice ran on every candidate; the library stops early there and keeps the first
-        line += (f" On {len(stopped)} seed(s) ({', '.join(map(str, stopped))}) the first candidate and the flat fit "
-                 "fail from most starts in the model, so the library keeps the first candidate without the others.")
-    return line
+            f"{len(records) - len(differ)} of {len(records)} seeds")
+    return line + (f"; it differs on seeds {', '.join(map(str, differ))}." if differ else ".")
 
 
 def _distinct(records: Sequence[Mapping[str, Any]], key: str) -> str:

@@ -111,9 +111,7 @@ def test_selection_oracle_quick_run_replays_the_recorded_choice(oracle: ModuleTy
     assert sum(c["chosen"] for c in record["cands"]) == 1 and all(len(c["success"]) == 5 for c in record["cands"])
     assert (tmp_path / "records" / "MountainCar-HAPI-v0_3" / "0.pkl").is_file()
     text = (tmp_path / "selection_oracle_MountainCar-HAPI-v0_3.md").read_text()
-    # At N = 3 the first candidate and the flat fit of seed 0 fail from most starts in the model: the library keeps
-    # the first at once, the capture (every candidate fitted) recorded the full comparison.
-    assert "the offline choice is the recorded one on 0 of 0 seeds. On 1 seed(s) (0) the first candidate" in text
+    assert "the offline choice is the recorded one on 1 of 1 seeds." in text
     oracle.main(["--quick", "--seeds", "1", "--out", str(tmp_path), "--report-only"])  # nothing refitted
     assert len(records_path.read_text().splitlines()) == 1
 

@@ -112,51 +112,6 @@ def test_predicted_steps_and_choice() -> None:
     assert choose(np.array([[5, 21], [7, 7], [7, 7]]), 20) == 1  # fewer failures first, then total, then order
 
 
-def test_rollouts_made_before_keep_the_choice() -> None:
-    """predicted_steps(given=...): policies rolled out earlier are not rolled out again, and the choice is the same."""
-    model = TransitionModel.fit(line_batch(), 2, np.array([1.0]), neighbours=2)
-    right, left = (lambda s: np.ones(len(s), dtype=int)), (lambda s: np.zeros(len(s), dtype=int))
-    stall = lambda s: np.where(s[:, 0] < 2.5, 1, 0)  # noqa: E731
-    starts = np.array([[0.0], [1.0]])
-    together, _ = predicted_steps(model, [left, right, stall], starts, horizon=20)
-    for rows, policies in (([0, 2], [left, stall]), ([1], [right]), ([0, 1], [left, right])):
-        before = predicted_steps(model, policies, starts, horizon=20)
-        calls: list[int] = []
-
-        def counted(policy, i, calls=calls):
-            return lambda s: calls.append(i) or policy(s)
-
-        steps, _ = predicted_steps(model, [counted(p, i) for i, p in enumerate([left, right, stall])], starts, 20,
-                                   given=(rows, *before))
-        assert choose(steps, 20) == choose(together, 20) == 1
-        np.testing.assert_array_equal(steps[rows], before[0])
-        assert not set(calls) & set(rows)  # the given policies were not called again
-
-
-def test_an_unrankable_first_candidate_skips_the_other_candidates(collected: HKLSPI,
-                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    """When the first candidate and the flat fit fail from most starts in the model, the first is kept at once."""
-    from sb3_hapi.core import pipeline
-
-    batch = batch_from_buffer(collected.replay_buffer)
-    single = pipeline.fit_tree(batch, collected.solver, collected.hierarchy.replace(selection=None),
-                               np.random.default_rng(0), seed=0)
-    monkeypatch.setattr(pipeline, "informative", lambda steps, horizon: False)
-    for threads in (1, 2):
-        hierarchy = collected.hierarchy.replace(selection_threads=threads)
-        result = pipeline.fit_tree(batch, collected.solver, hierarchy, np.random.default_rng(0), seed=0,
-                                   width_solver=collected._solver)
-        report = result.selection_report
-        assert report is not None and [c["flat"] for c in report] == [False, True] and report[0]["chosen"]
-        notes = " ".join(result.notes)
-        assert not report[0]["informative_model"] and "of the other 3 were stopped before they were grown" in notes
-        assert "rollouts_s" not in result.timings and "early_check_s" in result.timings
-        if threads == 1:  # inline: the others are never started
-            assert "3 of the other 3" in notes and not any(f"candidate_{i}_s" in result.timings for i in (1, 2, 3))
-        for a, b in zip(weights_of(result), weights_of(single), strict=True):
-            np.testing.assert_array_equal(a, b)
-
-
 def test_a_model_in_which_every_candidate_mostly_fails_keeps_the_first() -> None:
     mostly_failing = np.array([[21, 21, 9], [21, 3, 21]])  # each fails from 2 of 3 starts: the model cannot rank them
     assert not informative(mostly_failing, 20) and choose(mostly_failing, 20) == 0

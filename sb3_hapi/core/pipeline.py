@@ -7,12 +7,11 @@ messages in :attr:`FitResult.warnings`, for the caller to warn with.
 
 from __future__ import annotations
 
-import contextlib
 import os
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import CancelledError, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -100,26 +99,16 @@ def flat_tree(q_function: QFunction, info: PolicyIterationInfo, values: np.ndarr
                                        np.bincount(batch.actions, minlength=n_actions))])
 
 
-class _Cancelled(Exception):
-    """A candidate's growth stopped because the choice no longer needs it."""
-
-
 def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: HierarchyConfig,
                    rngs: list[np.random.Generator], timings: dict[str, float] | None = None,
                    flat: list[DecompositionTree] | None = None,
-                   progress: Callable[[str], None] | None = None,
-                   enough: Callable[[DecompositionTree, DecompositionTree | None], bool] | None = None,
-                   stopped: list[int] | None = None) -> list[DecompositionTree]:
+                   progress: Callable[[str], None] | None = None) -> list[DecompositionTree]:
     """One tree per ``(beta, width_scale)`` candidate of ``config`` on ``batch``.
 
     Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.core.tree.fit_root`); the first
     candidate draws from ``rngs[0]`` exactly as a single fit would, so it is the tree ``selection=None`` gives.
     ``timings`` receives ``root_s`` (the roots) and ``candidate_<i>_s`` (each tree's growth after its root). A
     ``flat`` list receives the one-node tree of the first candidate's root: flat API (KLSPI) on the same samples.
-
-    :param enough: called with the first candidate and the flat fit as soon as the first candidate is grown (the
-        others keep growing meanwhile); ``True`` stops the others, and only the first candidate is returned.
-    :param stopped: receives the indices of the candidates that ``enough`` stopped before they were grown.
     """
     timings = {} if timings is None else timings
     candidates = list(config.candidates)
@@ -128,25 +117,16 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
         groups.setdefault(scale, []).append(i)
     threads = config.selection_threads or min(len(candidates), os.cpu_count() or 1)
     trees: list[DecompositionTree | None] = [None] * len(candidates)
-    stop = threading.Event()
-    unused: list[int] = []  # grown before the stop, then dropped
 
     def root_of(scale: float) -> RootFit | None:
         if not config.shared_features:
             return None
         return _timed(timings, "root_s", lambda: fit_root(batch, solvers[scale], rngs[groups[scale][0]]))
 
-    def watch(node: TreeNode) -> None:
-        if stop.is_set():
-            raise _Cancelled
-
-    def grow(i: int, root: RootFit | None) -> DecompositionTree | None:
+    def grow(i: int, root: RootFit | None) -> DecompositionTree:
         beta, scale = candidates[i]
-        try:
-            tree = _timed(timings, f"candidate_{i}_s", lambda: grow_tree(
-                batch, solvers[scale], rngs[i], config, beta, watch if i > 0 else None, root))
-        except _Cancelled:
-            return None
+        tree = _timed(timings, f"candidate_{i}_s", lambda: grow_tree(batch, solvers[scale], rngs[i], config, beta,
+                                                                     None, root))
         if progress is not None:
             progress(f"candidate {i + 1}/{len(candidates)} (beta={beta:g}, width_scale={scale:g}): {len(tree)} nodes, "
                      f"{tree.nodes[0].q_function.features.n_features} features, {timings[f'candidate_{i}_s']:.1f} s")
@@ -162,70 +142,41 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
             if flat is not None and first is not None:  # the root of the model's own widths is the flat fit
                 flat.append(flat_tree(first.q_function, first.info, first.values, batch))
             members = [i for scale in scales for i in groups[scale]]
-            jobs = {i: (pool.submit(grow, i, roots[candidates[i][1]]) if pool is not None else None) for i in members}
-            for i, job in jobs.items():
-                if stop.is_set():
-                    grown = None
-                    if job is not None:
-                        job.cancel()
-                        with contextlib.suppress(CancelledError):
-                            grown = job.result()  # a started growth stops at its next node (None)
-                    if grown is not None:
-                        unused.append(i)
-                    continue
-                trees[i] = job.result() if job is not None else grow(i, roots[candidates[i][1]])
-                if i == 0 and enough is not None and enough(trees[0], flat[0] if flat else None):  # type: ignore[arg-type]
-                    stop.set()
-            del roots, jobs
-            if stop.is_set():
-                break
-    if stopped is not None and stop.is_set():  # the stopped ones and those of width groups never started
-        stopped.extend(i for i in range(1, len(candidates)) if i not in unused)
+            grown = run(lambda i, roots=roots: grow(i, roots[candidates[i][1]]), members)
+            for i, tree in zip(members, grown, strict=True):
+                trees[i] = tree
+            del roots, grown
     return [tree for tree in trees if tree is not None]
 
 
-def selection_model(batch: SampleBatch, config: HierarchyConfig, n_actions: int) -> tuple[TransitionModel, np.ndarray]:
-    """The k-NN model of ``batch`` the choice rolls candidates out in, and the observed range it scales states by."""
+def select_tree(batch: SampleBatch, trees: list[DecompositionTree], config: HierarchyConfig, n_actions: int,
+                horizon: int, timings: dict[str, float] | None = None,
+                starts: np.ndarray | None = None) -> tuple[int, list[dict[str, Any]]]:
+    """The index of the tree with the fewest predicted failures and steps to the goal, and the per-candidate report.
+
+    :param starts: the rollouts' start states (default: ``episode_starts(batch)``).
+    :param timings: receives ``model_s`` (the starts and the k-NN model) and ``rollouts_s`` (the model rollouts).
+    """
+    timings = {} if timings is None else timings
+    start = time.perf_counter()
+    starts = episode_starts(batch) if starts is None else starts
     span = batch.obs.max(axis=0) - batch.obs.min(axis=0)
     span = np.where(span > 0, span, 1.0)
-    return TransitionModel.fit(batch, n_actions, 1.0 / span, config.model_neighbours), span
-
-
-def selection_report(labels: list[tuple[float | None, float]], trees: list[DecompositionTree], steps: np.ndarray,
-                     exact: np.ndarray, chosen: int, horizon: int) -> list[dict[str, Any]]:
-    """One dict per candidate ``(beta, width_scale)`` (``beta=None``: the flat fit) of its model rollouts."""
-    ranked = informative(steps, horizon)
+    model = TransitionModel.fit(batch, n_actions, 1.0 / span, config.model_neighbours)
+    timings["model_s"] = time.perf_counter() - start
+    steps, exact = _timed(timings, "rollouts_s", lambda: predicted_steps(
+        model, [tree.predict for tree in trees], jittered(starts, span), horizon))
+    chosen, ranked = choose(steps, horizon), informative(steps, horizon)
+    labels = [*config.candidates, *[(None, 1.0)] * (len(trees) - len(config.candidates))]  # then the flat fit
     # predicted_steps: mean over the (jittered) starts that reach the goal in the model; a lower bound where not exact
-    return [
+    report = [
         {"beta": beta, "width_scale": scale, "flat": beta is None, "nodes": len(tree), "chosen": i == chosen,
          "informative_model": ranked, "predicted_failures": int((row > horizon).sum()), "exact": bool(ok.all()),
          "predicted_steps": float(row[row <= horizon].mean()) if (row <= horizon).any() else None,
          "first_start_steps": int(row[0]) if row[0] <= horizon else None, "first_start_exact": bool(ok[0])}
         for i, ((beta, scale), tree, row, ok) in enumerate(zip(labels, trees, steps, exact, strict=True))
     ]
-
-
-def select_tree(batch: SampleBatch, trees: list[DecompositionTree], config: HierarchyConfig, n_actions: int,
-                horizon: int, timings: dict[str, float] | None = None, starts: np.ndarray | None = None,
-                model: tuple[TransitionModel, np.ndarray] | None = None,
-                given: tuple[list[int], np.ndarray, np.ndarray] | None = None) -> tuple[int, list[dict[str, Any]]]:
-    """The index of the tree with the fewest predicted failures and steps to the goal, and the per-candidate report.
-
-    :param starts: the rollouts' start states (default: ``episode_starts(batch)``).
-    :param timings: receives ``model_s`` (the starts and the k-NN model) and ``rollouts_s`` (the model rollouts).
-    :param model: :func:`selection_model` of ``batch``, if built already.
-    :param given: rollouts of some of the trees from the same starts, made before (``predicted_steps``'s ``given``).
-    """
-    timings = {} if timings is None else timings
-    start = time.perf_counter()
-    starts = episode_starts(batch) if starts is None else starts
-    transitions, span = selection_model(batch, config, n_actions) if model is None else model
-    timings["model_s"] = timings.get("model_s", 0.0) + time.perf_counter() - start
-    steps, exact = _timed(timings, "rollouts_s", lambda: predicted_steps(
-        transitions, [tree.predict for tree in trees], jittered(starts, span), horizon, given))
-    chosen = choose(steps, horizon)
-    labels = [*config.candidates, *[(None, 1.0)] * (len(trees) - len(config.candidates))]  # then the flat fit
-    return chosen, selection_report(labels, trees, steps, exact, chosen, horizon)
+    return chosen, report
 
 
 def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: HierarchyConfig, rng: np.random.Generator,
@@ -248,39 +199,15 @@ def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: Hie
             compared = batch.subset(rows)
             compare_rngs = [np.random.default_rng([seed, 6, i]) for i in range(len(config.candidates))]
     flat: list[DecompositionTree] = []
-    model = _timed(result.timings, "model_s", lambda: selection_model(compared, config, n_actions))
-    early: dict[str, Any] = {}
-
-    def unrankable(first: DecompositionTree, flat_fit: DecompositionTree | None) -> bool:
-        """Whether the first candidate and the flat fit both fail from most starts in the model: it cannot rank."""
-        early["trees"] = [first] if flat_fit is None else [first, flat_fit]
-        early["steps"], early["exact"] = _timed(result.timings, "early_check_s", lambda: predicted_steps(
-            model[0], [tree.predict for tree in early["trees"]], jittered(starts, model[1]), horizon))
-        early["unrankable"] = not informative(early["steps"], horizon)
-        return bool(early["unrankable"])
-
-    stopped: list[int] = []
-    trees = _timed(result.timings, "candidates_s", lambda: fit_candidates(
-        compared, solvers, config, compare_rngs, result.timings, flat, progress, unrankable, stopped))
-    if early.get("unrankable"):  # the first candidate, without fitting (or rolling out) the others
-        chosen, trees = 0, early["trees"]
-        labels = [config.candidates[0], *[(None, 1.0)] * (len(trees) - 1)]
-        result.selection_report = selection_report(labels, trees, early["steps"], early["exact"], 0, horizon)
-        others = len(config.candidates) - 1
-        result.notes.append(f"the first candidate{' and the flat fit' if len(trees) > 1 else ''} fail from most starts "
-                            "in the model of the samples, so the model cannot rank the candidates: the first candidate "
-                            f"(the tree selection=None fits) was kept, and {len(stopped)} of the other {others} were "
-                            "stopped before they were grown")
-    else:
-        # The flat fit is a candidate too (last: a tie keeps a tree), so the choice never predicts worse than KLSPI.
-        trees = [*trees, *flat[:1]]
-        checked = None if "steps" not in early else ([0, len(trees) - 1][: len(early["trees"])], early["steps"],
-                                                     early["exact"])  # the first candidate and the flat fit
-        chosen, result.selection_report = _timed(result.timings, "selection_s", lambda: select_tree(
-            compared, trees, config, n_actions, horizon, result.timings, starts, model, checked))
-        if not result.selection_report[0]["informative_model"]:
-            result.notes.append("every candidate fails from most starts in the model of the samples, so the model "
-                                "cannot rank them: the first candidate (the tree selection=None fits) was kept")
+    trees = _timed(result.timings, "candidates_s", lambda: fit_candidates(compared, solvers, config, compare_rngs,
+                                                                           result.timings, flat, progress))
+    # The flat fit is a candidate too (last: a tie keeps a tree), so the choice never predicts worse than KLSPI.
+    trees = [*trees, *flat[:1]]
+    chosen, result.selection_report = _timed(result.timings, "selection_s", lambda: select_tree(
+        compared, trees, config, n_actions, horizon, result.timings, starts))
+    if not result.selection_report[0]["informative_model"]:
+        result.notes.append("every candidate fails from most starts in the model of the samples, so the model cannot "
+                            "rank them: the first candidate (the tree selection=None fits) was kept")
     if compared is batch:
         return trees[chosen]
     def reusing(solver: ApiSolver) -> ApiSolver:  # the compared fit's features, kept for the whole-batch refit

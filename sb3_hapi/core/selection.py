@@ -166,29 +166,20 @@ def jittered(starts: np.ndarray, span: np.ndarray, fraction: float = START_JITTE
 
 
 def predicted_steps(model: TransitionModel, policies: Sequence[Callable[[np.ndarray], np.ndarray]], starts: np.ndarray,
-                    horizon: int, given: tuple[Sequence[int], np.ndarray, np.ndarray] | None = None,
-                    ) -> tuple[np.ndarray, np.ndarray]:
+                    horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """Steps each policy needs from each start to a predicted terminal (``horizon + 1``: never).
 
     All rollouts advance in lockstep. A policy whose partial total can no longer beat the best finished
     policy stops early; its unfinished entries then hold a lower bound (the steps taken plus one).
 
-    :param given: ``(indices, steps, exact)`` of policies already rolled out from ``starts`` (an earlier call):
-        they are not rolled out again, and their finished totals bound the others from the first step. The
-        :func:`choose` of the result is the one of rolling every policy out together.
-    :return: ``(steps, exact)``, both ``(n_policies, n_start)``; ``exact`` is False for the lower bounds.
+    :return: ``(steps, exact)``, both ``(n_policies, n_starts)``; ``exact`` is False for the lower bounds.
     """
     n_pol, n_start = len(policies), len(starts)
     states = np.repeat(np.asarray(starts, dtype=np.float64)[None], n_pol, axis=0)  # (n_pol, n_start, d)
     steps = np.full((n_pol, n_start), horizon + 1, dtype=np.int64)
     alive = np.ones((n_pol, n_start), dtype=bool)
     exact = np.ones((n_pol, n_start), dtype=bool)
-    if given is not None:
-        rows = list(given[0])
-        steps[rows], exact[rows], alive[rows] = given[1], given[2], False
     for t in range(1, horizon + 1):
-        if not alive.any():
-            break
         actions = np.zeros((n_pol, n_start), dtype=np.int64)
         for i, policy in enumerate(policies):
             if alive[i].any():
@@ -199,7 +190,7 @@ def predicted_steps(model: TransitionModel, policies: Sequence[Callable[[np.ndar
         steps[pol[terminal], start[terminal]] = t
         alive[pol[terminal], start[terminal]] = False
         alive[pol[~known], start[~known]] = False  # an action never sampled: the model cannot follow it
-        finished = ~alive.any(axis=1) & (steps <= horizon).all(axis=1) & exact.all(axis=1)
+        finished = ~alive.any(axis=1) & (steps <= horizon).all(axis=1)
         if finished.any() and t < horizon:
             best = steps[finished].sum(axis=1).min()
             bound = np.where(alive, t + 1, steps).sum(axis=1)  # unfinished rollouts need at least t + 1 steps
@@ -208,6 +199,8 @@ def predicted_steps(model: TransitionModel, policies: Sequence[Callable[[np.ndar
             steps[cut] = t + 1
             exact[cut] = False
             alive[stop] = False
+        if not alive.any():
+            break
     return steps, exact
 
 
