@@ -17,6 +17,7 @@ def record_fit(logger: Logger, result: FitResult, n_samples: int, timings: dict[
     logger.record("hapi/samples", n_samples)
     logger.record("hapi/iterations", sum(n.info.iterations for n in tree.nodes))
     logger.record("hapi/features", max(n.q_function.features.n_features for n in tree.nodes))
+    logger.record("hapi/tree_stop", tree.stop_reason or "flat")  # why Algorithm 1 stopped growing the tree
     for key, value in result.diagnostics.items():
         logger.record(key, value)
     if thresholds:

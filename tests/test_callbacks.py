@@ -89,7 +89,7 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 
 
 HAPI_KEYS = ("hapi/tree_nodes", "hapi/first_threshold", "hapi/last_threshold", "hapi/samples", "hapi/iterations",
-             "hapi/cycled_nodes", "hapi/stop_reasons")
+             "hapi/cycled_nodes", "hapi/stop_reasons", "hapi/tree_stop")
 
 
 def test_logger_csv_and_tensorboard_contain_the_hapi_keys(tmp_path: Path) -> None:

@@ -284,14 +284,16 @@ def fit_tree(
         tree = choose_tree(batch, solvers, hierarchy, rng, starts, seed, horizon, result, progress)
         kept = next(c for c in result.selection_report or [] if c["chosen"])
         label = "the flat fit" if kept["flat"] else f"beta={kept['beta']:g}, width_scale={kept['width_scale']:g}"
-        say(f"kept {label}: {len(tree)} nodes, {kept['predicted_failures']} predicted failures")
+        say(f"kept {label}: {len(tree)} nodes (stopped: {tree.stop_reason or 'flat'}), "
+            f"{kept['predicted_failures']} predicted failures")
     else:  # one tree, or nothing to choose between (no start or goal to count steps between)
         # fit_root then decompose from it is the same tree as decompose alone; timed apart (root_s, tree_s)
         root = _timed(result.timings, "root_s", lambda: fit_root(batch, solver, rng)) if hierarchy.shared_features \
             else None
         tree = _timed(result.timings, "tree_s", lambda: grow_tree(batch, solver, rng, hierarchy, hierarchy.beta, None,
                                                                   root))
-        say(f"tree on {len(batch)} samples: {len(tree)} nodes, {tree.nodes[0].q_function.features.n_features} features")
+        say(f"tree on {len(batch)} samples: {len(tree)} nodes (stopped: {tree.stop_reason or 'flat'}), "
+            f"{tree.nodes[0].q_function.features.n_features} features")
     if on_node is not None:
         for node in tree.nodes:
             on_node(node)
