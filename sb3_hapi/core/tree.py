@@ -243,6 +243,13 @@ def fit_root(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator) ->
     return RootFit(feature_map, system, q_function, info, system.values(q_function.weights))
 
 
+def _values_and_greedy(q_function: QFunction, system: LSTDQSystem | None,
+                       data: SampleBatch) -> tuple[np.ndarray, np.ndarray]:
+    """``V_i`` (eq. 20) and the greedy actions at a node's samples: from its system's stored features, else ``data``."""
+    q = system.state_q_values(q_function.weights) if system is not None else q_function(data.obs)
+    return q.max(axis=1), np.argmax(q, axis=1)
+
+
 def decompose(
     batch: SampleBatch,
     solver: ApiSolver,
@@ -290,7 +297,7 @@ def decompose(
         system = solver.build_system(batch, shared_map) if shared_map is not None else None
     data, n_boundary, depth = batch, 0, 0
     weights: np.ndarray | None = None
-    parent: QFunction | None = None
+    inherited: np.ndarray | None = None  # the parent's greedy actions on this node's samples (None: the root)
 
     def add(node: TreeNode) -> None:
         tree.nodes.append(node)
@@ -299,23 +306,17 @@ def decompose(
 
     while True:
         init = weights if node_init == "parent" else None
-        changed: float | None = None
         if depth == 0 and root is not None:
-            q_function, info, values = root.q_function, root.info, root.values
+            q_function, info = root.q_function, root.info
         elif system is not None and shared_map is not None:
             q_function, info = solver.solve_system(system, shared_map, rng, init)
-            q = system.state_q_values(q_function.weights)
-            values = q.max(axis=1)
-            if parent is not None:
-                changed = float(np.mean(np.argmax(q, axis=1) != np.argmax(system.state_q_values(parent.weights), axis=1)))
         else:
             fmap = solver.feature_spec.build(data)
             q_function, info = solver.solve(data, rng, feature_map=fmap, initial_weights=None)
-            values = q_function.value(data.obs)
-            if parent is not None:
-                changed = float(np.mean(q_function.greedy(data.obs) != parent.greedy(data.obs)))
-        weights, parent = q_function.weights, q_function
+        values, greedy = _values_and_greedy(q_function, system, data)
+        weights = q_function.weights
         counts = system.action_counts if system is not None else np.bincount(data.actions, minlength=solver.n_actions)
+        changed = None if inherited is None else float(np.mean(greedy != inherited))
         node = TreeNode(len(tree.nodes), depth, -np.inf, len(values), n_boundary, float(values.max()), q_function, info,
                         counts, changed)
         mu = beta * node.max_value
@@ -338,22 +339,18 @@ def decompose(
         else:
             boundary = (q_function.value(data.next_obs[below]) >= mu) & ~data.terminated[below]
             data = data.subset(below).relabel_terminal(boundary, r_t)
-        n_boundary, depth = int(boundary.sum()), depth + 1
+        n_boundary, depth, inherited = int(boundary.sum()), depth + 1, greedy[below]
         if int(below.sum()) <= n_min:
             # The last sub-MDP M_2n (at most n_min samples) gets its own API fit and acts wherever no node does.
             if system is not None and shared_map is not None:
                 q_function, info = solver.solve_system(system, shared_map, rng, weights if node_init == "parent" else None)
-                q = system.state_q_values(q_function.weights)
-                last_values = q.max(axis=1)
-                changed = float(np.mean(np.argmax(q, axis=1) != np.argmax(system.state_q_values(parent.weights), axis=1)))
                 counts = system.action_counts
             else:
                 q_function, info = solver.solve(data, rng)
-                last_values = q_function.value(data.obs)
-                changed = float(np.mean(q_function.greedy(data.obs) != parent.greedy(data.obs)))
                 counts = np.bincount(data.actions, minlength=solver.n_actions)
+            last_values, greedy = _values_and_greedy(q_function, system, data)
             add(TreeNode(len(tree.nodes), depth, -np.inf, len(last_values), n_boundary, float(last_values.max()),
-                         q_function, info, counts, changed))
+                         q_function, info, counts, float(np.mean(greedy != inherited))))
             tree.stop_reason = "n_min"
             break
     return tree
