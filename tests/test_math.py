@@ -179,6 +179,36 @@ def test_low_rank_solve_is_the_woodbury_identity() -> None:
     assert lstdq_module.lu_factor(np.zeros((4, 4))) is None  # exactly singular: no factor, no warning
 
 
+def test_float32_factor_with_refinement_solves_to_float64_accuracy() -> None:
+    """Large systems factorise in float32; refinement gives the float64 solution, and a float32 LU that cannot get there
+    (an ill-conditioned matrix) falls back to a float64 one."""
+    rng = np.random.default_rng(11)
+    n = lstdq_module.MIXED_PRECISION_MIN_UNKNOWNS
+    q, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    b = rng.normal(size=n)
+    for condition, single in ((1e5, True), (1e13, False)):
+        a_mat = (q * np.geomspace(1.0, 1.0 / condition, n)) @ q.T + 0.1 * rng.normal(size=(n, n)) / condition
+        exact = np.linalg.solve(a_mat, b)
+        factor = lstdq_module.lu_factor(a_mat)
+        assert factor is not None and factor.single
+        refined = lstdq_module.refined_solve(factor, a_mat, b)
+        assert (refined is not None) == single
+        if refined is not None:
+            assert np.linalg.norm(refined - exact) <= 1e-10 * np.linalg.norm(exact)  # float64's forward error: cond * 1e-16
+    # the system's solve takes the float32 path at this size, with weights equal to a float64 solve's
+    f, f2 = rng.normal(size=(4000, n // 2)), rng.normal(size=(4000, n // 2))
+    acts, rewards = rng.integers(0, 2, 4000), rng.normal(size=4000)
+    system = LSTDQSystem(f, acts, rewards, f2, 2, 0.9)
+    system.set_policy(rng.integers(0, 2, 4000))
+    weights = system.solve(1e-3)
+    assert system._factored is not None and system._factored[0].single
+    a_mat = system.matrix()
+    lam = 1e-3 * float(np.mean(np.einsum("aii->ai", system.gram)))
+    a_mat[np.diag_indices_from(a_mat)] += lam
+    np.testing.assert_allclose(weights.reshape(-1), np.linalg.solve(a_mat, system.rhs.reshape(-1)), rtol=1e-8, atol=1e-12)
+    assert lstdq_module.lu_factor(np.zeros((n, n))) is None
+
+
 def test_policy_iteration_solves_by_low_rank_updates_equal_fresh_solves(monkeypatch: pytest.MonkeyPatch) -> None:
     """Successive policies' systems reuse one factorisation (Woodbury) and give the weights a fresh solve gives."""
     rng = np.random.default_rng(5)
