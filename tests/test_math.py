@@ -230,6 +230,14 @@ def test_policy_iteration_solves_by_low_rank_updates_equal_fresh_solves(monkeypa
         fresh.set_policy(policy)
         np.testing.assert_allclose(system.solve(), fresh.solve(), rtol=1e-9, atol=1e-12)
     assert len(updates) == 2
+    # the low-rank solves left the cross blocks behind the policy; a child and the matrix catch up to the fresh ones
+    keep, boundary = rng.random(3000) < 0.7, None
+    boundary = rng.random(int(keep.sum())) < 0.1
+    fresh = LSTDQSystem(f, a, r, f2, 3, 0.9)
+    fresh.set_policy(policy)
+    np.testing.assert_allclose(system.restrict(keep, boundary, 5.0).matrix(), fresh.restrict(keep, boundary, 5.0).matrix(),
+                               atol=1e-9)
+    np.testing.assert_allclose(system.matrix(), fresh.matrix(), atol=1e-9)
 
 
 def test_float32_kernel_features_are_the_float64_ones_rounded() -> None:
@@ -476,7 +484,8 @@ def test_trees_grown_from_one_root_equal_separate_decompositions() -> None:
     batch = goal_batch(np.random.default_rng(9))
     solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
     root = fit_root(batch, solver, np.random.default_rng(1))
-    before = root.system.matrix().copy()
+    # matrix() brings a system's cross blocks up to its policy, which changes later sums' rounding: take it from a twin
+    before = fit_root(batch, solver, np.random.default_rng(1)).system.matrix()
     for beta in (0.3, 0.5):
         grown = decompose(batch, solver, np.random.default_rng(2), beta=beta, shared_features=True, root=root)
         alone = decompose(batch, solver, np.random.default_rng(1), beta=beta, shared_features=True)

@@ -5,12 +5,14 @@ With state-action features ``phi(x, a) = e_a (x) f(x)``:
 * ``Phi^T Phi`` is block-diagonal, blocks ``G_a = F_a^T F_a``, fixed across policy iterations;
 * ``Phi^T Phi'`` has blocks ``C[a, a'] = sum_{i: a_i = a, pi(x'_i) = a'} f(x_i) f(x'_i)^T``: only
   these change with the policy, and only through the samples whose greedy next action changed,
-  so :meth:`LSTDQSystem.set_policy` updates them with the changed samples alone;
+  so they are updated with the changed samples alone (when a matrix is next formed);
 * ``Phi^T R`` has blocks ``b_a = F_a^T r_a``.
 
 Within one policy iteration only the cross blocks change, a low-rank change of ``A`` (one rank-one term per
 changed sample), so a system keeps its last LU factorisation and solves the next policy's system by the
-Woodbury identity (:func:`low_rank_solve`, checked by its residual) while few samples changed.
+Woodbury identity (:func:`low_rank_solve`, checked by its residual) while few samples changed; those solves need
+no cross blocks, so their updates wait for the next factorisation and net out. Large systems are factorised in
+float32 and refined to float64 accuracy (:func:`refined_solve`).
 
 Next-state features are zero on terminated samples (true absorbing transitions and HAPI boundary
 samples); time-limit truncations are not termination and bootstrap.
@@ -156,8 +158,8 @@ def lu_factor(a_mat: np.ndarray, single: bool | None = None) -> Factor | None:
     return None if info != 0 else Factor(lu, piv)
 
 
-def refined_solve(factor: Factor, a_mat: np.ndarray, b: np.ndarray, apply: Callable[[np.ndarray], np.ndarray] | None = None,
-                  rtol: float = LOW_RANK_RTOL) -> np.ndarray | None:
+def refined_solve(factor: Factor, a_mat: np.ndarray | LowRankUpdate, b: np.ndarray,
+                  apply: Callable[[np.ndarray], np.ndarray] | None = None, rtol: float = LOW_RANK_RTOL) -> np.ndarray | None:
     """``w`` with ``a_mat w = b`` by iterative refinement of the approximate solves ``apply`` (default ``factor.solve``).
 
     Each step solves for the float64 residual ``r = b - a_mat w`` and stops at ``|r| <= rtol |b|`` (the low-rank
@@ -173,7 +175,7 @@ def refined_solve(factor: Factor, a_mat: np.ndarray, b: np.ndarray, apply: Calla
     limit = rtol * max(float(np.linalg.norm(b)), np.finfo(float).tiny)
     if factor.single:
         # float64's rounding level (dsgesv's test, in the Frobenius norm: one pass over A without a temporary)
-        level = float(np.linalg.norm(a_mat)) * np.finfo(np.float64).eps * np.sqrt(len(b))
+        level = _matrix_norm(a_mat) * np.finfo(np.float64).eps * np.sqrt(len(b))
         for _ in range(REFINEMENT_STEPS):
             residual = b - a_mat @ w
             size = float(np.linalg.norm(residual))
@@ -193,10 +195,29 @@ def refined_solve(factor: Factor, a_mat: np.ndarray, b: np.ndarray, apply: Calla
     return None
 
 
-def low_rank_solve(factor: Factor, u: np.ndarray, v: np.ndarray, a_mat: np.ndarray, b: np.ndarray,
+@dataclass(frozen=True)
+class LowRankUpdate:
+    """The matrix ``base + u v^T`` as an operator: its products, without forming it (``base`` ``(n, n)``, ``u``, ``v``
+    ``(n, r)``)."""
+
+    base: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+
+    def __matmul__(self, w: np.ndarray) -> np.ndarray:
+        return np.asarray(self.base @ w + self.u @ (self.v.T @ w))
+
+
+def _matrix_norm(a_mat: np.ndarray | LowRankUpdate) -> float:
+    """Frobenius norm of ``a_mat`` (of a low-rank update's base: the scale of float64's rounding level)."""
+    return float(np.linalg.norm(a_mat.base if isinstance(a_mat, LowRankUpdate) else a_mat))
+
+
+def low_rank_solve(factor: Factor, u: np.ndarray, v: np.ndarray, a_mat: np.ndarray | LowRankUpdate, b: np.ndarray,
                    rtol: float = LOW_RANK_RTOL) -> np.ndarray | None:
     """``w`` with ``a_mat w = b``, where ``a_mat = A0 + u v^T`` and ``factor`` is the LU of ``A0`` (Woodbury identity).
 
+    ``a_mat`` may be the :class:`LowRankUpdate` itself (its residuals then need no formed matrix).
     ``(A0 + U V^T)^-1 b = y - Z (I + V^T Z)^-1 V^T y`` with ``y = A0^-1 b`` and ``Z = A0^-1 U``: ``r`` triangular
     solves and an ``r x r`` system instead of a new ``O(n^3)`` factorisation. Iterative refinement follows
     (:func:`refined_solve`); ``None`` when the true residual stays above ``rtol * |b|`` (the caller then factorises
@@ -279,19 +300,41 @@ class LSTDQSystem:
         self._actions = _GrowingRows(np.asarray(actions, dtype=np.int64).reshape(-1))
         self._rewards = _GrowingRows(np.asarray(rewards, dtype=np.float64).reshape(-1))
         self._next_actions = _GrowingRows(np.full(m, -1, dtype=np.int64))
+        # The next actions the cross blocks hold while they lag behind the policy's (None: they hold the policy's):
+        # solves by low-rank updates need no cross blocks, so set_policy defers moving samples between them.
+        self._held: np.ndarray | None = None
         # Terminated samples have zero next features: they never enter the cross blocks.
         self._absorbing = _GrowingRows(_absorbing_rows(self._next_features.view, absorbing))
         self.gram = np.zeros((self.n_actions, k, k))
         self.rhs = np.zeros((self.n_actions, k))
         # Stored as A's (n_actions, k, n_actions, k) layout, so matrix() is one scaled copy; cross[a, b] is a view.
         self._cross = np.zeros((self.n_actions, k, self.n_actions, k))
-        self._factored: tuple[Factor, np.ndarray, float] | None = None  # see _solve_updated
+        self._factored: tuple[Factor, np.ndarray, np.ndarray, float] | None = None  # see _solve_updated
         self._add_fixed_blocks(self.features, self.actions, self.rewards)
 
     @property
     def cross(self) -> np.ndarray:
         """The policy-dependent blocks ``C[a, a']`` ``(n_actions, n_actions, k, k)`` (a view: writes go through)."""
+        self._sync()
+        return self._blocks
+
+    @property
+    def _blocks(self) -> np.ndarray:
+        """The cross blocks as stored (for the held next actions: see :meth:`_sync`)."""
         return self._cross.transpose(0, 2, 1, 3)
+
+    def _held_actions(self) -> np.ndarray:
+        """The next actions the cross blocks hold."""
+        return self.next_actions if self._held is None else self._held
+
+    def _sync(self) -> None:
+        """Move the samples whose next action changed since the cross blocks were last updated (deferred moves)."""
+        if self._held is None:
+            return
+        changed = np.flatnonzero((self.next_actions != self._held) & ~self.absorbing)
+        if changed.size:
+            self._move(changed, self._held[changed], self.next_actions[changed])
+        self._held = None
 
     @property
     def features(self) -> np.ndarray:
@@ -381,6 +424,7 @@ class LSTDQSystem:
         """Append samples: only their rows enter the fixed blocks; the cross blocks pick them up at the
         next :meth:`set_policy` (their next action is unset)."""
         self._require_root("add_samples")
+        self._sync()
         self._factored = None
         actions = np.asarray(actions, dtype=np.int64).reshape(-1)
         rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
@@ -398,6 +442,7 @@ class LSTDQSystem:
         Costs ``O(m k dk)``: the old ``k x k`` blocks are kept and bordered with the new rows/columns.
         """
         self._require_root("add_features")
+        self._sync()
         self._factored = None
         k, dk = self.n_features, new_features.shape[1]
         n_a = self.n_actions
@@ -450,17 +495,19 @@ class LSTDQSystem:
         child.n_actions, child.gamma = self.n_actions, self.gamma
         child.gram, child.rhs, child._cross = self.gram.copy(), self.rhs.copy(), self._cross.copy()
         child._factored = None
+        held = self._held_actions()  # the cross blocks' next actions: the copy lags as this system's do
+        child._held = None if self._held is None else self._held[keep_idx]
         child._features, child._next_features = self._features, self._next_features
         child._rows = keep_idx if self._rows is None else self._rows[keep_idx]
         step = _chunk_rows(self.n_features)
         for lo in range(0, drop_idx.size, step):  # gathered a chunk at a time
             idx = drop_idx[lo : lo + step]
             child._add_fixed_blocks(self._take(self._features, idx), self.actions[idx], self.rewards[idx], -1.0)
-        live = ~self.absorbing & (self.next_actions >= 0)
+        live = ~self.absorbing & (held >= 0)
         for rows in (drop_idx, relabel_idx):  # their successor features leave the cross blocks
             rows = rows[live[rows]]
             if rows.size:
-                child._accumulate_from(self, rows, self.next_actions[rows], -1.0)
+                child._accumulate_from(self, rows, held[rows], -1.0)
         rewards = self.rewards[keep_idx]
         delta = boundary_reward - rewards[relabel_local]
         for a in range(self.n_actions):
@@ -481,7 +528,7 @@ class LSTDQSystem:
         code = source.actions[rows] * self.n_actions + next_actions
         for value, sel in _grouped_chunks(rows, code, _chunk_rows(source.n_features)):
             a, b = divmod(value, self.n_actions)
-            self.cross[a, b] += sign * (source._take(source._features, sel).T @ source._take(source._next_features, sel))
+            self._blocks[a, b] += sign * (source._take(source._features, sel).T @ source._take(source._next_features, sel))
 
     def _move(self, rows: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
         """Move ``f(x_i) f(x'_i)^T`` from block ``(a_i, old_i)`` (``-1``: not counted) to ``(a_i, new_i)``: one product
@@ -492,47 +539,54 @@ class LSTDQSystem:
             rest, b_new = divmod(value, n_a)
             a, b_old = divmod(rest, n_a + 1)
             product = self._take(self._features, sel).T @ self._take(self._next_features, sel)
-            self.cross[a, b_new] += product
+            self._blocks[a, b_new] += product
             if b_old > 0:
-                self.cross[a, b_old - 1] -= product
+                self._blocks[a, b_old - 1] -= product
 
     def greedy(self, weights: np.ndarray) -> np.ndarray:
         """Greedy next actions ``(m,)`` of ``weights`` at every sample's successor (eq. 8's improvement step)."""
         return np.argmax(self._q_at(self._next_features, weights), axis=1)
 
     def set_policy(self, next_actions: np.ndarray) -> int:
-        """Point the cross blocks at a new policy's next actions; returns how many samples changed."""
+        """Point the system at a new policy's next actions; returns how many samples changed.
+
+        The cross blocks follow when they are next needed (:meth:`matrix`, :meth:`restrict`): a solve by a low-rank
+        update of the last factorisation needs none, and the moves of several policies then net out.
+        """
         next_actions = np.asarray(next_actions, dtype=np.int64)
         changed = np.flatnonzero((next_actions != self.next_actions) & ~self.absorbing)
         if changed.size == 0:
             return 0
-        self._move(changed, self.next_actions[changed], next_actions[changed])
+        if self._held is None:
+            self._held = self.next_actions.copy()
         self.next_actions[:] = next_actions
         return int(changed.size)
 
     def matrix(self) -> np.ndarray:
         """The dense ``A = Phi^T (Phi - gamma Phi')``, ``(n_actions * k, n_actions * k)``."""
+        self._sync()
         n_a, k = self.n_actions, self.n_features
         a_mat = (-self.gamma) * self._cross.reshape(n_a * k, n_a * k)
         for a in range(n_a):
             a_mat[a * k : (a + 1) * k, a * k : (a + 1) * k] += self.gram[a]
         return a_mat
 
-    def _solve_updated(self, a_mat: np.ndarray, b: np.ndarray, lam: float) -> np.ndarray | None:
+    def _solve_updated(self, b: np.ndarray, lam: float) -> np.ndarray | None:
         """The solve as a low-rank update of the last factorisation (None: factorise afresh).
 
         Within one policy iteration only the cross blocks change, and only in the samples whose next action
         changed since the matrix was factorised: sample ``i`` moves ``-gamma f(x_i) f(x'_i)^T`` from block
-        ``(a_i, old_i)`` to ``(a_i, new_i)``, a rank-one change ``u_i v_i^T`` of ``A``.
+        ``(a_i, old_i)`` to ``(a_i, new_i)``, a rank-one change ``u_i v_i^T`` of ``A``. Its residuals are taken
+        against the factorised matrix plus the update, so the cross blocks are not needed.
         """
         if self._factored is None:
             return None
-        factor, factored_actions, factored_lam = self._factored
+        factor, factored_matrix, factored_actions, factored_lam = self._factored
         if factored_lam != lam or len(factored_actions) != self.n_samples:
             return None
         changed = np.flatnonzero((self.next_actions != factored_actions) & ~self.absorbing)
         if changed.size == 0:
-            return refined_solve(factor, a_mat, b)
+            return refined_solve(factor, factored_matrix, b)
         n, k = len(b), self.n_features
         if changed.size > n // LOW_RANK_FRACTION:
             return None
@@ -546,18 +600,23 @@ class LSTDQSystem:
         old = factored_actions[changed]
         counted = old >= 0
         v[old[counted][:, None] * k + block, cols[counted][:, None]] += self.gamma * f_next[counted]
-        return low_rank_solve(factor, u, v, a_mat, b)
+        return low_rank_solve(factor, u, v, LowRankUpdate(factored_matrix, u, v), b)
+
+    def _regularised_matrix(self, lam: float) -> np.ndarray:
+        a_mat = self.matrix()
+        a_mat[np.diag_indices_from(a_mat)] += lam
+        return a_mat
 
     def solve(self, ridge: float = 1e-3) -> np.ndarray:
         """Weights ``(n_actions, k)`` solving ``(A + lambda I) W = b`` with ``lambda = ridge * mean(diag(Phi^T Phi))``."""
         n_a, k = self.n_actions, self.n_features
-        a_mat = self.matrix()
         scale = float(np.mean(np.einsum("aii->ai", self.gram))) if k else 1.0
         lam = ridge * (scale if scale > 0 else 1.0)
-        a_mat[np.diag_indices_from(a_mat)] += lam
         b = self.rhs.reshape(-1)
-        w = self._solve_updated(a_mat, b, lam)
+        w = self._solve_updated(b, lam)
+        a_mat: np.ndarray | None = None
         if w is None:
+            a_mat = self._regularised_matrix(lam)
             finite_matrix = bool(np.all(np.isfinite(a_mat)))
             factor = lu_factor(a_mat) if finite_matrix else None
             refined = None if factor is None else refined_solve(factor, a_mat, b)
@@ -566,10 +625,10 @@ class LSTDQSystem:
                 refined = None if factor is None else factor.solve(b)
             w = np.full_like(b, np.nan) if refined is None else refined
             finite = factor is not None and bool(np.all(np.isfinite(w)))
-            self._factored = (factor, self.next_actions.copy(), lam) if finite and factor is not None else None
+            self._factored = (factor, a_mat, self.next_actions.copy(), lam) if finite and factor is not None else None
         if not np.all(np.isfinite(w)):
             logger.warning("LSTDQ system singular at ridge %.3g; falling back to least squares", ridge)
-            w = np.linalg.lstsq(a_mat, b, rcond=None)[0]
+            w = np.linalg.lstsq(self._regularised_matrix(lam) if a_mat is None else a_mat, b, rcond=None)[0]
         if not np.all(np.isfinite(w)):
             raise NumericalError(
                 "LSTDQ produced non-finite weights: the samples or rewards contain inf/NaN or the features are degenerate; "
