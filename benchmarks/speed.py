@@ -23,8 +23,8 @@ can be rendered by itself::
 3. **Adaptive collection**: the cost of every online re-solve of ``learn()`` against the samples collected so far.
 4. **End to end**: ``HKLSPI("MountainCar-HAPI-v0").learn()`` at N = 10 and 30 episodes, split into collection,
    online re-solves and the final fit, against SB3's DQN at its rl-zoo budget (``zoo_configs/dqn.yml``).
-5. **Scale**: ``HKLSPI.fit`` on 10^3 to 10^6 uniform random one-step transitions, each point in its own
-   subprocess (its peak resident memory, ``VmHWM``), against m and the dictionary size.
+5. **Scale** (``speed_scale.py``): ``HKLSPI.fit`` on 10^3 to 10^6 uniform random one-step transitions, each point
+   in its own subprocess (its peak resident memory, ``VmHWM``), against m and the dictionary size.
 
 Every BLAS and torch computation runs on one thread (``threadpoolctl``, ``torch.set_num_threads(1)``, and the
 ``*_NUM_THREADS`` variables of the subprocesses): on two shared cores, spinning thread pools slow each other
@@ -36,11 +36,9 @@ from __future__ import annotations
 import argparse
 import ast
 import cProfile
-import io
 import json
 import os
 import platform
-import pstats
 import subprocess
 import sys
 import tempfile
@@ -55,27 +53,26 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "envs"), str(ROOT / "benchmarks")]  # benchmarks/: speed_common, speed_report
 
 import numpy as np  # noqa: E402
-from speed_common import GAMMA, PART_TITLES, median  # noqa: E402
+from speed_common import (  # noqa: E402
+    GAMMA,
+    GIB,
+    ONE_THREAD,
+    PART_TITLES,
+    median,
+    mountain_car_transitions,
+    now,
+    profile_summary,
+    timed,
+)
 from speed_report import render_report  # noqa: E402
+from speed_scale import part_scale  # noqa: E402
 from threadpoolctl import threadpool_limits  # noqa: E402
 
-ONE_THREAD = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
 MUSHROOM_VENV = ROOT / "benchmarks" / ".venv-mushroom"
 MUSHROOM_VERSION = "1.10.2"
-GIB = 2.0**30
 
 
 # --------------------------------------------------------------------------------------------- helpers
-def now() -> float:
-    return time.perf_counter()
-
-
-def timed(fn: Callable[[], Any]) -> tuple[float, Any]:
-    start = now()
-    result = fn()
-    return now() - start, result
-
-
 def interleaved(fns: dict[str, Callable[[], Any]], repeats: int) -> dict[str, list[float]]:
     """Wall times of each function, called in turn ``repeats`` times (A B A B ...), so load swings hit all alike."""
     times: dict[str, list[float]] = {name: [] for name in fns}
@@ -87,31 +84,6 @@ def interleaved(fns: dict[str, Callable[[], Any]], repeats: int) -> dict[str, li
 
 def load_average() -> str:
     return " / ".join(f"{x:.1f}" for x in os.getloadavg())
-
-
-def profile_summary(profiler: cProfile.Profile, limit: int = 14) -> list[tuple[str, int, float, float]]:
-    """The ``limit`` functions with the most own time: ``(function, calls, own s, cumulative s)``."""
-    stats = pstats.Stats(profiler, stream=io.StringIO())
-    rows = []
-    for (filename, line, name), (_, ncalls, tottime, cumtime, _) in stats.stats.items():  # type: ignore[attr-defined]
-        path = filename.replace(str(ROOT) + "/", "")
-        path = path.split("site-packages/")[-1]
-        rows.append((f"{path}:{line}({name})", int(ncalls), float(tottime), float(cumtime)))
-    rows.sort(key=lambda row: -row[2])
-    return rows[:limit]
-
-
-def mountain_car_transitions(m: int, seed: int) -> dict[str, np.ndarray]:
-    """Uniform random one-step transitions: p ~ U[-1.5, 0.5], v ~ U[-0.07, 0.07], a ~ U{0, 1} (eq. 48-49)."""
-    from hapi_envs.mountain_car import MountainCarParams, mountain_car_step
-
-    rng = np.random.default_rng(seed)
-    params = MountainCarParams()
-    obs = rng.uniform(params.low, params.high, size=(m, 2))
-    actions = rng.integers(0, 2, m)
-    next_p, next_v, rewards, terminated = mountain_car_step(obs[:, 0], obs[:, 1], actions, params)
-    return {"obs": obs, "actions": actions, "rewards": rewards, "next_obs": np.stack([next_p, next_v], axis=1),
-            "terminated": terminated}
 
 
 # ------------------------------------------------------------------------------------ 1. LSTDQ efficiency
@@ -556,130 +528,6 @@ def part_end_to_end(quick: bool, dqn_steps: int | None) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------------------------- 5. scale
-SCALE_VARIANTS = {"default": {}, "one tree": {"selection": None}}
-
-
-def peak_rss_gib() -> float:
-    """This process's peak resident set (``VmHWM``).
-
-    Not ``getrusage(RUSAGE_SELF).ru_maxrss``: Linux carries the parent's peak into a child through fork and exec, so a
-    child of a big parent would report the parent's peak.
-    """
-    status = Path("/proc/self/status").read_text()
-    return next(int(line.split()[1]) for line in status.splitlines() if line.startswith("VmHWM:")) / 2**20
-
-
-def scale_point(m: int, max_dictionary_size: int | None, one_tree: bool, profile_path: str | None) -> None:
-    """Child process: fit HKLSPI on m uniform random transitions; print one JSON line (time, stages, memory)."""
-    import gymnasium as gym
-
-    import sb3_hapi  # noqa: F401  (registers the environments)
-    from sb3_hapi import HKLSPI, replay_buffer_from_arrays
-
-    env = gym.make("MountainCar-HAPI-v0")
-    data = mountain_car_transitions(m, seed=5)
-    buffer = replay_buffer_from_arrays(data["obs"], data["actions"], data["rewards"], data["next_obs"], data["terminated"],
-                                       env.observation_space, env.action_space)
-    del data
-    baseline_gib = peak_rss_gib()
-    kwargs: dict[str, Any] = dict(SCALE_VARIANTS["one tree" if one_tree else "default"])
-    if max_dictionary_size is not None:
-        kwargs["max_dictionary_size"] = max_dictionary_size
-    model = HKLSPI("HAPIPolicy", env, seed=0, **kwargs)
-    profiler = cProfile.Profile() if profile_path else None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        if profiler is not None:
-            profiler.enable()
-        seconds, _ = timed(lambda: model.fit(buffer))
-        if profiler is not None:
-            profiler.disable()
-    assert model.tree is not None and model.last_fit is not None
-    if profiler is not None and profile_path:
-        Path(profile_path).write_text(json.dumps(profile_summary(profiler, 16)))
-    stages = dict(model.last_fit.timings)
-    stages["buffer -> batch and checks_s"] = seconds - stages.get("total_s", 0.0)
-    print(json.dumps({"m": m, "max_dictionary_size": max_dictionary_size, "one_tree": one_tree, "seconds": seconds,
-                      "peak_rss_gib": peak_rss_gib(), "baseline_rss_gib": baseline_gib,
-                      "dictionary": int(model.tree.nodes[0].q_function.features.n_features), "nodes": len(model.tree),
-                      "stages": stages}))
-
-
-def watch_child(child: subprocess.Popen[str], memory_limit_gib: float, timeout_s: float) -> tuple[float, str]:
-    """Poll ``child`` until it exits, killed past ``memory_limit_gib`` resident or ``timeout_s``: (peak GiB, why killed)."""
-    peak, start = 0.0, now()
-    while child.poll() is None:
-        try:
-            status = Path(f"/proc/{child.pid}/status").read_text()
-            rss = next(int(line.split()[1]) for line in status.splitlines() if line.startswith("VmRSS:")) / 2**20
-            peak = max(peak, rss)
-        except (OSError, StopIteration):
-            rss = 0.0
-        killed = (f"killed at {rss:.1f} GiB resident (limit {memory_limit_gib:g} GiB)" if rss > memory_limit_gib else
-                  f"killed after {timeout_s:.0f} s" if now() - start > timeout_s else "")
-        if killed:
-            child.kill()
-            return peak, killed
-        time.sleep(0.05)
-    return peak, ""
-
-
-def run_scale_point(m: int, max_dictionary_size: int | None, memory_limit_gib: float, timeout_s: float,
-                    profile: bool = False, one_tree: bool = False) -> dict[str, Any]:
-    """One scale point in a subprocess, killed past ``memory_limit_gib`` resident or ``timeout_s``."""
-    profile_file = tempfile.NamedTemporaryFile(suffix=".json", delete=False) if profile else None
-    command = [sys.executable, str(Path(__file__).resolve()), "--scale-point", str(m),
-               "--dictionary", str(max_dictionary_size or 0)] + (["--one-tree"] if one_tree else [])
-    if profile_file is not None:
-        command += ["--profile-to", profile_file.name]
-    start = now()
-    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env={**os.environ, **ONE_THREAD})
-    peak, killed = watch_child(child, memory_limit_gib, timeout_s)
-    stdout, stderr = child.communicate()
-    base = {"m": m, "max_dictionary_size": max_dictionary_size, "one_tree": one_tree, "wall_s": now() - start}
-    if killed or child.returncode != 0:
-        errors = [line.strip() for line in stderr.splitlines() if line.strip()]
-        return {**base, "failed": killed or f"exit {child.returncode}: {errors[-1] if errors else ''}", "peak_rss_gib": peak}
-    result = {**base, **json.loads(stdout.strip().splitlines()[-1])}
-    if profile_file is not None:
-        result["profile"] = json.loads(Path(profile_file.name).read_text())
-        os.unlink(profile_file.name)
-    return result
-
-
-def describe_point(point: dict[str, Any]) -> str:
-    if "failed" in point:
-        return point["failed"]
-    return (f"{point['seconds']:.1f} s, peak {point['peak_rss_gib']:.2f} GiB, dictionary {point['dictionary']}, "
-            f"{point['nodes']} nodes")
-
-
-def part_scale(quick: bool, memory_limit_gib: float) -> dict[str, Any]:
-    """HKLSPI.fit on 10^3..10^6 transitions (defaults, one tree, a capped dictionary): time and peak memory."""
-    capped = 50
-    if quick:
-        sizes, sweep, sweep_m, timeout = [1_000, 10_000], [25, 100], 10_000, 120.0
-    else:
-        sizes, sweep, sweep_m, timeout = [1_000, 10_000, 100_000, 1_000_000], [25, 50, 100, 200, 400], 100_000, 400.0
-    settings = {"default": (None, False), "one tree": (None, True), f"max_dictionary_size={capped}": (capped, False)}
-    points: dict[str, list[dict[str, Any]]] = {name: [] for name in [*settings, "sweep"]}
-    for m in sizes:
-        for name, (cap, one_tree) in settings.items():
-            if points[name] and "failed" in points[name][-1]:
-                points[name].append({"m": m, "max_dictionary_size": cap, "failed": "not run: a smaller m already failed"})
-                continue
-            point = run_scale_point(m, cap, memory_limit_gib, timeout, profile=(m == sizes[-1] and name == "default"),
-                                    one_tree=one_tree)
-            points[name].append(point)
-            print(f"  [5] m={m:>9,} {name}: {describe_point(point)}", flush=True)
-    for cap in sweep:
-        point = run_scale_point(sweep_m, cap, memory_limit_gib, timeout, one_tree=True)
-        points["sweep"].append(point)
-        print(f"  [5] m={sweep_m:,} one tree, max_dictionary_size={cap}: {describe_point(point)}", flush=True)
-    return {"points": points, "capped": capped, "sweep_m": sweep_m, "memory_limit_gib": memory_limit_gib}
-
-
 # ------------------------------------------------------------------------------------------------ records
 
 
@@ -743,10 +591,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="rerun only --parts and keep the other parts' results from the records file")
     parser.add_argument("--report-only", action="store_true",
                         help="measure nothing: render speed.md and the plots again from the records file")
-    parser.add_argument("--scale-point", type=int, default=None, help=argparse.SUPPRESS)
-    parser.add_argument("--dictionary", type=int, default=0, help=argparse.SUPPRESS)
-    parser.add_argument("--one-tree", action="store_true", help=argparse.SUPPRESS)
-    parser.add_argument("--profile-to", default=None, help=argparse.SUPPRESS)
     return parser.parse_args(argv)
 
 
@@ -785,10 +629,6 @@ def measure(parts: list[str], args: argparse.Namespace, records_path: Path, argv
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    if args.scale_point is not None:
-        with threadpool_limits(limits=1):
-            scale_point(args.scale_point, args.dictionary or None, args.one_tree, args.profile_to)
-        return
     out_dir = args.out or (ROOT / "benchmarks" / "records" / "speed_quick" if args.quick else ROOT / "docs" / "results")
     records_path = args.records or ROOT / "benchmarks" / "records" / ("speed_quick.json" if args.quick else "speed.json")
     if args.report_only:
