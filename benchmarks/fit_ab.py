@@ -41,7 +41,9 @@ def collect(env_id: str, episodes: int) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model.learn()
-    buffer, n = model.replay_buffer, model.replay_buffer.size()
+    buffer = model.replay_buffer
+    assert buffer is not None
+    n = buffer.size()
     terminated = buffer.dones[:n, 0] * (1 - buffer.timeouts[:n, 0])
     RECORDS.mkdir(parents=True, exist_ok=True)
     np.savez(buffer_path(env_id, episodes), obs=buffer.observations[:n, 0], actions=buffer.actions[:n, 0, 0],

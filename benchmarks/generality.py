@@ -148,6 +148,7 @@ def run_hapi(task: Mapping[str, Any]) -> dict[str, Any]:
                                          "tree_nodes": len(model.tree or []), "timings": dict(model.timings),
                                          "rollouts": evaluate_starts(model, eval_env, starts)}}
     if "klspi" in task["algos"]:
+        assert model.replay_buffer is not None
         begin = time.perf_counter()
         flat = KLSPI(make_train_env(env_id), seed=seed, **constructor_kwargs(env_id, "klspi")).fit(model.replay_buffer)
         record["klspi"] = {"env_steps": int(model.num_timesteps), "train_s": collection_s + time.perf_counter() - begin,

@@ -353,7 +353,8 @@ COLUMNS: dict[str, str | Callable[[Mapping[str, Any]], Any]] = {
 def recorded_jitter(records: Sequence[Mapping[str, Any]]) -> float | None:
     """The start jitter the records were made with (``None`` if unknown or mixed)."""
     values = {r.get("jitter") for r in records}
-    return float(values.pop()) if len(values) == 1 and None not in values else None
+    value = values.pop() if len(values) == 1 else None
+    return None if value is None else float(value)
 
 
 def agreement_line(records: Sequence[Mapping[str, Any]], choices: Mapping[float, Sequence[int]]) -> str:

@@ -361,7 +361,8 @@ def learn_record(seed: int, episodes: int, **kwargs: Any) -> tuple[Any, dict[str
     return model, {
         "total_s": total, "collection_s": model.timings.get("collection_s", 0.0),
         "online_s": model.timings.get("online_s", 0.0), "final_fit_s": model.timings.get("fit_total_s", 0.0),
-        "fit_stages": dict(fit.timings) if fit is not None else {}, "samples": int(model.replay_buffer.pos),
+        "fit_stages": dict(fit.timings) if fit is not None else {},
+        "samples": int(model.replay_buffer.pos) if model.replay_buffer is not None else 0,
         "episodes": int(model._episode_num), "nodes": len(model.tree) if model.tree is not None else 0,
         "chosen": next((i for i, row in enumerate(report) if row["chosen"]), -1),
     }
@@ -436,6 +437,7 @@ def part_collection(quick: bool) -> dict[str, Any]:
         print(f"  [3] learn() {name}: {runs[name]['total_s']:.2f} s (online {runs[name]['online_s']:.2f} s, "
               f"{runs[name]['samples']} samples)", flush=True)
     schedules: dict[str, Any] = {}
+    assert batch is not None
     for name, growth in (("geometric (resolve_growth=0.2)", 0.2), ("every call (resolve_growth=0)", 0.0)):
         schedules[name] = resolve_summary(replay_online(batch, solver, 3, 100, growth))
         print(f"  [3] {name}: {schedules[name]['n_resolves']} re-solves up to {len(batch)} samples, "
