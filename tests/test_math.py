@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from sb3_hapi.core import linalg
 from sb3_hapi.core import lstdq as lstdq_module
 from sb3_hapi.core.features import (
     KernelFeatures,
@@ -169,29 +170,29 @@ def test_low_rank_solve_is_the_woodbury_identity() -> None:
     rng = np.random.default_rng(7)
     a0 = rng.normal(size=(60, 60)) + 20 * np.eye(60)
     u, v, b = rng.normal(size=(60, 5)), rng.normal(size=(60, 5)), rng.normal(size=60)
-    factor = lstdq_module.lu_factor(a0)
+    factor = linalg.lu_factor(a0)
     assert factor is not None
     w = low_rank_solve(factor, u, v, a0 + u @ v.T, b)
     assert w is not None
     np.testing.assert_allclose(w, np.linalg.solve(a0 + u @ v.T, b), rtol=1e-10)
     # a change that is not u v^T is caught by the residual check, not returned
     assert low_rank_solve(factor, u, v, a0 + u @ v.T + np.eye(60), b) is None
-    assert lstdq_module.lu_factor(np.zeros((4, 4))) is None  # exactly singular: no factor, no warning
+    assert linalg.lu_factor(np.zeros((4, 4))) is None  # exactly singular: no factor, no warning
 
 
 def test_float32_factor_with_refinement_solves_to_float64_accuracy() -> None:
     """Large systems factorise in float32; refinement gives the float64 solution, and a float32 LU that cannot get there
     (an ill-conditioned matrix) falls back to a float64 one."""
     rng = np.random.default_rng(11)
-    n = lstdq_module.MIXED_PRECISION_MIN_UNKNOWNS
+    n = linalg.MIXED_PRECISION_MIN_UNKNOWNS
     q, _ = np.linalg.qr(rng.normal(size=(n, n)))
     b = rng.normal(size=n)
     for condition, single in ((1e5, True), (1e13, False)):
         a_mat = (q * np.geomspace(1.0, 1.0 / condition, n)) @ q.T + 0.1 * rng.normal(size=(n, n)) / condition
         exact = np.linalg.solve(a_mat, b)
-        factor = lstdq_module.lu_factor(a_mat)
+        factor = linalg.lu_factor(a_mat)
         assert factor is not None and factor.single
-        refined = lstdq_module.refined_solve(factor, a_mat, b)
+        refined = linalg.refined_solve(factor, a_mat, b)
         assert (refined is not None) == single
         if refined is not None:
             assert np.linalg.norm(refined - exact) <= 1e-10 * np.linalg.norm(exact)  # float64's forward error: cond * 1e-16
@@ -206,7 +207,7 @@ def test_float32_factor_with_refinement_solves_to_float64_accuracy() -> None:
     lam = 1e-3 * float(np.mean(np.einsum("aii->ai", system.gram)))
     a_mat[np.diag_indices_from(a_mat)] += lam
     np.testing.assert_allclose(weights.reshape(-1), np.linalg.solve(a_mat, system.rhs.reshape(-1)), rtol=1e-8, atol=1e-12)
-    assert lstdq_module.lu_factor(np.zeros((n, n))) is None
+    assert linalg.lu_factor(np.zeros((n, n))) is None
 
 
 def test_policy_iteration_solves_by_low_rank_updates_equal_fresh_solves(monkeypatch: pytest.MonkeyPatch) -> None:
