@@ -36,18 +36,18 @@ def collect(env_id: str, episodes: int) -> None:
     import numpy as np
 
     from sb3_hapi import HKLSPI
+    from sb3_hapi.buffers import batch_from_buffer
 
     model = HKLSPI(env_id, seed=0, collection_episodes=episodes, selection=None)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model.learn()
-    buffer = model.replay_buffer
-    assert buffer is not None
-    n = buffer.size()
-    terminated = buffer.dones[:n, 0] * (1 - buffer.timeouts[:n, 0])
+    assert model.replay_buffer is not None
+    batch = batch_from_buffer(model.replay_buffer)
+    n = len(batch)
     RECORDS.mkdir(parents=True, exist_ok=True)
-    np.savez(buffer_path(env_id, episodes), obs=buffer.observations[:n, 0], actions=buffer.actions[:n, 0, 0],
-             rewards=buffer.rewards[:n, 0], next_obs=buffer.next_observations[:n, 0], terminated=terminated)
+    np.savez(buffer_path(env_id, episodes), obs=batch.obs, actions=batch.actions, rewards=batch.rewards,
+             next_obs=batch.next_obs, terminated=batch.terminated)
     print(f"saved {n} samples to {buffer_path(env_id, episodes)}", flush=True)
 
 
