@@ -44,7 +44,7 @@ MODELS = {
 # candidate trees).
 CONFIGS: dict[str, dict[str, Any]] = {
     "paper": dict(kernel_widths=(0.5, 0.05), gamma=0.9, beta=0.3, n_min=100, exploration_rate=0.1, sticky_steps=1,
-                  train_freq=50, resolve_growth=0.0, shared_features=False, node_init="random", ridge=1e-8,
+                  goal_episodes=0, train_freq=50, resolve_growth=0.0, shared_features=False, node_init="random", ridge=1e-8,
                   ald_threshold=0.01, selection=None, split_tolerance=0.0),
     "default": {},
 }

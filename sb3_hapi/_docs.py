@@ -8,10 +8,15 @@ COMMON_DOC = """
     :param max_iterations: cap on policy iterations per API solve.
     :param tol: relative weight-change tolerance that stops policy iteration.
     :param exploration_rate: eta of the epsilon-greedy collection (paper: 0.1).
-    :param sticky_steps: a random exploratory action is held this many steps (default ``None``: 10 up to 2-D,
-        ``5 * obs_dim`` above, e.g. 20 on the 3-D car; 1: the paper's plain epsilon-greedy). Held actions explore a
+    :param sticky_steps: mean number of steps a random exploratory action is held (default 10; each hold's length
+        is geometric, so short and long holds mix; 1: the paper's plain epsilon-greedy). Held actions explore a
         swing-up much further than single random steps.
     :param collection_episodes: episodes (per environment) collected by ``learn()`` without ``total_timesteps`` (paper: 10).
+    :param goal_episodes: ``learn()`` without ``total_timesteps`` goes on collecting until this many episodes (per
+        environment) reached the goal (default ``None``: as many as ``collection_episodes``; 0: exactly
+        ``collection_episodes`` episodes, the paper's protocol).
+    :param max_collection_steps: the most environment steps ``learn()`` without ``total_timesteps`` collects while it
+        waits for ``goal_episodes`` (default 30,000); a warning says when it ran out.
     :param collection_policy: ``"online"`` (the paper: online flat API) or ``"tree"`` (hierarchical algorithms:
         collect with the combined policy once a goal was reached, refitted at most every ``tree_refit_freq`` steps and
         only after a re-solve grew the online batch).

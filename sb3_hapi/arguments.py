@@ -28,6 +28,8 @@ class _Common(TypedDict, total=False):
     exploration_rate: float
     sticky_steps: int | None
     collection_episodes: int
+    goal_episodes: int | None
+    max_collection_steps: int
     collection_policy: str
     tree_refit_freq: int
     train_freq: int | tuple[int, str]

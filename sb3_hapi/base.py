@@ -17,7 +17,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, StopTrainingOnMaxEpisodes
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.logger import Logger, configure
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -29,9 +29,10 @@ from threadpoolctl import threadpool_limits
 
 from sb3_hapi.arguments import explicit_signature, validate
 from sb3_hapi.buffers import batch_from_buffer, check_batch, newest_rows
-from sb3_hapi.callbacks import FinalFitCallback, dispatch_tree_event, prepend_callbacks
-from sb3_hapi.collection import CollectionConfig, OnlineCollection, StickyEpsilonGreedy, default_sticky_steps
+from sb3_hapi.callbacks import FinalFitCallback, GoalEpisodeBudget, dispatch_tree_event, prepend_callbacks
+from sb3_hapi.collection import DEFAULT_STICKY_STEPS, GOALS_TO_RANK, CollectionConfig, OnlineCollection, StickyEpsilonGreedy
 from sb3_hapi.core.config import HierarchyConfig, KernelConfig, SolverConfig, config_fields
+from sb3_hapi.core.goal import cost_form_goal_reward, value_bounds, values_within_bounds, with_goal_reward
 from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_tree, grow_tree
 from sb3_hapi.core.solver import ApiSolver, FeatureSpec, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree
@@ -56,6 +57,8 @@ __all__ = ["ApiAlgorithm"]
 
 SelfApiAlgorithm = TypeVar("SelfApiAlgorithm", bound="ApiAlgorithm")
 DEFAULT_EPISODE_STEPS = 10_000  # step bound per collection episode when the env has no time limit
+#: Ridge factors tried in turn until a fit's values stay within the bounds its rewards allow.
+RIDGE_ESCALATION = (1.0, 10.0, 100.0)
 
 
 class ApiAlgorithm(OffPolicyAlgorithm):
@@ -82,6 +85,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     exploration_rate: float = CollectionConfig.exploration_rate
     sticky_steps: int | None = CollectionConfig.sticky_steps
     collection_episodes: int = CollectionConfig.collection_episodes
+    goal_episodes: int | None = CollectionConfig.goal_episodes
+    max_collection_steps: int = CollectionConfig.max_collection_steps
     collection_policy: str = CollectionConfig.collection_policy
     tree_refit_freq: int = CollectionConfig.tree_refit_freq
     resolve_growth: float = CollectionConfig.resolve_growth
@@ -143,9 +148,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             return config.feature_spec(low, high, width_scale, unbounded_dims(self.observation_space))
         return config.feature_spec(low, high, width_scale)  # type: ignore[no-any-return]
 
-    def _solver(self, width_scale: float = 1.0) -> ApiSolver:
-        """The API solver over the features with kernel widths scaled by ``width_scale``."""
-        settings = SolverConfig(self.gamma, self.ridge, self.max_iterations, self.tol)
+    def _solver(self, width_scale: float = 1.0, ridge: float | None = None) -> ApiSolver:
+        """The API solver over the features with kernel widths scaled by ``width_scale`` (and ``ridge``, if given)."""
+        settings = SolverConfig(self.gamma, self.ridge if ridge is None else ridge, self.max_iterations, self.tol)
         return settings.solver(self._feature_spec(width_scale), int(self.action_space.n))  # type: ignore[attr-defined]
 
     def _setup_model(self) -> None:
@@ -160,7 +165,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         fresh = int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> 1)
         self._rng_seed = int(self.seed) if self.seed is not None else fresh
         self._fit_rng = np.random.default_rng([self._rng_seed, 1])
-        sticky = self.sticky_steps if self.sticky_steps is not None else default_sticky_steps(self.obs_dim)
+        sticky = self.sticky_steps if self.sticky_steps is not None else DEFAULT_STICKY_STEPS
         self._explore = StickyEpsilonGreedy(self.n_envs, int(self.action_space.n), self.exploration_rate,  # type: ignore
                                             sticky, np.random.default_rng([self._rng_seed, 2]))
         self._collector: OnlineCollection | None = None
@@ -217,7 +222,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         """SB3's collection loop, with each transition stored (and episode counted) before the callbacks run.
 
         SB3 stores after ``callback.on_step()``, so a callback that stops training (the episode budget's
-        ``StopTrainingOnMaxEpisodes``) would drop the last transition: here the goal transition that ends the run.
+        :class:`~sb3_hapi.callbacks.GoalEpisodeBudget`) would drop the last transition: the goal that ends the run.
         """
         start = time.perf_counter()
         n_steps = n_episodes = 0
@@ -288,14 +293,39 @@ class ApiAlgorithm(OffPolicyAlgorithm):
              quiet: bool = False) -> DecompositionTree:
         """Fit the final tree on ``batch`` (the pipeline), warn and log what it reports, and act with it."""
         check_batch(batch, self.observation_space, int(self.action_space.n))  # type: ignore[attr-defined]
+        goal_reward = cost_form_goal_reward(batch.rewards, batch.terminated)
+        batch = with_goal_reward(batch, goal_reward)
         far, excess = outside_fraction(batch.obs, self.observation_space)
         # A refit for an evaluation draws from its own generator, so the final tree is the same with or without them.
         rng = np.random.default_rng([self._rng_seed, 5, self.num_timesteps]) if quiet else self._fit_rng
+        bounds = value_bounds(batch.rewards, batch.terminated, self.gamma)
+        progress = self._progress_line if self.verbose >= 1 or getattr(self, "_progress", False) else None
+        raised: list[float] = []
         with self._blas_limit():
-            result = fit_tree(batch, self.solver, self.hierarchy, rng, width_solver=self._solver,
-                              seed=self._rng_seed, horizon=min(self._horizon(), SELECTION_HORIZON),
-                              on_node=lambda node: dispatch_tree_event(callback, node=node), flat_fallback=flat_fallback,
-                              progress=self._progress_line if self.verbose >= 1 or getattr(self, "_progress", False) else None)
+            # The online estimate's ridge, where collection had to raise it, is where the final fit starts.
+            start = self._collector.online.solver.ridge if self._collector is not None else self.ridge
+            for ridge in [self.ridge * f for f in RIDGE_ESCALATION if self.ridge * f >= start * (1 - 1e-9)] or [start]:
+                # a fit whose values leave what the rewards allow is refitted with a larger ridge
+                solver = self.solver if ridge == self.ridge else self._solver(ridge=ridge)
+                result = fit_tree(batch, solver, self.hierarchy, rng,
+                                  width_solver=lambda scale, ridge=ridge: self._solver(scale, ridge),  # type: ignore
+                                  seed=self._rng_seed, horizon=min(self._horizon(), SELECTION_HORIZON),
+                                  flat_fallback=flat_fallback, progress=progress)
+                values = [*(node.max_value for node in result.tree.nodes),
+                          float(result.tree.nodes[0].q_function.value(batch.obs[:: max(1, len(batch) // 5000)]).min())]
+                if values_within_bounds(np.asarray(values), bounds):
+                    break
+                raised.append(max(abs(v) for v in values))
+        if ridge != self.ridge:
+            result.diagnostics["hapi/ridge"] = ridge
+        if raised:
+            kept = "" if values_within_bounds(np.asarray(values), bounds) else " (still outside at the largest ridge)"
+            result.warnings.append(
+                f"the fit's values left the range the rewards allow, [{bounds[0]:.4g}, {bounds[1]:.4g}] (up to "
+                f"{max(raised):.4g}): LSTDQ diverged on these samples, so the fit was redone with ridge={ridge:g} "
+                f"instead of {self.ridge:g}{kept}. More samples, or a larger ridge= from the start, avoid the refit")
+        for node in result.tree.nodes:
+            dispatch_tree_event(callback, node=node)
         messages = result.warnings
         if far > 0.01:  # far-off observations make every feature ~0, which the value warnings would blame on rewards
             messages = [f"{far:.0%} of the observations lie far outside the observation space {self.observation_space} "
@@ -305,6 +335,10 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                         *[m for m in messages if "<= 0" not in m]]
         for message in messages if not quiet else []:
             self._warn(message)
+        if goal_reward is not None:
+            result.notes.append(f"every reward is <= 0 and the episodes end at a goal (cost form): the fit rewards the "
+                                f"{int(batch.terminated.sum())} goal transitions with {goal_reward:g} (100 x the step cost)")
+            result.diagnostics["hapi/goal_reward"] = goal_reward
         for note in result.notes:
             self._ensure_logger().warn(note)
         self.last_fit, self.selection_report, self.tree = result, result.selection_report, result.tree
@@ -365,7 +399,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         """Collect samples adaptively, then fit the final policy on the whole buffer.
 
         :param total_timesteps: environment steps to collect; ``None`` (default) collects ``collection_episodes``
-            episodes per environment (the paper's budget, 10 by default; SB3's ``StopTrainingOnMaxEpisodes``).
+            episodes per environment (the paper's N, 10), and more until ``goal_episodes`` of them reached the goal,
+            for at most ``max_collection_steps`` steps (30,000). A warning says when the goal was reached too rarely.
         """
         if self.env is None:
             raise ValueError(f"this model has no environment: pass env= when loading it ({type(self).__name__}.load(path, "
@@ -373,9 +408,15 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                              "collecting")
         check_vec_normalize(self.env)
         own: list[BaseCallback] = [FinalFitCallback()]
-        if total_timesteps is None:
-            own.append(StopTrainingOnMaxEpisodes(self.collection_episodes))
-            total_timesteps = self.collection_episodes * self._horizon() * self.n_envs
+        default_budget = total_timesteps is None
+        goal_episodes = self.collection_episodes if self.goal_episodes is None else self.goal_episodes
+        # learn(total_timesteps=N): every one of the user's N steps is collected
+        budget = GoalEpisodeBudget(self.collection_episodes, goal_episodes) if default_budget else \
+            GoalEpisodeBudget(np.iinfo(np.int64).max, 0)
+        own.append(budget)
+        if total_timesteps is None:  # goal_episodes=0: exactly collection_episodes episodes, however long
+            total_timesteps = self.max_collection_steps if goal_episodes else \
+                self.collection_episodes * self._horizon() * self.n_envs
         else:
             total_timesteps = check_integer("total_timesteps", total_timesteps, hint="pass a number of environment steps, "
                                             "or None (the default) to collect collection_episodes episodes")
@@ -397,7 +438,21 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             raise
         finally:
             self._callback = None
+        self._warn_on_few_goals(budget, default_budget)
         return self
+
+    def _warn_on_few_goals(self, budget: GoalEpisodeBudget, default_budget: bool) -> None:
+        """One warning when collection ended with too few goal episodes to rank policies well."""
+        wanted = budget.goal_episodes * self.n_envs if default_budget else GOALS_TO_RANK
+        if budget.n_goals >= wanted:
+            return
+        limit = (f"max_collection_steps={self.max_collection_steps}" if default_budget
+                 else f"total_timesteps={self.num_timesteps}")
+        self._warn(f"collection used its budget ({limit}) and reached the goal in {budget.n_goals} of "
+                   f"{budget.n_episodes} episodes (wanted: {wanted}), so the fitted policy rests on few goal "
+                   "transitions and may not reach the goal. Raise the budget (total_timesteps= or max_collection_steps=), "
+                   "explore longer moves (sticky_steps=) or more often (exploration_rate=), and check that the goal "
+                   "is reachable within the env's time limit")
 
     def _setup_learn(self, total_timesteps: int, callback: MaybeCallback = None, reset_num_timesteps: bool = True,
                      tb_log_name: str = "run", progress_bar: bool = False) -> tuple[int, BaseCallback]:

@@ -7,7 +7,7 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
 
-__all__ = ["FinalFitCallback", "HAPICallback", "TreeRecorder", "dispatch_tree_event", "prepend_callbacks"]
+__all__ = ["FinalFitCallback", "GoalEpisodeBudget", "HAPICallback", "TreeRecorder", "dispatch_tree_event", "prepend_callbacks"]
 
 
 class HAPICallback(BaseCallback):
@@ -43,6 +43,30 @@ class TreeRecorder(HAPICallback):
 
     def on_tree(self, tree: DecompositionTree) -> None:
         self.trees.append(tree)
+
+
+class GoalEpisodeBudget(BaseCallback):
+    """Stops ``learn()`` once ``episodes`` episodes per env ended and ``goal_episodes`` per env ended at the goal
+    (SB3's ``StopTrainingOnMaxEpisodes`` counts every episode, and on a hard task most end at the time limit).
+
+    An episode reached the goal when its last step is terminal and not a time-limit truncation (or, where the env
+    says it, ``info["is_success"]``). The logger records ``collection/goal_episodes`` and ``collection/episodes``.
+    """
+
+    def __init__(self, episodes: int, goal_episodes: int, verbose: int = 0):
+        super().__init__(verbose)
+        self.episodes, self.goal_episodes = episodes, goal_episodes
+        self.n_goals = self.n_episodes = 0
+
+    def _on_step(self) -> bool:
+        for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
+            if done:
+                self.n_episodes += 1
+                self.n_goals += bool(info.get("is_success", not info.get("TimeLimit.truncated", False)))
+                self.logger.record("collection/goal_episodes", self.n_goals)
+                self.logger.record("collection/episodes", self.n_episodes)
+        n_envs = self.training_env.num_envs
+        return self.n_episodes < self.episodes * n_envs or self.n_goals < self.goal_episodes * n_envs
 
 
 def _walk(callback: BaseCallback | None, seen: set[int] | None = None) -> list[HAPICallback]:

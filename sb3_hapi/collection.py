@@ -2,31 +2,26 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_hapi.core.goal import cost_form_goal_reward, value_bounds, values_within_bounds, with_goal_reward
 from sb3_hapi.core.online import OnlineApi
-from sb3_hapi.core.solver import ApiSolver, SampleBatch
+from sb3_hapi.core.solver import ApiSolver, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
 from sb3_hapi.core.validation import check_choice, check_integer, check_real
 
-__all__ = ["CollectionConfig", "OnlineCollection", "StickyEpsilonGreedy", "default_sticky_steps"]
+__all__ = ["DEFAULT_STICKY_STEPS", "CollectionConfig", "OnlineCollection", "StickyEpsilonGreedy"]
 
-#: Steps a random exploratory action is held in up to 2 dimensions (the mountain car's swing-up).
+#: Mean number of steps a random exploratory action is held.
 DEFAULT_STICKY_STEPS = 10
-
-
-def default_sticky_steps(obs_dim: int) -> int:
-    """The default hold of a random exploratory action: ``10`` up to 2-D, ``5 * obs_dim`` above (20 in 4-D).
-
-    With more state dimensions a random action drives one of more axes (the 3-D car: 5 actions, two axes to pump),
-    so a held action must last longer to build a swing on its axis. Measured on ``MountainCar3D-HAPI-v0``, 10
-    collection episodes, seeds 0-7: held 10 steps, 0 to 7 episodes reached the goal (seed 1: none, so a flat fit
-    without a goal; seed 5: one, the last); held 20 steps, 4 to 6 in every seed (30 steps: 4 to 7).
-    """
-    return DEFAULT_STICKY_STEPS if obs_dim <= 2 else 5 * int(obs_dim)
+#: The online estimate's ridge is raised (x 10 at a diverged solve) up to this relative ridge.
+MAX_ONLINE_RIDGE = 0.1
+#: ``learn(total_timesteps=...)`` warns when its samples hold fewer goal episodes than this.
+GOALS_TO_RANK = 5
 
 
 def _set(config: object, name: str, value: object) -> None:
@@ -38,9 +33,15 @@ class CollectionConfig:
     """How ``learn()`` collects: exploration, budget, the online re-solve schedule, buffer and BLAS threads."""
 
     exploration_rate: float = 0.1
-    #: ``None``: :func:`default_sticky_steps` of the observation dimension (10 up to 2-D).
-    sticky_steps: int | None = None
+    #: Mean hold of a random exploratory action (a geometric number of steps); ``None``: the default, 10.
+    sticky_steps: int | None = DEFAULT_STICKY_STEPS
+    #: ``learn()`` without ``total_timesteps`` collects this many episodes (per env) ...
     collection_episodes: int = 10
+    #: ... and more until this many of them (per env) reached the goal (``None``: ``collection_episodes``; 0: exactly
+    #: ``collection_episodes`` episodes, the paper's protocol) ...
+    goal_episodes: int | None = None
+    #: ... within this many environment steps (all envs together).
+    max_collection_steps: int = 30_000
     collection_policy: str = "online"
     tree_refit_freq: int = 250
     train_freq: int | tuple[int, str] = 100
@@ -54,9 +55,15 @@ class CollectionConfig:
                                                   hint="pass eta such as exploration_rate=0.1 (the paper's)"))
         if self.sticky_steps is not None:
             _set(self, "sticky_steps", check_integer("sticky_steps", self.sticky_steps, hint="pass e.g. sticky_steps=10, "
-                                                     "1 for the paper's plain epsilon-greedy, or None (by dimension)"))
+                                                     "1 for the paper's plain epsilon-greedy, or None (the default 10)"))
         _set(self, "collection_episodes", check_integer("collection_episodes", self.collection_episodes,
                                                         hint="pass a number of episodes, e.g. the paper's 10"))
+        if self.goal_episodes is not None:
+            _set(self, "goal_episodes", check_integer("goal_episodes", self.goal_episodes, 0, hint="pass a number of "
+                                                      "episodes that must reach the goal, e.g. 10, None (as many as "
+                                                      "collection_episodes) or 0 (the paper's protocol)"))
+        _set(self, "max_collection_steps", check_integer("max_collection_steps", self.max_collection_steps,
+                                                         hint="pass a number of environment steps, e.g. 30_000"))
         check_choice("collection_policy", self.collection_policy, ("online", "tree"),
                      hint="'online' is the paper's online flat API, 'tree' the combined policy (hierarchical algorithms)")
         _set(self, "tree_refit_freq", check_integer("tree_refit_freq", self.tree_refit_freq,
@@ -83,7 +90,12 @@ def _check_train_freq(train_freq: object) -> int | tuple[int, str]:
 
 
 class StickyEpsilonGreedy:
-    """Epsilon-greedy actions (eta = ``rate``); a random exploratory action is held ``sticky_steps`` steps."""
+    """Epsilon-greedy actions (eta = ``rate``); a random exploratory action is held for a geometric number of steps
+    with mean ``sticky_steps`` (always 1 step with ``sticky_steps=1``, the paper's plain epsilon-greedy).
+
+    Holds of random length mix short moves with long drives: one mean serves tasks that need a held push to build a
+    swing (mountain cars, Acrobot) and tasks where long holds only run into walls (point masses in 3-D).
+    """
 
     def __init__(self, n_envs: int, n_actions: int, rate: float, sticky_steps: int, rng: np.random.Generator):
         self.n_actions, self.rate, self.sticky_steps, self.rng = n_actions, rate, sticky_steps, rng
@@ -103,7 +115,7 @@ class StickyEpsilonGreedy:
         random_actions = self.rng.integers(0, self.n_actions, n_envs)
         new = explore & (self.left == 0)
         self.action[new] = random_actions[new]
-        self.left[new] = self.sticky_steps
+        self.left[new] = self.rng.geometric(1.0 / self.sticky_steps, n_envs)[new]
         holding = self.left > 0
         if greedy is None or holding.all():  # every env holds an exploratory action: no greedy one is needed
             actions = self.action.copy()
@@ -131,15 +143,47 @@ class OnlineCollection:
         self.combined: DecompositionTree | None = None
         self._refit_at = self._refit_samples = 0
         self._informative, self._first_reward = False, None
+        #: The goal reward of a cost-form task (:func:`~sb3_hapi.core.goal.cost_form_goal_reward`), fixed at the first
+        #: terminal sample from the rewards seen so far; ``None``: the rewards are used as they are.
+        self.goal_reward: float | None = None
+        self._goal_decided = False
+        self._reward_range = (np.inf, -np.inf)  # lowest non-terminal and highest reward seen
 
     def acting_tree(self) -> DecompositionTree | None:
         """The tree that collects: the combined policy once there is one, else the online estimate (None: random)."""
         tree = self.combined if self.combined is not None else self.estimate
         return tree if tree is not None and len(tree) else None
 
+    def _in_goal_form(self, new: SampleBatch) -> SampleBatch:
+        """``new`` with a cost-form task's goal reward, decided at the first terminal sample (as the final fit does)."""
+        if not self._goal_decided:
+            steps = new.rewards[~new.terminated]
+            low, high = self._reward_range
+            self._reward_range = (min(low, float(steps.min(initial=np.inf))), max(high, float(new.rewards.max())))
+            if new.terminated.any():
+                self._goal_decided = True
+                seen = np.concatenate([new.rewards, [v for v in self._reward_range if np.isfinite(v)]])
+                flags = np.concatenate([new.terminated, np.zeros(len(seen) - len(new), dtype=bool)])
+                self.goal_reward = cost_form_goal_reward(seen, flags)
+        return with_goal_reward(new, self.goal_reward)
+
+    def _solve(self) -> QFunction | None:
+        """Re-solve the estimate; one whose values leave what the rewards allow is re-solved with a 10 x ridge (once
+        per solve; the raised ridge stays for the later solves)."""
+        q_function = self.online.solve()
+        batch = self.online.batch
+        if q_function is None or batch is None or self.online.solver.ridge >= MAX_ONLINE_RIDGE:
+            return q_function
+        bounds = value_bounds(batch.rewards, batch.terminated, self.online.solver.gamma)
+        if values_within_bounds(q_function.value(batch.obs[:: max(1, len(batch) // 2000)]), bounds):
+            return q_function
+        self.online.solver = dataclasses.replace(self.online.solver, ridge=self.online.solver.ridge * 10.0)
+        return self.online.solve()
+
     def update(self, new: SampleBatch | None, num_timesteps: int) -> dict[str, float]:
         """Add ``new`` samples and re-solve when due; the logger values of a re-solve (empty when none ran)."""
         if new is not None:
+            new = self._in_goal_form(new)
             self.online.add(new)
             # With one constant reward and no terminal sample every policy has the same value: a greedy policy of
             # that fit is an artefact of the approximation, so collection keeps exploring until the samples say more.
@@ -156,7 +200,7 @@ class OnlineCollection:
             # refitted on) grows on the same schedule, without the solve.
             if due:
                 self.online.extend()
-        elif due and self._informative and (q_function := self.online.solve()) is not None:
+        elif due and self._informative and (q_function := self._solve()) is not None:
             info = self.online.info
             assert info is not None
             node = TreeNode(0, 0, -np.inf, len(self.online.batch or []), 0, float("nan"), q_function, info)

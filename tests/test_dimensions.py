@@ -8,7 +8,7 @@ import pytest
 from gymnasium import spaces
 
 from sb3_hapi import HKLSPI, KLSPI
-from sb3_hapi.collection import default_sticky_steps
+from sb3_hapi.collection import StickyEpsilonGreedy
 from sb3_hapi.core.config import default_width_fraction
 from sb3_hapi.evaluation import goal_rollout
 
@@ -61,12 +61,16 @@ def test_a_task_with_unbounded_observations_in_its_own_units_is_learned() -> Non
     assert all(r.success for r in rollouts)
 
 
-def test_default_sticky_steps_grow_with_the_dimension_above_2d() -> None:
-    assert default_sticky_steps(1) == default_sticky_steps(2) == 10  # the 2-D defaults are unchanged
-    assert default_sticky_steps(4) == 20
-    assert KLSPI(CAR3D, seed=0)._explore.sticky_steps == 20
-    assert KLSPI("MountainCar-HAPI-v0", seed=0)._explore.sticky_steps == 10
-    assert KLSPI(CAR3D, seed=0, sticky_steps=3)._explore.sticky_steps == 3
+def test_exploratory_actions_are_held_for_geometric_durations_of_mean_sticky_steps() -> None:
+    assert KLSPI(CAR3D, seed=0)._explore.sticky_steps == KLSPI("MountainCar-HAPI-v0", seed=0)._explore.sticky_steps == 10
+    explore = StickyEpsilonGreedy(1, 4, 1.0, 10, np.random.default_rng(0))
+    actions = np.array([explore(np.zeros((1, 2)), None)[0] for _ in range(20_000)])
+    changes = np.flatnonzero(np.diff(actions)) + 1
+    runs = np.diff(np.concatenate([[0], changes]))  # a new hold may draw the same action: runs >= holds
+    assert 12.0 < len(actions) / len(runs) < 15.0  # 3 of 4 new holds change the action: runs of 10 / 0.75
+    assert runs.min() == 1 and runs.max() > 40  # not a fixed hold
+    plain = StickyEpsilonGreedy(1, 4, 1.0, 1, np.random.default_rng(0))
+    assert plain.sticky_steps == 1 and np.all(plain.rng.geometric(1.0, 100) == 1)  # the paper's plain epsilon-greedy
 
 
 class Flat(gym.Env):
@@ -95,12 +99,11 @@ def test_collection_explores_with_held_actions_until_the_samples_can_rank_polici
 
 
 @pytest.mark.slow
-def test_the_3d_car_is_learned_from_three_collection_episodes() -> None:
+def test_the_3d_car_is_learned_from_five_goal_episodes() -> None:
     """Held random exploration reaches the 4-D goal; HKLSPI's tree then succeeds where flat KLSPI on the same samples fails."""
-    # sticky_steps=10 pins the samples this check was written on (the 4-D default holds 20 steps; seed 0's three
-    # episodes then reach the goal once too, and that single-goal tree fails from all 10 starts)
-    model = HKLSPI(CAR3D, seed=0, collection_episodes=3, selection=None, sticky_steps=10).learn()
-    assert model.replay_buffer.dones[: model.replay_buffer.pos].sum() >= 3 and len(model.tree) > 1
+    # seed 0 at the defaults but for five episodes (each reaching the goal): 15,213 samples, a 13-node tree
+    model = HKLSPI(CAR3D, seed=0, collection_episodes=5, selection=None).learn()
+    assert model.replay_buffer.dones[: model.replay_buffer.pos].sum() >= 5 and len(model.tree) > 1
     flat = KLSPI(CAR3D, seed=0).fit(model.replay_buffer)
     hapi_wins = sum(goal_rollout(model, CAR3D, seed=s).success for s in range(10))
     flat_wins = sum(goal_rollout(flat, CAR3D, seed=s).success for s in range(10))

@@ -143,8 +143,8 @@ class InterruptAt(BaseCallback):
 def test_keyboard_interrupt_during_learn_leaves_a_usable_model(tmp_path: Path) -> None:
     model = HKLSPI(MC, seed=0)
     with pytest.raises(KeyboardInterrupt):
-        model.learn(callback=InterruptAt(250))
-    assert model.num_timesteps == 250 and model.replay_buffer.size() == 250
+        model.learn(callback=InterruptAt(1000))
+    assert model.num_timesteps == 1000 and model.replay_buffer.size() == 1000
     assert model.tree is not None  # the last online fit (re-solved every train_freq steps)
     states = np.random.default_rng(0).uniform([-1.5, -0.07], [0.5, 0.07], (50, 2)).astype(np.float32)
     actions = model.predict(states)[0]

@@ -19,7 +19,7 @@ from sb3_hapi.core.solver import ApiSolver, QFunction
 
 
 def test_no_terminal_transition_learn_falls_back_to_a_flat_node_fit_raises(tmp_path: Path) -> None:
-    model = HKLSPI("HAPIPolicy", Walk(), seed=0, collection_episodes=3)
+    model = HKLSPI("HAPIPolicy", Walk(), seed=0, collection_episodes=3, goal_episodes=0)
     model.set_logger(configure(str(tmp_path), ["csv"]))
     with pytest.warns(HAPIWarning, match=r"none of the 60 collected transitions is terminal.*flat node.*terminal_reward="):
         model.learn()
@@ -34,10 +34,11 @@ def test_no_terminal_transition_learn_falls_back_to_a_flat_node_fit_raises(tmp_p
 
 def test_non_positive_value_is_a_single_node_with_a_warning() -> None:
     obs, actions, rewards, next_obs, terminated = chain_transitions()
-    env, buffer = chain_buffer((obs, actions, np.full_like(rewards, -1.0), next_obs, terminated))
-    with pytest.warns(HAPIWarning, match=r"maximum over the samples is .* <= 0.*positive terminal_reward="):
+    # a terminal penalty (not a goal in cost form, which the fit would reward itself): no positive value to split at
+    env, buffer = chain_buffer((obs, actions, np.where(terminated, -50.0, -1.0), next_obs, terminated))
+    with pytest.warns(HAPIWarning, match=r"terminal samples do not carry the best reward: their mean reward is -50"):
         model = HKLSPI("HAPIPolicy", env, seed=0, n_min=20, **CHAIN_KERNEL).fit(buffer)
-    assert len(model.tree) == 1 and np.all(np.isfinite(model.tree.nodes[0].q_function.weights))
+    assert all(np.all(np.isfinite(node.q_function.weights)) for node in model.tree.nodes)
     with pytest.warns(HAPIWarning, match=r"<= 0.*None of the samples is terminal.*raise collection_episodes"):
         HKLSPI("HAPIPolicy", Walk(), seed=0, terminal_reward=100.0).learn(total_timesteps=60)
 

@@ -23,6 +23,7 @@ MountainCar-HAPI-v0: &mountain_car
   kernel_widths: [0.5, 0.05]      # the paper's sigma
   exploration_rate: 0.1           # eta, plain epsilon-greedy on the online flat API estimate
   sticky_steps: 1
+  goal_episodes: 0                # exactly the paper's N episodes, whether or not they reach the goal
   collection_policy: 'online'
   train_freq: 50                  # stands for the paper's "every time step" (REFERENCE.md: 50-250 are equivalent)
   resolve_growth: 0.0             # re-solve every train_freq steps (the library default re-solves geometrically)

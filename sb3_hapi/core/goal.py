@@ -1,10 +1,78 @@
-"""Checks that a task's terminal transitions are goals, as HAPI's decomposition assumes (eq. 16)."""
+"""A task's terminal transitions as goals, as HAPI's decomposition assumes (eq. 16): the check, and the goal reward
+given to a task written in cost form (``-1`` per step, ``terminated`` at the goal, no goal bonus)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-__all__ = ["terminal_looks_like_failure"]
+from sb3_hapi.core.solver import SampleBatch
+
+__all__ = ["COST_FORM_GOAL_STEPS", "VALUE_SLACK", "cost_form_goal_reward", "terminal_looks_like_failure", "value_bounds",
+           "values_within_bounds", "with_goal_reward"]
+
+#: A cost-form task's goal transitions are rewarded with this many times its typical step cost (the paper's
+#: -1 per step and +100 at the goal).
+COST_FORM_GOAL_STEPS = 100.0
+
+
+def cost_form_goal_reward(rewards: np.ndarray, terminated: np.ndarray) -> float | None:
+    """The reward a cost-form task's goal transitions get in the fit, or ``None`` when the samples are not in cost form.
+
+    Cost form: every reward is ``<= 0``, some transitions are terminal and some not, and the terminal rewards are
+    no penalty (their mean is at least the lowest non-terminal reward). Such a task pays for time, so ending the
+    episode is its goal, but its values are all ``<= 0``, which leaves HAPI no threshold ``mu = beta * max V``
+    (eq. 19) to split at. With a goal reward of :data:`COST_FORM_GOAL_STEPS` x the median step cost on its
+    terminal transitions, the order of the policies by steps to the goal is kept (for a constant step cost it is
+    exactly the order of their discounted returns) and the values become positive near the goal.
+
+    :param rewards: the samples' rewards, shape (n,)
+    :param terminated: True where the sample's next state is absorbing, shape (n,)
+    """
+    rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
+    terminated = np.asarray(terminated, dtype=bool).reshape(-1)
+    if not terminated.any() or terminated.all() or rewards.max() > 0.0:
+        return None
+    steps = rewards[~terminated]
+    if rewards[terminated].mean() < steps.min():  # a terminal penalty: termination is a failure, not a goal
+        return None
+    cost = float(np.median(-steps))
+    return COST_FORM_GOAL_STEPS * (cost if cost > 0 else 1.0)
+
+
+#: Values may leave :func:`value_bounds` by this fraction of the bounds' range before a fit counts as diverged.
+VALUE_SLACK = 0.25
+
+
+def value_bounds(rewards: np.ndarray, terminated: np.ndarray, gamma: float) -> tuple[float, float]:
+    """The range the discounted values of the samples' task can take, ``(low, high)``.
+
+    A return is at most the best terminal reward (collected at once) or the best step reward forever,
+    ``r_max / (1 - gamma)``, whichever is higher, and at least the worst reward forever (or at once, if positive).
+    """
+    rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
+    terminated = np.asarray(terminated, dtype=bool).reshape(-1)
+    horizon = 1.0 / (1.0 - gamma)
+    steps = rewards[~terminated] if (~terminated).any() else rewards
+    high = max(float(steps.max()) * (horizon if steps.max() > 0 else 1.0), float(rewards.max()))
+    low = min(float(rewards.min()) * (horizon if rewards.min() < 0 else 1.0), float(rewards.min()))
+    return low, high
+
+
+def values_within_bounds(values: np.ndarray, bounds: tuple[float, float], slack: float = VALUE_SLACK) -> bool:
+    """Whether every value lies within ``bounds`` widened by ``slack`` x their range (a fit that did not diverge)."""
+    low, high = bounds
+    margin = slack * max(high - low, 1e-12)
+    values = np.asarray(values, dtype=np.float64)
+    return bool(values.size == 0 or (values.min() >= low - margin and values.max() <= high + margin))
+
+
+def with_goal_reward(batch: SampleBatch, goal_reward: float | None) -> SampleBatch:
+    """``batch`` with its terminal transitions rewarded ``goal_reward`` (``batch`` itself when ``None``)."""
+    if goal_reward is None or not batch.terminated.any():
+        return batch
+    return dataclasses.replace(batch, rewards=np.where(batch.terminated, goal_reward, batch.rewards))
 
 
 def terminal_looks_like_failure(rewards: np.ndarray, terminated: np.ndarray) -> str | None:
@@ -35,10 +103,10 @@ def terminal_looks_like_failure(rewards: np.ndarray, terminated: np.ndarray) -> 
                      "termination looks like a failure, and GoalReward would pay for failing: use a flat solver "
                      "(LSPI, KLSPI) instead of HLSPI/HKLSPI.")
     else:
-        diagnosis = ("The other rewards are not positive, as in a raw MountainCar-v0 (-1 per step, the goal step "
-                     "included): if `terminated` means a reached goal, wrap the env in sb3_hapi.wrappers.GoalReward(env) "
-                     "to give the goal step the best reward (it is not meant for failure terminations such as "
-                     "CartPole's).")
+        diagnosis = ("The other rewards are not positive, and the terminal ones are lower: a terminal penalty. If "
+                     "`terminated` means a reached goal, give the goal step no penalty (a task in cost form, -1 per "
+                     "step with the goal step included, gets its goal reward in the fit) or wrap the env in "
+                     "sb3_hapi.wrappers.GoalReward(env); for failure terminations use a flat solver (LSPI, KLSPI).")
     return (
         f"terminal samples do not carry the best reward: their mean reward is {mean_terminal:.4g}, while a non-terminal "
         f"sample reaches {best_other:.4g} ({n_terminal} terminal of {len(rewards)} samples). HAPI's decomposition assumes "

@@ -268,9 +268,8 @@ def fit_tree(
         result.warnings.append(
             f"none of the {len(batch)} collected transitions is terminal (the goal was never reached), so HAPI cannot "
             "decompose (eq. 16 needs a terminal reward): a single flat node was fitted instead. Collect more (raise "
-            "collection_episodes or total_timesteps) or pass terminal_reward= explicitly. A Gymnasium goal task whose "
-            "goal step is not its best reward (MountainCar-v0: -1 at the goal too) also needs "
-            "sb3_hapi.wrappers.GoalReward(env)")
+            "max_collection_steps or total_timesteps, or sticky_steps for longer exploratory moves) or pass "
+            "terminal_reward= explicitly")
     n_actions = solver.n_actions
     if hierarchy is None or undecomposable:
         q_function, info = _timed(result.timings, "root_s", lambda: solver.solve(batch, rng))

@@ -1,0 +1,176 @@
+"""The goal-task suite: HKLSPI at its defaults (and KLSPI on the same samples, DQN, PPO) on user-like tasks.
+
+    python -m benchmarks.suite                          # every task, 3 seeds, 20 starts: docs/results/suite.md
+    python -m benchmarks.suite --quick                  # two small tasks, 1 seed, 5 starts (a test runs it)
+    python -m benchmarks.suite --algos hklspi --split held-out
+    python -m benchmarks.suite --algos dqn ppo --deep-budget 100000
+    python -m benchmarks.suite --report-only
+
+Each run is one line of ``benchmarks/records/suite.jsonl`` (``--quick``: ``suite_quick.jsonl``); an interrupted
+run resumes. HKLSPI runs ``HKLSPI(env, seed=s).learn()`` exactly as a user would (``--budget N``:
+``learn(total_timesteps=N)``); KLSPI is fitted on its replay buffer (paired). DQN and PPO use SB3's default
+hyperparameters at ``--deep-budget`` steps. The reference of a task is its exact or searched optimum per start
+(``plan``), a hand-written controller, or the best fixed action, measured on the same starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.suite.run import run_record
+from benchmarks.suite.tasks import TASKS
+from sb3_hapi.experiments.sweep import load_records, run_sweep, t_interval, wilson_interval
+from sb3_hapi.save_util import atomic_write
+
+ROOT = Path(__file__).resolve().parents[2]
+RECORDS = ROOT / "benchmarks" / "records"
+QUICK_TASKS = ("point2d", "mountaincar200")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.suite", description=__doc__.split("\n")[0])
+    parser.add_argument("--tasks", nargs="+", choices=sorted(TASKS), help="default: every task (of --split)")
+    parser.add_argument("--split", choices=("tune", "held-out", "all"), default="all")
+    parser.add_argument("--algos", nargs="+", choices=("hklspi", "dqn", "ppo"), default=["hklspi"])
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--starts", type=int, default=20)
+    parser.add_argument("--budget", type=int, default=None, help="HKLSPI: learn(total_timesteps=N); default learn()")
+    parser.add_argument("--deep-budget", type=int, default=100_000)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--quick", action="store_true", help="two tasks, 1 seed, 5 starts, 3,000-step budget")
+    parser.add_argument("--records", type=Path, default=None)
+    parser.add_argument("--out", type=Path, default=None, help="report (default docs/results/suite.md; --quick: "
+                        "beside the records)")
+    parser.add_argument("--report-only", action="store_true")
+    return parser
+
+
+def _tasks(args: argparse.Namespace) -> list[str]:
+    keys = args.tasks or [k for k, t in TASKS.items() if args.split in ("all", t.split)]
+    missing = [k for k in keys for m in TASKS[k].needs if not _importable(m)]
+    if missing:
+        print(f"skipping {missing}: needs {sorted({m for k in missing for m in TASKS[k].needs})}", file=sys.stderr)
+    return [k for k in keys if k not in missing]
+
+
+def _importable(module: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(module) is not None
+
+
+def runs(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """The sweep entries: each task's reference, then every algorithm x seed."""
+    out: list[dict[str, Any]] = []
+    for key in _tasks(args):
+        out.append({"task": key, "algo": "reference", "seed": 0, "budget": None, "starts": args.starts})
+        for algo in args.algos:
+            budget = args.budget if algo == "hklspi" else args.deep_budget
+            out += [{"task": key, "algo": algo, "seed": s, "budget": budget, "starts": args.starts}
+                    for s in range(args.seeds)]
+    return out
+
+
+def _fmt(value: float | None, spec: str = ".1f") -> str:
+    return "" if value is None or (isinstance(value, float) and np.isnan(value)) else format(value, spec)
+
+
+def _cell(records: Sequence[dict[str, Any]], success: str, steps: str, reference: float | None) -> dict[str, str]:
+    """Success with its Wilson interval over every rollout, mean steps with a t interval over seeds, steps / ref."""
+    n = sum(len(r["per_start"]) for r in records)
+    wins = sum(round(r[success] * len(r["per_start"])) for r in records)
+    low, high = wilson_interval(wins, n) if n else (np.nan, np.nan)
+    means = [r[steps] for r in records if r.get(steps) is not None]
+    mean = float(np.mean(means)) if means else None
+    interval = t_interval(means) if len(means) > 1 else (np.nan, np.nan)
+    ratio = mean / reference if mean is not None and reference else None
+    return {"success": f"{wins / n:.2f} [{low:.2f}, {high:.2f}]" if n else "",
+            "steps": f"{_fmt(mean)}" + (f" [{_fmt(interval[0])}, {_fmt(interval[1])}]" if len(means) > 1 else ""),
+            "ratio": _fmt(ratio, ".2f")}
+
+
+def report(records: Sequence[dict[str, Any]], command: str) -> str:
+    """Markdown: one summary table over the tasks, then each task's table."""
+    done = [r for r in records if r.get("status", "ok") != "failed"]
+    lines = ["# Goal-task suite at the defaults", "", f"Command: `{command}`", "",
+             "HKLSPI is `HKLSPI(env, seed=s).learn()` (no other argument); KLSPI is fitted on HKLSPI's samples "
+             "(paired); DQN and PPO use SB3's defaults. Success: share of greedy rollouts from the evaluation starts "
+             "that reach the goal, with a 95% Wilson interval over all rollouts; steps: mean over the successful "
+             "rollouts, averaged over seeds (95% t interval over seeds); steps / ref: against the task's reference "
+             "steps from the same starts. Env steps and learn time: mean per seed.", "",
+             "## Summary", "",
+             "| task | split | reference (steps) | HKLSPI success | HKLSPI steps / ref | KLSPI success | KLSPI steps / ref "
+             "| DQN success | DQN steps / ref | PPO success | PPO steps / ref | HKLSPI env steps | HKLSPI learn s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    sections: list[str] = []
+    for key, task in TASKS.items():
+        rows = [r for r in done if r["task"] == key]
+        refs = [r for r in rows if r["algo"] == "reference"]
+        if not refs or len(rows) == 1:
+            continue
+        reference = refs[0].get("steps")
+        ref_label = f"{_fmt(reference)} ({task.reference}, success {refs[0]['success']:.2f})"
+        hapi = [r for r in rows if r["algo"] == "hklspi"]
+        cells = {"hklspi": _cell(hapi, "success", "steps", reference) if hapi else None,
+                 "klspi": _cell(hapi, "klspi_success", "klspi_steps", reference) if hapi else None}
+        for algo in ("dqn", "ppo"):
+            algo_rows = [r for r in rows if r["algo"] == algo]
+            cells[algo] = _cell(algo_rows, "success", "steps", reference) if algo_rows else None
+        summary = [key, task.split, ref_label]
+        for algo in ("hklspi", "klspi", "dqn", "ppo"):
+            cell = cells[algo]
+            summary += [cell["success"], cell["ratio"]] if cell else ["", ""]
+        summary += [_fmt(float(np.mean([r["env_steps"] for r in hapi])), ",.0f") if hapi else "",
+                    _fmt(float(np.mean([r["learn_s"] for r in hapi]))) if hapi else ""]
+        lines.append("| " + " | ".join(summary) + " |")
+        sections += [f"## {key} ({task.split}): `{task.env_id}`", "", f"{task.description}. Starts: {task.starts}. "
+                     f"Reference: {ref_label}.", "",
+                     "| algorithm | seeds | success | steps | steps / ref | env steps | learn s | nodes | goal transitions |",
+                     "|---|---|---|---|---|---|---|---|---|"]
+        for algo, label, group in (("hklspi", "HKLSPI", hapi), ("klspi", "KLSPI (same samples)", hapi),
+                                   ("dqn", "DQN", [r for r in rows if r["algo"] == "dqn"]),
+                                   ("ppo", "PPO", [r for r in rows if r["algo"] == "ppo"])):
+            cell = cells[algo]
+            if not group or cell is None:
+                continue
+            learn = [r["klspi_fit_s"] for r in group] if algo == "klspi" else [r["learn_s"] for r in group]
+            extra = ([_fmt(float(np.mean([r["nodes"] for r in group])), ".1f"),
+                      _fmt(float(np.mean([r["goal_transitions"] for r in group])), ".0f")]
+                     if algo == "hklspi" else ["1" if algo == "klspi" else "", ""])
+            sections.append("| " + " | ".join([label, str(len(group)), cell["success"], cell["steps"], cell["ratio"],
+                                               _fmt(float(np.mean([r["env_steps"] for r in group])), ",.0f"),
+                                               _fmt(float(np.mean(learn))), *extra]) + " |")
+        warned = sorted({w for r in hapi for w in r.get("warnings", [])})
+        if warned:
+            sections += ["", "HKLSPI's warnings: " + "; ".join(f"*{w}...*" for w in warned[:3])]
+        sections.append("")
+    return "\n".join([*lines, "", *sections])
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = _parser().parse_args(argv)
+    if args.quick:
+        args.tasks = args.tasks or list(QUICK_TASKS)
+        args.seeds, args.starts, args.budget = 1, 5, args.budget or 3_000
+        args.deep_budget = min(args.deep_budget, 3_000)
+    records_path = args.records or RECORDS / ("suite_quick.jsonl" if args.quick else "suite.jsonl")
+    out = args.out or (records_path.with_suffix(".md") if args.quick else ROOT / "docs" / "results" / "suite.md")
+    entries = runs(args)
+    if not args.report_only:
+        run_sweep(entries, run_record, records_path, workers=args.workers, progress=not args.quick)
+    records = load_records(records_path) if records_path.exists() else []
+    command = "python -m benchmarks.suite " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    text = report(records, command.strip())
+    atomic_write(out, lambda handle: None if handle.write(text.encode()) else None)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,112 @@
+"""Goal tasks as users write them: cost-form rewards, collection until the goal is reached, the suite's tasks."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from benchmarks.suite import references as ref
+from benchmarks.suite.envs import register_suite_envs
+from sb3_hapi import HKLSPI, KLSPI, HAPIWarning
+from sb3_hapi.core.goal import cost_form_goal_reward, value_bounds, values_within_bounds
+from sb3_hapi.evaluation import goal_rollout
+
+register_suite_envs()
+
+
+def test_cost_form_rewards_get_a_goal_reward_and_other_forms_keep_theirs() -> None:
+    terminated = np.array([False, False, False, True])
+    assert cost_form_goal_reward(np.array([-1.0, -1, -1, -1]), terminated) == 100.0  # MountainCar-v0: -1 at the goal too
+    assert cost_form_goal_reward(np.array([-1.0, -1, -1, 0]), terminated) == 100.0  # Acrobot-v1: 0 at the goal
+    assert cost_form_goal_reward(np.array([-2.0, -2, -2, -2]), terminated) == 200.0  # 100 x the step cost
+    assert cost_form_goal_reward(np.array([-1.0, -1, -1, 100]), terminated) is None  # already a goal reward
+    assert cost_form_goal_reward(np.array([1.0, 1, 1, 1]), terminated) is None  # CartPole: failure terminations
+    assert cost_form_goal_reward(np.array([-1.0, -1, -1, -50]), terminated) is None  # a terminal penalty
+    assert cost_form_goal_reward(np.array([-1.0, -1]), np.array([False, False])) is None  # no goal reached
+
+
+def test_value_bounds_follow_the_rewards_and_flag_a_diverged_fit() -> None:
+    rewards, terminated = np.array([-1.0, -1, 100]), np.array([False, False, True])
+    assert value_bounds(rewards, terminated, 0.9) == pytest.approx((-10.0, 100.0))
+    assert values_within_bounds(np.array([-9.0, 95.0]), (-10.0, 100.0))
+    assert not values_within_bounds(np.array([-9.0, 16_764.0]), (-10.0, 100.0))
+
+
+def test_a_cost_form_2d_point_is_learned_without_a_goal_reward() -> None:
+    """-1 per step, terminated in the goal disc, no bonus: the fit rewards the goal itself and HAPI splits."""
+    env = gym.make("SuitePoint2D-v0")
+    model = HKLSPI(env, seed=0).learn(total_timesteps=3_000)
+    assert model.last_fit is not None and model.last_fit.diagnostics.get("hapi/goal_reward") == 100.0
+    assert len(model.tree) > 1
+    wins = [goal_rollout(model, env, seed=10_000 + i) for i in range(10)]
+    assert sum(r.success for r in wins) >= 9
+
+
+def test_learn_collects_until_enough_episodes_reached_the_goal() -> None:
+    model = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=2, goal_episodes=3, selection=None)
+    model.learn()
+    buffer = model.replay_buffer
+    assert buffer is not None
+    goals = buffer.dones[: buffer.pos] * (1 - buffer.timeouts[: buffer.pos])
+    assert goals.sum() == 3 and goals[buffer.pos - 1] == 1  # stopped at the third goal, its transition kept
+
+
+class _Unreachable(gym.Env):
+    """-1 per step, a goal that is never reached (50-step episodes)."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):  # type: ignore[no-untyped-def]
+        super().reset(seed=seed)
+        self.t = 0
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):  # type: ignore[no-untyped-def]
+        self.t += 1
+        return np.zeros(2, np.float32), -1.0, False, self.t >= 50, {}
+
+
+def test_a_budget_without_goals_warns_once_and_returns_a_usable_model() -> None:
+    model = KLSPI(_Unreachable(), seed=0, max_collection_steps=500)
+    with pytest.warns(HAPIWarning, match="reached the goal in 0 of 10 episodes") as caught:
+        model.learn()
+    assert model.num_timesteps == 500
+    assert sum("collection used its budget" in str(w.message) for w in caught) == 1
+    action, _ = model.predict(np.zeros(2, np.float32), deterministic=True)
+    assert int(action) in (0, 1)
+
+
+def test_the_plan_search_is_exact_on_the_point_lattice() -> None:
+    env = gym.make("SuitePoint2D-v0")
+    base = env.unwrapped
+    for seed in range(5):
+        env.reset(seed=seed)
+        start = base.state.copy()
+        steps = ref.plan_steps(base.transition, start, 4, base.low, base.high, 400, 200)
+        ok, controller_steps = ref.rollout_controller(env, ref.point_controller(base.goal), seed)
+        # the axis-greedy rule is optimal on an obstacle-free lattice, so both give the same steps
+        assert ok and steps == controller_steps
+
+
+def test_the_mountain_car_dynamics_of_the_search_are_gymnasiums() -> None:
+    env = gym.make("MountainCar-v0")
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    state = np.array(env.unwrapped.state, dtype=np.float64)
+    for _ in range(100):
+        action = int(rng.integers(3))
+        expected, _ = ref.mountain_car_v0_transition(state[None], np.array([action]))
+        env.step(action)
+        state = np.array(env.unwrapped.state, dtype=np.float64)
+        np.testing.assert_allclose(state, expected[0], atol=1e-7)
+
+
+def test_the_suite_runs_in_quick_mode(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from benchmarks.suite.__main__ import main
+
+    records, out = tmp_path / "suite.jsonl", tmp_path / "suite.md"
+    main(["--quick", "--tasks", "point2d", "--starts", "3", "--records", str(records), "--out", str(out), "--workers", "1"])
+    text = out.read_text()
+    assert "| point2d | tune |" in text and "KLSPI (same samples)" in text
