@@ -2,7 +2,7 @@
 
 SB3's ``OffPolicyAlgorithm`` runs the loop (``learn`` -> ``collect_rollouts`` -> ``train``); this class fills its hooks:
 ``_sample_action`` explores as section III-B-1 says, ``train`` re-solves the online API estimate that drives the
-collection, and the final policy comes from :func:`sb3_hapi.core.pipeline.fit_tree` on the replay buffer.
+collection, and the final policy comes from :func:`sb3_hapi.core.pipeline.fit_goal_task` on the replay buffer.
 """
 
 from __future__ import annotations
@@ -30,10 +30,9 @@ from threadpoolctl import threadpool_limits
 from sb3_hapi.arguments import explicit_signature, validate
 from sb3_hapi.buffers import batch_from_buffer, check_batch, newest_rows
 from sb3_hapi.callbacks import FinalFitCallback, GoalEpisodeBudget, dispatch_tree_event, prepend_callbacks
-from sb3_hapi.collection import DEFAULT_STICKY_STEPS, GOALS_TO_RANK, CollectionConfig, OnlineCollection, StickyEpsilonGreedy
+from sb3_hapi.collection import DEFAULT_STICKY_STEPS, CollectionConfig, OnlineCollection, StickyEpsilonGreedy
 from sb3_hapi.core.config import HierarchyConfig, KernelConfig, SolverConfig, config_fields
-from sb3_hapi.core.goal import cost_form_goal_reward, value_bounds, values_within_bounds, with_goal_reward
-from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_tree, grow_tree
+from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_goal_task, grow_tree
 from sb3_hapi.core.solver import ApiSolver, FeatureSpec, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree
 from sb3_hapi.core.validation import HAPIWarning, check_integer
@@ -57,8 +56,6 @@ __all__ = ["ApiAlgorithm"]
 
 SelfApiAlgorithm = TypeVar("SelfApiAlgorithm", bound="ApiAlgorithm")
 DEFAULT_EPISODE_STEPS = 10_000  # step bound per collection episode when the env has no time limit
-#: Ridge factors tried in turn until a fit's values stay within the bounds its rewards allow.
-RIDGE_ESCALATION = (1.0, 10.0, 100.0)
 
 
 class ApiAlgorithm(OffPolicyAlgorithm):
@@ -293,38 +290,18 @@ class ApiAlgorithm(OffPolicyAlgorithm):
              quiet: bool = False) -> DecompositionTree:
         """Fit the final tree on ``batch`` (the pipeline), warn and log what it reports, and act with it."""
         check_batch(batch, self.observation_space, int(self.action_space.n))  # type: ignore[attr-defined]
-        goal_reward = cost_form_goal_reward(batch.rewards, batch.terminated)
-        batch = with_goal_reward(batch, goal_reward)
         far, excess = outside_fraction(batch.obs, self.observation_space)
         # A refit for an evaluation draws from its own generator, so the final tree is the same with or without them.
         rng = np.random.default_rng([self._rng_seed, 5, self.num_timesteps]) if quiet else self._fit_rng
-        bounds = value_bounds(batch.rewards, batch.terminated, self.gamma)
         progress = self._progress_line if self.verbose >= 1 or getattr(self, "_progress", False) else None
-        raised: list[float] = []
         with self._blas_limit():
             # The online estimate's ridge, where collection had to raise it, is where the final fit starts.
-            start = self._collector.online.solver.ridge if self._collector is not None else self.ridge
-            for ridge in [self.ridge * f for f in RIDGE_ESCALATION if self.ridge * f >= start * (1 - 1e-9)] or [start]:
-                # a fit whose values leave what the rewards allow is refitted with a larger ridge
-                solver = self.solver if ridge == self.ridge else self._solver(ridge=ridge)
-                result = fit_tree(batch, solver, self.hierarchy, rng,
-                                  width_solver=lambda scale, ridge=ridge: self._solver(scale, ridge),  # type: ignore
-                                  seed=self._rng_seed, horizon=min(self._horizon(), SELECTION_HORIZON),
-                                  flat_fallback=flat_fallback, progress=progress)
-                values = [*(node.max_value for node in result.tree.nodes),
-                          float(result.tree.nodes[0].q_function.value(batch.obs[:: max(1, len(batch) // 5000)]).min())]
-                if values_within_bounds(np.asarray(values), bounds):
-                    break
-                raised.append(max(abs(v) for v in values))
-        if ridge != self.ridge:
-            result.diagnostics["hapi/ridge"] = ridge
-        if raised:
-            kept = "" if values_within_bounds(np.asarray(values), bounds) else " (still outside at the largest ridge)"
-            result.warnings.append(
-                f"the fit's values left the range the rewards allow, [{bounds[0]:.4g}, {bounds[1]:.4g}] (up to "
-                f"{max(raised):.4g}): LSTDQ diverged on these samples, so the fit was redone with ridge={ridge:g} "
-                f"instead of {self.ridge:g}{kept}. More samples, or a larger ridge= from the start, avoid the refit")
-        for node in result.tree.nodes:
+            result = fit_goal_task(
+                batch, self._solver, self.ridge, self.hierarchy, rng,
+                start_ridge=self._collector.online.solver.ridge if self._collector is not None else None,
+                seed=self._rng_seed, horizon=min(self._horizon(), SELECTION_HORIZON), flat_fallback=flat_fallback,
+                progress=progress)
+        for node in result.tree.nodes:  # the kept fit's nodes only, not those of a fit redone at a larger ridge
             dispatch_tree_event(callback, node=node)
         messages = result.warnings
         if far > 0.01:  # far-off observations make every feature ~0, which the value warnings would blame on rewards
@@ -335,10 +312,6 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                         *[m for m in messages if "<= 0" not in m]]
         for message in messages if not quiet else []:
             self._warn(message)
-        if goal_reward is not None:
-            result.notes.append(f"every reward is <= 0 and the episodes end at a goal (cost form): the fit rewards the "
-                                f"{int(batch.terminated.sum())} goal transitions with {goal_reward:g} (100 x the step cost)")
-            result.diagnostics["hapi/goal_reward"] = goal_reward
         for note in result.notes:
             self._ensure_logger().warn(note)
         self.last_fit, self.selection_report, self.tree = result, result.selection_report, result.tree
@@ -408,18 +381,16 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                              "collecting")
         check_vec_normalize(self.env)
         own: list[BaseCallback] = [FinalFitCallback()]
-        default_budget = total_timesteps is None
         goal_episodes = self.collection_episodes if self.goal_episodes is None else self.goal_episodes
-        # learn(total_timesteps=N): every one of the user's N steps is collected
-        budget = GoalEpisodeBudget(self.collection_episodes, goal_episodes) if default_budget else \
-            GoalEpisodeBudget(np.iinfo(np.int64).max, 0)
-        own.append(budget)
         if total_timesteps is None:  # goal_episodes=0: exactly collection_episodes episodes, however long
             total_timesteps = self.max_collection_steps if goal_episodes else \
                 self.collection_episodes * self._horizon() * self.n_envs
-        else:
+            budget = GoalEpisodeBudget(self.collection_episodes, goal_episodes, f"max_collection_steps={total_timesteps}")
+        else:  # every one of the user's steps is collected, the goal episodes only counted
             total_timesteps = check_integer("total_timesteps", total_timesteps, hint="pass a number of environment steps, "
                                             "or None (the default) to collect collection_episodes episodes")
+            budget = GoalEpisodeBudget(None, goal_episodes, f"total_timesteps={total_timesteps}")
+        own.append(budget)
         if reset_num_timesteps:
             self._collector = None
             self._rows_seen = self._rows_added = 0
@@ -438,21 +409,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             raise
         finally:
             self._callback = None
-        self._warn_on_few_goals(budget, default_budget)
+        if (shortfall := budget.shortfall()) is not None:
+            self._warn(shortfall)
         return self
-
-    def _warn_on_few_goals(self, budget: GoalEpisodeBudget, default_budget: bool) -> None:
-        """One warning when collection ended with too few goal episodes to rank policies well."""
-        wanted = budget.goal_episodes * self.n_envs if default_budget else GOALS_TO_RANK
-        if budget.n_goals >= wanted:
-            return
-        limit = (f"max_collection_steps={self.max_collection_steps}" if default_budget
-                 else f"total_timesteps={self.num_timesteps}")
-        self._warn(f"collection used its budget ({limit}) and reached the goal in {budget.n_goals} of "
-                   f"{budget.n_episodes} episodes (wanted: {wanted}), so the fitted policy rests on few goal "
-                   "transitions and may not reach the goal. Raise the budget (total_timesteps= or max_collection_steps=), "
-                   "explore longer moves (sticky_steps=) or more often (exploration_rate=), and check that the goal "
-                   "is reachable within the env's time limit")
 
     def _setup_learn(self, total_timesteps: int, callback: MaybeCallback = None, reset_num_timesteps: bool = True,
                      tb_log_name: str = "run", progress_bar: bool = False) -> tuple[int, BaseCallback]:

@@ -45,17 +45,22 @@ class TreeRecorder(HAPICallback):
         self.trees.append(tree)
 
 
+#: ``learn(total_timesteps=...)`` warns when its samples hold fewer goal episodes than this.
+GOALS_TO_RANK = 5
+
+
 class GoalEpisodeBudget(BaseCallback):
     """Stops ``learn()`` once ``episodes`` episodes per env ended and ``goal_episodes`` per env ended at the goal
-    (SB3's ``StopTrainingOnMaxEpisodes`` counts every episode, and on a hard task most end at the time limit).
+    (SB3's ``StopTrainingOnMaxEpisodes`` counts every episode, and on a hard task most end at the time limit);
+    ``episodes=None`` only counts them. ``budget`` names the step budget, for :meth:`shortfall`.
 
     An episode reached the goal when its last step is terminal and not a time-limit truncation (or, where the env
     says it, ``info["is_success"]``). The logger records ``collection/goal_episodes`` and ``collection/episodes``.
     """
 
-    def __init__(self, episodes: int, goal_episodes: int, verbose: int = 0):
+    def __init__(self, episodes: int | None, goal_episodes: int, budget: str = "the budget", verbose: int = 0):
         super().__init__(verbose)
-        self.episodes, self.goal_episodes = episodes, goal_episodes
+        self.episodes, self.goal_episodes, self.budget = episodes, goal_episodes, budget
         self.n_goals = self.n_episodes = 0
 
     def _on_step(self) -> bool:
@@ -65,8 +70,22 @@ class GoalEpisodeBudget(BaseCallback):
                 self.n_goals += bool(info.get("is_success", not info.get("TimeLimit.truncated", False)))
                 self.logger.record("collection/goal_episodes", self.n_goals)
                 self.logger.record("collection/episodes", self.n_episodes)
+        if self.episodes is None:
+            return True
         n_envs = self.training_env.num_envs
         return self.n_episodes < self.episodes * n_envs or self.n_goals < self.goal_episodes * n_envs
+
+    def shortfall(self) -> str | None:
+        """The warning when collection ended with fewer goal episodes than wanted (``goal_episodes`` per env, or
+        :data:`GOALS_TO_RANK` when it only counted), else None."""
+        wanted = GOALS_TO_RANK if self.episodes is None else self.goal_episodes * self.training_env.num_envs
+        if self.n_goals >= wanted:
+            return None
+        return (f"collection used its budget ({self.budget}) and reached the goal in {self.n_goals} of {self.n_episodes} "
+                f"episodes (wanted: {wanted}), so the fitted policy rests on few goal transitions and may not reach the "
+                "goal. Raise the budget (total_timesteps= or max_collection_steps=), explore longer moves "
+                "(sticky_steps=) or more often (exploration_rate=), and check that the goal is reachable within the "
+                "env's time limit")
 
 
 def _walk(callback: BaseCallback | None, seen: set[int] | None = None) -> list[HAPICallback]:

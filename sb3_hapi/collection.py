@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sb3_hapi.core.goal import cost_form_goal_reward, value_bounds, values_within_bounds, with_goal_reward
+from sb3_hapi.core.goal import RIDGE_FACTORS, goal_reward_from, value_bounds, values_within_bounds, with_goal_reward
 from sb3_hapi.core.online import OnlineApi
 from sb3_hapi.core.solver import ApiSolver, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
@@ -18,10 +18,6 @@ __all__ = ["DEFAULT_STICKY_STEPS", "CollectionConfig", "OnlineCollection", "Stic
 
 #: Mean number of steps a random exploratory action is held.
 DEFAULT_STICKY_STEPS = 10
-#: The online estimate's ridge is raised (x 10 at a diverged solve) up to this relative ridge.
-MAX_ONLINE_RIDGE = 0.1
-#: ``learn(total_timesteps=...)`` warns when its samples hold fewer goal episodes than this.
-GOALS_TO_RANK = 5
 
 
 def _set(config: object, name: str, value: object) -> None:
@@ -147,7 +143,8 @@ class OnlineCollection:
         #: terminal sample from the rewards seen so far; ``None``: the rewards are used as they are.
         self.goal_reward: float | None = None
         self._goal_decided = False
-        self._reward_range = (np.inf, -np.inf)  # lowest non-terminal and highest reward seen
+        self._highest, self._lowest_step = -np.inf, np.inf  # the rewards seen before the first terminal sample
+        self._ridges = [solver.ridge * factor for factor in RIDGE_FACTORS[1:]]  # for solves that diverge
 
     def acting_tree(self) -> DecompositionTree | None:
         """The tree that collects: the combined policy once there is one, else the online estimate (None: random)."""
@@ -158,26 +155,26 @@ class OnlineCollection:
         """``new`` with a cost-form task's goal reward, decided at the first terminal sample (as the final fit does)."""
         if not self._goal_decided:
             steps = new.rewards[~new.terminated]
-            low, high = self._reward_range
-            self._reward_range = (min(low, float(steps.min(initial=np.inf))), max(high, float(new.rewards.max())))
+            self._highest = max(self._highest, float(new.rewards.max()))
+            self._lowest_step = min(self._lowest_step, float(steps.min(initial=np.inf)))
             if new.terminated.any():
                 self._goal_decided = True
-                seen = np.concatenate([new.rewards, [v for v in self._reward_range if np.isfinite(v)]])
-                flags = np.concatenate([new.terminated, np.zeros(len(seen) - len(new), dtype=bool)])
-                self.goal_reward = cost_form_goal_reward(seen, flags)
+                self.goal_reward = goal_reward_from(self._highest, self._lowest_step,
+                                                    float(new.rewards[new.terminated].mean()),
+                                                    float(np.median(-steps)) if len(steps) else 1.0)
         return with_goal_reward(new, self.goal_reward)
 
     def _solve(self) -> QFunction | None:
-        """Re-solve the estimate; one whose values leave what the rewards allow is re-solved with a 10 x ridge (once
-        per solve; the raised ridge stays for the later solves)."""
+        """Re-solve the estimate; one whose values leave what the rewards allow is re-solved with the next of
+        :data:`~sb3_hapi.core.goal.RIDGE_FACTORS` x the ridge, which stays for the later solves."""
         q_function = self.online.solve()
         batch = self.online.batch
-        if q_function is None or batch is None or self.online.solver.ridge >= MAX_ONLINE_RIDGE:
+        if q_function is None or batch is None or not self._ridges:
             return q_function
         bounds = value_bounds(batch.rewards, batch.terminated, self.online.solver.gamma)
         if values_within_bounds(q_function.value(batch.obs[:: max(1, len(batch) // 2000)]), bounds):
             return q_function
-        self.online.solver = dataclasses.replace(self.online.solver, ridge=self.online.solver.ridge * 10.0)
+        self.online.solver = dataclasses.replace(self.online.solver, ridge=self._ridges.pop(0))
         return self.online.solve()
 
     def update(self, new: SampleBatch | None, num_timesteps: int) -> dict[str, float]:

@@ -27,12 +27,14 @@ def plan_steps(transition: Transition, start: np.ndarray, n_actions: int, low: n
     """Fewest steps from ``start`` to a goal found by a merged breadth-first search (``None``: none in ``horizon``).
 
     :param transition: vectorised dynamics, ``(states (n, d), actions (n,)) -> (next states, reached goal (n,))``.
-    :param cells: grid cells per state dimension; two states of a level in one cell are merged (the first is kept).
+    :param cells: grid cells per state dimension; the states of a level in one cell are merged (one is kept).
     :param beam: keep at most this many states per level, the highest ``score`` first.
     """
     low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
     cells = np.broadcast_to(np.asarray(cells, dtype=np.int64), low.shape)
     strides = np.cumprod(np.concatenate([[1], cells[:-1]]))
+    # owner[cell]: the one state of this level kept in the cell (-1: none); reset after each level where it was set
+    owner = np.full(int(np.prod(cells)), -1, dtype=np.int64)
     frontier = np.asarray(start, dtype=np.float64)[None]
     for depth in range(1, horizon + 1):
         states = np.repeat(frontier, n_actions, axis=0)
@@ -41,10 +43,10 @@ def plan_steps(transition: Transition, start: np.ndarray, n_actions: int, low: n
         if goal.any():
             return depth
         index = np.clip(((nxt - low) / (high - low) * cells).astype(np.int64), 0, cells - 1) @ strides
-        _, first = np.unique(index, return_index=True)
-        frontier = nxt[np.sort(first)]
-        if not len(frontier):
-            return None
+        rows = np.arange(len(index))
+        owner[index] = rows  # one of a cell's states wins the write: that one is kept
+        frontier = nxt[owner[index] == rows]
+        owner[index] = -1
         if beam is not None and len(frontier) > beam:
             order = np.argsort(-score(frontier)) if score is not None else np.arange(len(frontier))
             frontier = frontier[order[:beam]]

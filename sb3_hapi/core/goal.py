@@ -9,8 +9,8 @@ import numpy as np
 
 from sb3_hapi.core.solver import SampleBatch
 
-__all__ = ["COST_FORM_GOAL_STEPS", "VALUE_SLACK", "cost_form_goal_reward", "terminal_looks_like_failure", "value_bounds",
-           "values_within_bounds", "with_goal_reward"]
+__all__ = ["COST_FORM_GOAL_STEPS", "RIDGE_FACTORS", "VALUE_SLACK", "cost_form_goal_reward", "goal_reward_from",
+           "terminal_looks_like_failure", "value_bounds", "values_within_bounds", "with_goal_reward"]
 
 #: A cost-form task's goal transitions are rewarded with this many times its typical step cost (the paper's
 #: -1 per step and +100 at the goal).
@@ -32,17 +32,26 @@ def cost_form_goal_reward(rewards: np.ndarray, terminated: np.ndarray) -> float 
     """
     rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
     terminated = np.asarray(terminated, dtype=bool).reshape(-1)
-    if not terminated.any() or terminated.all() or rewards.max() > 0.0:
+    if not terminated.any() or terminated.all():
         return None
     steps = rewards[~terminated]
-    if rewards[terminated].mean() < steps.min():  # a terminal penalty: termination is a failure, not a goal
+    return goal_reward_from(float(rewards.max()), float(steps.min()), float(rewards[terminated].mean()),
+                            float(np.median(-steps)))
+
+
+def goal_reward_from(highest: float, lowest_step: float, terminal_mean: float, step_cost: float) -> float | None:
+    """:func:`cost_form_goal_reward` from the samples' highest reward, lowest non-terminal reward, mean terminal
+    reward and median step cost (``-`` the median non-terminal reward), as a growing sample set can track them."""
+    if highest > 0.0 or terminal_mean < lowest_step:  # a reward to seek, or a terminal penalty: not cost form
         return None
-    cost = float(np.median(-steps))
-    return COST_FORM_GOAL_STEPS * (cost if cost > 0 else 1.0)
+    return COST_FORM_GOAL_STEPS * (step_cost if step_cost > 0 else 1.0)
 
 
 #: Values may leave :func:`value_bounds` by this fraction of the bounds' range before a fit counts as diverged.
 VALUE_SLACK = 0.25
+#: Factors on the ridge tried in turn while a fit's values leave :func:`value_bounds` (LSTDQ diverging on sparse
+#: samples): the final fit's and the online estimate's.
+RIDGE_FACTORS = (1.0, 10.0, 100.0)
 
 
 def value_bounds(rewards: np.ndarray, terminated: np.ndarray, gamma: float) -> tuple[float, float]:
