@@ -32,7 +32,7 @@ PAPER_SETTINGS: dict[str, Any] = CONFIGS["paper"]
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "benchmarks" / "records"
 OUT = ROOT / "docs" / "results"
-OPTIMUM = 86  # proven optimum from (-0.5, 0) (REFERENCE.md)
+OPTIMUM = 86  # fewest steps from (-0.5, 0): docs/results/mountain_car_optima.md (python -m benchmarks.suite.optima)
 
 #: name -> (what it changes, keyword arguments on top of the defaults). "flat" is KLSPI on the defaults' samples.
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {

@@ -361,7 +361,8 @@ def _protocol_lines() -> list[str]:
         "",
         "Evaluation: one greedy rollout per start, the same starts for every algorithm, seed and budget. "
         "MountainCar-HAPI-v0: the 21 grid starts p0 = -0.60, -0.59, ..., -0.40, v0 = 0 (Gymnasium's start "
-        "distribution), with the per-start optima of REFERENCE.md (mean 87.1); *steps over optimum* is per start. "
+        "distribution), with the per-start optima of docs/results/mountain_car_optima.md (mean 87.1); *steps over "
+        "optimum* is per start. "
         "Other tasks: 20 seeded resets (seeds 10,000 to 10,019) of their own start distribution (MountainCar-v0: "
         "p0 ~ U[-0.6, -0.4]; 3-D car: x, y ~ U[-0.6, -0.4]; P3-AT: its collection starts U([0,1] x [-1,6] x "
         "[-pi/18, 10 pi/18]), rolled out noise-free for up to 400 steps); MountainCar-v0's steps over optimum "

@@ -40,18 +40,19 @@ MODELS = {
 # cells at 100 runs each, both on the literal left wall; `paper_ridge_1e-6` keeps the earlier choice for comparison.
 # The ALD threshold 0.01 is the paper's one stated value (section IV-C, the robot; IV-B gives none); the library's
 # 0.05, used before, is `paper_ald_0.05`. The online re-solve every 50 steps stands for the paper's "every time step"
-# (REFERENCE: 50-250 steps are equivalent). One tree, as the paper (selection=None: no model-based choice among
+# at a fraction of its cost. One tree, as the paper (selection=None: no model-based choice among
 # candidate trees).
 CONFIGS: dict[str, dict[str, Any]] = {
     "paper": dict(kernel_widths=(0.5, 0.05), gamma=0.9, beta=0.3, n_min=100, exploration_rate=0.1, sticky_steps=1,
-                  goal_episodes=0, train_freq=50, resolve_growth=0.0, shared_features=False, node_init="random", ridge=1e-8,
+                  goal_episodes=0, bound_values=False, train_freq=50, resolve_growth=0.0, shared_features=False,
+                  node_init="random", ridge=1e-8,
                   ald_threshold=0.01, selection=None, split_tolerance=0.0),
     "default": {},
 }
 # The configs below keep the records they were measured with: the paper's settings at the library's ALD threshold.
 CONFIGS["paper_ald_0.05"] = {**CONFIGS["paper"], "ald_threshold": 0.05}
 CONFIGS["paper_ridge_1e-6"] = {**CONFIGS["paper_ald_0.05"], "ridge": 1e-6}
-# Beyond the paper (REFERENCE lists it so): the collection's online API is HAPI itself once a goal was reached,
+# Beyond the paper: the collection's online API is HAPI itself once a goal was reached,
 # epsilon-greedy on the combined policy of Algorithms 1-2, refitted every 250 steps, instead of the flat online
 # KLSPI estimate that stalls at the bottom in 8-29% of the `paper_literal_wall` collections. The final fits are the
 # paper's.

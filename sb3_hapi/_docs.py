@@ -7,10 +7,12 @@ COMMON_DOC = """
     :param ridge: relative ridge of every LSTDQ solve (times the mean diagonal of ``Phi^T Phi``).
     :param max_iterations: cap on policy iterations per API solve.
     :param tol: relative weight-change tolerance that stops policy iteration.
+    :param bound_values: re-solve an API fit (a node, the flat fit, the online estimate) whose values leave the range
+        its rewards allow with a 10 x, then 100 x ridge (default True; False: the paper's LSPI, each solve once).
     :param exploration_rate: eta of the epsilon-greedy collection (paper: 0.1).
-    :param sticky_steps: mean number of steps a random exploratory action is held (default 10; each hold's length
-        is geometric, so short and long holds mix; 1: the paper's plain epsilon-greedy). Held actions explore a
-        swing-up much further than single random steps.
+    :param sticky_steps: steps a random exploratory action is held (default 10; until the samples can rank
+        policies, a geometric number of steps of this mean, so short and long holds mix; 1: the paper's plain
+        epsilon-greedy). Held actions explore a swing-up much further than single random steps.
     :param collection_episodes: episodes (per environment) collected by ``learn()`` without ``total_timesteps`` (paper: 10).
     :param goal_episodes: ``learn()`` without ``total_timesteps`` goes on collecting until this many episodes (per
         environment) reached the goal (default ``None``: as many as ``collection_episodes``; 0: exactly

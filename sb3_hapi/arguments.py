@@ -25,6 +25,7 @@ class _Common(TypedDict, total=False):
     ridge: float
     max_iterations: int
     tol: float
+    bound_values: bool
     exploration_rate: float
     sticky_steps: int | None
     collection_episodes: int

@@ -79,6 +79,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     ridge: float = SolverConfig.ridge
     max_iterations: int = SolverConfig.max_iterations
     tol: float = SolverConfig.tol
+    bound_values: bool = SolverConfig.bound_values
     exploration_rate: float = CollectionConfig.exploration_rate
     sticky_steps: int | None = CollectionConfig.sticky_steps
     collection_episodes: int = CollectionConfig.collection_episodes
@@ -145,9 +146,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             return config.feature_spec(low, high, width_scale, unbounded_dims(self.observation_space))
         return config.feature_spec(low, high, width_scale)  # type: ignore[no-any-return]
 
-    def _solver(self, width_scale: float = 1.0, ridge: float | None = None) -> ApiSolver:
-        """The API solver over the features with kernel widths scaled by ``width_scale`` (and ``ridge``, if given)."""
-        settings = SolverConfig(self.gamma, self.ridge if ridge is None else ridge, self.max_iterations, self.tol)
+    def _solver(self, width_scale: float = 1.0) -> ApiSolver:
+        """The API solver over the features with kernel widths scaled by ``width_scale``."""
+        settings = SolverConfig(self.gamma, self.ridge, self.max_iterations, self.tol, self.bound_values)
         return settings.solver(self._feature_spec(width_scale), int(self.action_space.n))  # type: ignore[attr-defined]
 
     def _setup_model(self) -> None:
@@ -295,14 +296,10 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         rng = np.random.default_rng([self._rng_seed, 5, self.num_timesteps]) if quiet else self._fit_rng
         progress = self._progress_line if self.verbose >= 1 or getattr(self, "_progress", False) else None
         with self._blas_limit():
-            # The online estimate's ridge, where collection had to raise it, is where the final fit starts.
-            result = fit_goal_task(
-                batch, self._solver, self.ridge, self.hierarchy, rng,
-                start_ridge=self._collector.online.solver.ridge if self._collector is not None else None,
-                seed=self._rng_seed, horizon=min(self._horizon(), SELECTION_HORIZON), flat_fallback=flat_fallback,
-                progress=progress)
-        for node in result.tree.nodes:  # the kept fit's nodes only, not those of a fit redone at a larger ridge
-            dispatch_tree_event(callback, node=node)
+            result = fit_goal_task(batch, self.solver, self.hierarchy, rng, width_solver=self._solver,
+                                   seed=self._rng_seed, horizon=min(self._horizon(), SELECTION_HORIZON),
+                                   on_node=lambda node: dispatch_tree_event(callback, node=node),
+                                   flat_fallback=flat_fallback, progress=progress)
         messages = result.warnings
         if far > 0.01:  # far-off observations make every feature ~0, which the value warnings would blame on rewards
             messages = [f"{far:.0%} of the observations lie far outside the observation space {self.observation_space} "

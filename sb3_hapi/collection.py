@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from sb3_hapi.core.goal import RIDGE_FACTORS, goal_reward_from, value_bounds, values_within_bounds, with_goal_reward
+from sb3_hapi.core.goal import goal_reward_from, with_goal_reward
 from sb3_hapi.core.online import OnlineApi
-from sb3_hapi.core.solver import ApiSolver, QFunction, SampleBatch
+from sb3_hapi.core.solver import ApiSolver, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
 from sb3_hapi.core.validation import check_choice, check_integer, check_real
 
@@ -29,7 +28,8 @@ class CollectionConfig:
     """How ``learn()`` collects: exploration, budget, the online re-solve schedule, buffer and BLAS threads."""
 
     exploration_rate: float = 0.1
-    #: Mean hold of a random exploratory action (a geometric number of steps); ``None``: the default, 10.
+    #: Hold of a random exploratory action (a geometric number of steps of this mean before the first goal);
+    #: ``None``: the default, 10.
     sticky_steps: int | None = DEFAULT_STICKY_STEPS
     #: ``learn()`` without ``total_timesteps`` collects this many episodes (per env) ...
     collection_episodes: int = 10
@@ -86,11 +86,12 @@ def _check_train_freq(train_freq: object) -> int | tuple[int, str]:
 
 
 class StickyEpsilonGreedy:
-    """Epsilon-greedy actions (eta = ``rate``); a random exploratory action is held for a geometric number of steps
-    with mean ``sticky_steps`` (always 1 step with ``sticky_steps=1``, the paper's plain epsilon-greedy).
+    """Epsilon-greedy actions (eta = ``rate``); a random exploratory action is held ``sticky_steps`` steps, and while
+    there is no greedy policy (every action explores) for a geometric number of steps with that mean.
 
-    Holds of random length mix short moves with long drives: one mean serves tasks that need a held push to build a
-    swing (mountain cars, Acrobot) and tasks where long holds only run into walls (point masses in 3-D).
+    Before the first goal, holds of random length mix short moves with long drives, which finds far goals on tasks
+    that need a held push to build a swing (mountain cars, Acrobot) and on tasks where long holds only run into
+    walls (point masses in 3-D). ``sticky_steps=1`` is the paper's plain epsilon-greedy.
     """
 
     def __init__(self, n_envs: int, n_actions: int, rate: float, sticky_steps: int, rng: np.random.Generator):
@@ -111,7 +112,10 @@ class StickyEpsilonGreedy:
         random_actions = self.rng.integers(0, self.n_actions, n_envs)
         new = explore & (self.left == 0)
         self.action[new] = random_actions[new]
-        self.left[new] = self.rng.geometric(1.0 / self.sticky_steps, n_envs)[new]
+        if greedy is None:  # nothing known yet: holds of random length search at every scale
+            self.left[new] = self.rng.geometric(1.0 / self.sticky_steps, n_envs)[new]
+        else:
+            self.left[new] = self.sticky_steps
         holding = self.left > 0
         if greedy is None or holding.all():  # every env holds an exploratory action: no greedy one is needed
             actions = self.action.copy()
@@ -144,7 +148,6 @@ class OnlineCollection:
         self.goal_reward: float | None = None
         self._goal_decided = False
         self._highest, self._lowest_step = -np.inf, np.inf  # the rewards seen before the first terminal sample
-        self._ridges = [solver.ridge * factor for factor in RIDGE_FACTORS[1:]]  # for solves that diverge
 
     def acting_tree(self) -> DecompositionTree | None:
         """The tree that collects: the combined policy once there is one, else the online estimate (None: random)."""
@@ -163,19 +166,6 @@ class OnlineCollection:
                                                     float(new.rewards[new.terminated].mean()),
                                                     float(np.median(-steps)) if len(steps) else 1.0)
         return with_goal_reward(new, self.goal_reward)
-
-    def _solve(self) -> QFunction | None:
-        """Re-solve the estimate; one whose values leave what the rewards allow is re-solved with the next of
-        :data:`~sb3_hapi.core.goal.RIDGE_FACTORS` x the ridge, which stays for the later solves."""
-        q_function = self.online.solve()
-        batch = self.online.batch
-        if q_function is None or batch is None or not self._ridges:
-            return q_function
-        bounds = value_bounds(batch.rewards, batch.terminated, self.online.solver.gamma)
-        if values_within_bounds(q_function.value(batch.obs[:: max(1, len(batch) // 2000)]), bounds):
-            return q_function
-        self.online.solver = dataclasses.replace(self.online.solver, ridge=self._ridges.pop(0))
-        return self.online.solve()
 
     def update(self, new: SampleBatch | None, num_timesteps: int) -> dict[str, float]:
         """Add ``new`` samples and re-solve when due; the logger values of a re-solve (empty when none ran)."""
@@ -197,7 +187,7 @@ class OnlineCollection:
             # refitted on) grows on the same schedule, without the solve.
             if due:
                 self.online.extend()
-        elif due and self._informative and (q_function := self._solve()) is not None:
+        elif due and self._informative and (q_function := self.online.solve()) is not None:
             info = self.online.info
             assert info is not None
             node = TreeNode(0, 0, -np.inf, len(self.online.batch or []), 0, float("nan"), q_function, info)

@@ -61,7 +61,7 @@ def test_a_task_with_unbounded_observations_in_its_own_units_is_learned() -> Non
     assert all(r.success for r in rollouts)
 
 
-def test_exploratory_actions_are_held_for_geometric_durations_of_mean_sticky_steps() -> None:
+def test_exploratory_holds_are_geometric_before_a_policy_acts_and_sticky_steps_after() -> None:
     assert KLSPI(CAR3D, seed=0)._explore.sticky_steps == KLSPI("MountainCar-HAPI-v0", seed=0)._explore.sticky_steps == 10
     explore = StickyEpsilonGreedy(1, 4, 1.0, 10, np.random.default_rng(0))
     actions = np.array([explore(np.zeros((1, 2)), None)[0] for _ in range(20_000)])
@@ -69,6 +69,11 @@ def test_exploratory_actions_are_held_for_geometric_durations_of_mean_sticky_ste
     runs = np.diff(np.concatenate([[0], changes]))  # a new hold may draw the same action: runs >= holds
     assert 12.0 < len(actions) / len(runs) < 15.0  # 3 of 4 new holds change the action: runs of 10 / 0.75
     assert runs.min() == 1 and runs.max() > 40  # not a fixed hold
+    # once a greedy policy acts, an exploratory action is held exactly sticky_steps steps
+    acting = StickyEpsilonGreedy(1, 4, 1.0, 10, np.random.default_rng(0))
+    held = np.array([acting(np.zeros((1, 2)), lambda o: np.full(len(o), -1))[0] for _ in range(20_000)])
+    assert np.all(held >= 0)  # every action is an exploratory one at rate 1
+    assert np.all((np.flatnonzero(np.diff(held)) + 1) % 10 == 0)  # it changes only when a 10-step hold ends
     plain = StickyEpsilonGreedy(1, 4, 1.0, 1, np.random.default_rng(0))
     assert plain.sticky_steps == 1 and np.all(plain.rng.geometric(1.0, 100) == 1)  # the paper's plain epsilon-greedy
 

@@ -47,7 +47,7 @@ def test_grid_starts_carry_the_reference_optima() -> None:
     starts = evaluation_starts("MountainCar-HAPI-v0", 21)
     assert [s.state for s in starts] == [(p, 0.0) for p, _ in MOUNTAIN_CAR_GRID]
     assert starts[0].state == (-0.6, 0.0) and starts[-1].state == (-0.4, 0.0) and starts[10].optimum == 86
-    assert np.mean([s.optimum for s in starts]) == pytest.approx(87.1, abs=0.05)  # REFERENCE.md
+    assert np.mean([s.optimum for s in starts]) == pytest.approx(87.1, abs=0.05)  # docs/results/mountain_car_optima.md
     # the noisy models share the grid, but the optima are Model 1's
     assert all(s.optimum is None for s in evaluation_starts("MountainCarGravityUniform-HAPI-v0", 21))
 

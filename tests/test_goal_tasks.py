@@ -9,7 +9,8 @@ import pytest
 from benchmarks.suite import references as ref
 from benchmarks.suite.envs import register_suite_envs
 from sb3_hapi import HKLSPI, KLSPI, HAPIWarning
-from sb3_hapi.core.goal import cost_form_goal_reward, value_bounds, values_within_bounds
+from sb3_hapi.core.bounds import value_bounds, values_within_bounds
+from sb3_hapi.core.goal import cost_form_goal_reward
 from sb3_hapi.evaluation import goal_rollout
 
 register_suite_envs()
@@ -41,6 +42,19 @@ def test_a_cost_form_2d_point_is_learned_without_a_goal_reward() -> None:
     assert len(model.tree) > 1
     wins = [goal_rollout(model, env, seed=10_000 + i) for i in range(10)]
     assert sum(r.success for r in wins) >= 9
+
+
+def test_diverged_nodes_are_resolved_with_a_larger_ridge_and_stay_within_the_rewards_range() -> None:
+    """On sparse samples LSTDQ diverges (values far above the goal reward); bound_values re-solves those nodes."""
+    env = gym.make("SuitePoint2D-v0")
+    model = HKLSPI(env, seed=0, selection=None).learn(total_timesteps=3_000)
+    low, high = value_bounds(np.array([-1.0, 100.0]), np.array([False, True]), 0.9)
+    assert (low, high) == pytest.approx((-10.0, 100.0))
+    assert model.last_fit is not None and model.last_fit.diagnostics["hapi/raised_ridge_nodes"] >= 1
+    assert all(node.max_value <= high + 0.25 * (high - low) for node in model.tree.nodes)
+    assert any(node.info.ridge_factor > 1 for node in model.tree.nodes) and "ridge x" in str(model.tree)
+    plain = HKLSPI(env, seed=0, selection=None, bound_values=False).fit(model.replay_buffer)
+    assert max(node.max_value for node in plain.tree.nodes) > 2 * high  # what the bounds catch
 
 
 def test_learn_collects_until_enough_episodes_reached_the_goal() -> None:
@@ -110,3 +124,12 @@ def test_the_suite_runs_in_quick_mode(tmp_path) -> None:  # type: ignore[no-unty
     main(["--quick", "--tasks", "point2d", "--starts", "3", "--records", str(records), "--out", str(out), "--workers", "1"])
     text = out.read_text()
     assert "| point2d | tune |" in text and "KLSPI (same samples)" in text
+
+
+def test_the_mountain_car_grid_optima_are_the_searched_ones() -> None:
+    """sb3_hapi's known per-start optima come from benchmarks/suite/optima.py (one start checked here)."""
+    from benchmarks.suite.optima import RESOLUTIONS, mountain_car_optima
+    from sb3_hapi.experiments.starts import MOUNTAIN_CAR_GRID
+
+    p0, optimum = MOUNTAIN_CAR_GRID[-1]
+    assert mountain_car_optima("MountainCar-HAPI-v0", np.array([p0]), RESOLUTIONS[0]) == [optimum]

@@ -30,8 +30,9 @@ MountainCar-HAPI-v0: &mountain_car
   exploration_rate: 0.1           # eta, plain epsilon-greedy on the online flat API estimate
   sticky_steps: 1
   goal_episodes: 0                # exactly the paper's N episodes, whether or not they reach the goal
+  bound_values: false             # each LSTDQ solve once, whatever its values (the paper's LSPI)
   collection_policy: 'online'
-  train_freq: 50                  # stands for the paper's "every time step" (REFERENCE.md: 50-250 are equivalent)
+  train_freq: 50                  # stands for the paper's "every time step" (a re-solve every 50 steps, at a fraction of the cost)
   resolve_growth: 0.0             # re-solve every train_freq steps (the library default re-solves geometrically)
   ridge: 1.0e-8                   # the paper's LSTDQ has no ridge (benchmarks/mountain_car_tables.py --config paper)
   ald_threshold: 0.01             # the paper's one stated ALD threshold (section IV-C); IV-B gives none

@@ -70,7 +70,9 @@ def runs(args: argparse.Namespace) -> list[dict[str, Any]]:
     """The sweep entries: each task's reference, then every algorithm x seed."""
     out: list[dict[str, Any]] = []
     for key in _tasks(args):
-        out.append({"task": key, "algo": "reference", "seed": 0, "budget": None, "starts": args.starts})
+        reference = TASKS[key].reference_of or key
+        if not any(r["task"] == reference and r["algo"] == "reference" for r in out):
+            out.append({"task": reference, "algo": "reference", "seed": 0, "budget": None, "starts": args.starts})
         for algo in args.algos:
             budget = args.budget if algo == "hklspi" else args.deep_budget
             out += [{"task": key, "algo": algo, "seed": s, "budget": budget, "starts": args.starts}
@@ -112,8 +114,8 @@ def report(records: Sequence[dict[str, Any]], command: str) -> str:
     sections: list[str] = []
     for key, task in TASKS.items():
         rows = [r for r in done if r["task"] == key]
-        refs = [r for r in rows if r["algo"] == "reference"]
-        if not refs or len(rows) == 1:
+        refs = [r for r in done if r["task"] == (task.reference_of or key) and r["algo"] == "reference"]
+        if not refs or not any(r["algo"] != "reference" for r in rows):
             continue
         reference = refs[0].get("steps")
         ref_label = f"{_fmt(reference)} ({task.reference}, success {refs[0]['success']:.2f})"

@@ -22,7 +22,7 @@ Transition = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 def plan_steps(transition: Transition, start: np.ndarray, n_actions: int, low: np.ndarray, high: np.ndarray,
-               cells: int | np.ndarray, horizon: int, beam: int | None = None,
+               cells: int | tuple[int, ...] | np.ndarray, horizon: int, beam: int | None = None,
                score: Callable[[np.ndarray], np.ndarray] | None = None) -> int | None:
     """Fewest steps from ``start`` to a goal found by a merged breadth-first search (``None``: none in ``horizon``).
 

@@ -39,6 +39,8 @@ class Task:
     needs: tuple[str, ...] = ()
     plan: dict[str, Any] = field(default_factory=dict)
     controller: Callable[[gym.Env], Callable[[np.ndarray], int]] | None = None
+    #: The task whose reference this one shares (the same dynamics and starts under another reward).
+    reference_of: str | None = None
 
 
 def _obstacle_waypoint(pos: np.ndarray) -> np.ndarray:
@@ -55,7 +57,7 @@ TASKS: dict[str, Task] = {task.key: task for task in [
     Task("mountaincar200", "MountainCar-v0", "tune", "Gymnasium MountainCar-v0 as it is: -1 per step, 200 steps",
          "p0 ~ U[-0.6, -0.4], v0 = 0", "plan", plan={"cells": (1800, 1400)}),
     Task("mountaincar200-goal", "MountainCar-v0", "tune", "MountainCar-v0 through GoalReward (+100 at the flag), 200 steps",
-         "p0 ~ U[-0.6, -0.4], v0 = 0", "plan", wrapper=GoalReward, plan={"cells": (1800, 1400)}),
+         "p0 ~ U[-0.6, -0.4], v0 = 0", "plan", wrapper=GoalReward, reference_of="mountaincar200"),
     Task("mountaincar-hapi", "MountainCar-HAPI-v0", "tune", "the paper's mountain car (goal +100), 1000 steps",
          "21 grid starts (p0, 0), p0 = -0.60..-0.40", "plan", plan={"cells": (1800, 1400)}),
     Task("acrobot", "Acrobot-v1", "tune", "Gymnasium Acrobot-v1 as it is: -1 per step, 6-D observation, 500 steps",

@@ -55,6 +55,8 @@ class SolverConfig:
     ridge: float = 1e-3
     max_iterations: int = 30
     tol: float = 1e-6
+    #: Redo a solve whose values leave what its rewards allow with a 10 x, then 100 x ridge (False: the paper's LSPI).
+    bound_values: bool = True
 
     def __post_init__(self) -> None:
         _set(self, "gamma", check_real("gamma", self.gamma, 0.0, 1.0, hint="pass a discount factor such as gamma=0.9 "
@@ -64,10 +66,15 @@ class SolverConfig:
         _set(self, "max_iterations", check_integer("max_iterations", self.max_iterations,
                                                    hint="pass a cap on policy iterations, e.g. max_iterations=30"))
         _set(self, "tol", check_real("tol", self.tol, 0.0, closed_low=True, hint="pass a small tolerance such as tol=1e-6"))
+        if not isinstance(self.bound_values, bool | np.bool_):
+            raise TypeError(f"bound_values must be True or False, got {self.bound_values!r}; pass bound_values=False for "
+                            "the paper's LSPI (each solve once, whatever its values)")
+        _set(self, "bound_values", bool(self.bound_values))
 
     def solver(self, feature_spec: FeatureSpec, n_actions: int) -> ApiSolver:
         """The API solver with these settings over ``feature_spec``."""
-        return ApiSolver(feature_spec, n_actions, self.gamma, self.ridge, self.max_iterations, self.tol)
+        return ApiSolver(feature_spec, n_actions, self.gamma, self.ridge, self.max_iterations, self.tol,
+                         bound_values=self.bound_values)
 
 
 @dataclass(frozen=True)

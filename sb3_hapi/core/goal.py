@@ -9,8 +9,8 @@ import numpy as np
 
 from sb3_hapi.core.solver import SampleBatch
 
-__all__ = ["COST_FORM_GOAL_STEPS", "RIDGE_FACTORS", "VALUE_SLACK", "cost_form_goal_reward", "goal_reward_from",
-           "terminal_looks_like_failure", "value_bounds", "values_within_bounds", "with_goal_reward"]
+__all__ = ["COST_FORM_GOAL_STEPS", "cost_form_goal_reward", "goal_reward_from", "terminal_looks_like_failure",
+           "with_goal_reward"]
 
 #: A cost-form task's goal transitions are rewarded with this many times its typical step cost (the paper's
 #: -1 per step and +100 at the goal).
@@ -45,36 +45,6 @@ def goal_reward_from(highest: float, lowest_step: float, terminal_mean: float, s
     if highest > 0.0 or terminal_mean < lowest_step:  # a reward to seek, or a terminal penalty: not cost form
         return None
     return COST_FORM_GOAL_STEPS * (step_cost if step_cost > 0 else 1.0)
-
-
-#: Values may leave :func:`value_bounds` by this fraction of the bounds' range before a fit counts as diverged.
-VALUE_SLACK = 0.25
-#: Factors on the ridge tried in turn while a fit's values leave :func:`value_bounds` (LSTDQ diverging on sparse
-#: samples): the final fit's and the online estimate's.
-RIDGE_FACTORS = (1.0, 10.0, 100.0)
-
-
-def value_bounds(rewards: np.ndarray, terminated: np.ndarray, gamma: float) -> tuple[float, float]:
-    """The range the discounted values of the samples' task can take, ``(low, high)``.
-
-    A return is at most the best terminal reward (collected at once) or the best step reward forever,
-    ``r_max / (1 - gamma)``, whichever is higher, and at least the worst reward forever (or at once, if positive).
-    """
-    rewards = np.asarray(rewards, dtype=np.float64).reshape(-1)
-    terminated = np.asarray(terminated, dtype=bool).reshape(-1)
-    horizon = 1.0 / (1.0 - gamma)
-    steps = rewards[~terminated] if (~terminated).any() else rewards
-    high = max(float(steps.max()) * (horizon if steps.max() > 0 else 1.0), float(rewards.max()))
-    low = min(float(rewards.min()) * (horizon if rewards.min() < 0 else 1.0), float(rewards.min()))
-    return low, high
-
-
-def values_within_bounds(values: np.ndarray, bounds: tuple[float, float], slack: float = VALUE_SLACK) -> bool:
-    """Whether every value lies within ``bounds`` widened by ``slack`` x their range (a fit that did not diverge)."""
-    low, high = bounds
-    margin = slack * max(high - low, 1e-12)
-    values = np.asarray(values, dtype=np.float64)
-    return bool(values.size == 0 or (values.min() >= low - margin and values.max() <= high + margin))
 
 
 def with_goal_reward(batch: SampleBatch, goal_reward: float | None) -> SampleBatch:

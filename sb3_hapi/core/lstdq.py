@@ -531,6 +531,8 @@ class PolicyIterationInfo:
     iterations: int
     stop_reason: str
     weight_change: float
+    #: The factor on the ridge the weights were solved with (:func:`sb3_hapi.core.bounds.bounded_policy_iteration`).
+    ridge_factor: float = 1.0
 
 
 def _policy_key(next_actions: np.ndarray) -> bytes:

@@ -13,8 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sb3_hapi.core.bounds import bounded_policy_iteration
 from sb3_hapi.core.features import AldDictionary, FeatureMap, KernelFeatures, ald_dictionary
-from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, policy_iteration
+from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo
 from sb3_hapi.core.solver import AldKernelSpec, ApiSolver, QFunction, SampleBatch
 
 __all__ = ["OnlineApi"]
@@ -113,7 +114,6 @@ class OnlineApi:
         elif self.weights.shape != shape:
             # ALD only appends centres: keep the old weights, new centres start at zero.
             self.weights = np.pad(self.weights, ((0, 0), (0, shape[1] - self.weights.shape[1])))
-        self.weights, self.info = policy_iteration(
-            self.system, self.weights, self.solver.max_iterations, self.solver.tol, self.solver.ridge
-        )
+        self.weights, self.info = bounded_policy_iteration(self.system, self.weights, self.solver.max_iterations,
+                                                           self.solver.tol, self.solver.ridge, self.solver.bound_values)
         return QFunction(self.feature_map, self.weights)

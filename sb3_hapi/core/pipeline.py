@@ -14,28 +14,20 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
-from functools import partial
 from typing import Any
 
 import numpy as np
 
+from sb3_hapi.core.bounds import value_bounds
 from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
-from sb3_hapi.core.goal import (
-    COST_FORM_GOAL_STEPS,
-    RIDGE_FACTORS,
-    cost_form_goal_reward,
-    terminal_looks_like_failure,
-    value_bounds,
-    values_within_bounds,
-    with_goal_reward,
-)
+from sb3_hapi.core.goal import COST_FORM_GOAL_STEPS, cost_form_goal_reward, terminal_looks_like_failure, with_goal_reward
 from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, informative, jittered, predicted_steps
 from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root
 
-__all__ = ["FitResult", "NoTerminalSamples", "diagnose", "fit_goal_task", "fit_tree", "grow_tree", "value_range"]
+__all__ = ["FitResult", "NoTerminalSamples", "diagnose", "fit_goal_task", "fit_tree", "grow_tree"]
 
 #: The model-based choice needs at least this many terminal samples: with one, the k-NN model's terminal fit (over the
 #: 16 nearest successors) cannot predict a goal, every candidate fails in the model and the tie keeps the first one,
@@ -312,55 +304,27 @@ def fit_tree(
     return result
 
 
-def value_range(tree: DecompositionTree, obs: np.ndarray, rows: int = 5_000) -> tuple[float, float]:
-    """The lowest value of the root over (up to ``rows`` of) ``obs`` and the highest ``max V_i`` of any node."""
-    low = float(tree.nodes[0].q_function.value(obs[:: max(1, len(obs) // rows)]).min())
-    return low, max(node.max_value for node in tree.nodes)
-
-
-def _at_ridge(solver_at: Callable[[float, float], ApiSolver], ridge: float, width_scale: float) -> ApiSolver:
-    return solver_at(width_scale, ridge)
-
-
-def fit_goal_task(batch: SampleBatch, solver_at: Callable[[float, float], ApiSolver], ridge: float,
-                  hierarchy: HierarchyConfig | None, rng: np.random.Generator, *, start_ridge: float | None = None,
+def fit_goal_task(batch: SampleBatch, solver: ApiSolver, hierarchy: HierarchyConfig | None, rng: np.random.Generator,
                   **options: Any) -> FitResult:
-    """:func:`fit_tree` on ``batch`` in goal form, redone with a larger ridge while its values leave the rewards' range.
+    """:func:`fit_tree` on ``batch`` in goal form: a cost-form batch first gets its goal reward
+    (:func:`~sb3_hapi.core.goal.cost_form_goal_reward`). The result's notes and diagnostics (``hapi/goal_reward``,
+    ``hapi/raised_ridge_nodes``) and warnings say what was done, also where a node's values left what the rewards
+    allow and it was re-solved with a larger ridge (``solver.bound_values``).
 
-    A cost-form batch first gets its goal reward (:func:`~sb3_hapi.core.goal.cost_form_goal_reward`). The fit runs
-    at ``start_ridge`` (default ``ridge``) and again at the next of ``ridge`` x
-    :data:`~sb3_hapi.core.goal.RIDGE_FACTORS` while :func:`value_range` leaves
-    :func:`~sb3_hapi.core.goal.value_bounds`; the timings add up over the tries.
-
-    :param solver_at: the solver for ``(width_scale, ridge)``.
-    :param options: :func:`fit_tree`'s keyword arguments (but ``width_solver``).
-    :return: the result; its notes, warnings and diagnostics (``hapi/goal_reward``, ``hapi/ridge``) say what was done.
+    :param options: :func:`fit_tree`'s keyword arguments.
     """
     goal_reward = cost_form_goal_reward(batch.rewards, batch.terminated)
     batch = with_goal_reward(batch, goal_reward)
-    start = ridge if start_ridge is None else start_ridge
-    ridges = [ridge * f for f in RIDGE_FACTORS if ridge * f >= start * (1 - 1e-9)] or [start]
-    bounds = value_bounds(batch.rewards, batch.terminated, solver_at(1.0, start).gamma)
-    timings: dict[str, float] = {}
-    diverged: list[tuple[float, float]] = []
-    for tried in ridges:
-        result = fit_tree(batch, solver_at(1.0, tried), hierarchy, rng, width_solver=partial(_at_ridge, solver_at, tried),
-                          **options)
-        for stage, seconds in result.timings.items():
-            timings[stage] = timings.get(stage, 0.0) + seconds
-        values = value_range(result.tree, batch.obs)
-        if values_within_bounds(np.asarray(values), bounds):
-            break
-        diverged.append(values)
-    result.timings = timings
-    if tried != ridge:
-        result.diagnostics["hapi/ridge"] = tried
-    if diverged:
-        still = "" if len(diverged) < len(ridges) else " (its values are still outside at that ridge)"
+    result = fit_tree(batch, solver, hierarchy, rng, **options)
+    raised = {i: node.info.ridge_factor for i, node in enumerate(result.tree.nodes) if node.info.ridge_factor != 1.0}
+    result.diagnostics["hapi/raised_ridge_nodes"] = len(raised)
+    if raised:
+        low, high = value_bounds(batch.rewards, batch.terminated, solver.gamma)
+        nodes = ", ".join(f"node {i}: {factor:g} x" for i, factor in raised.items())
         result.warnings.append(
-            f"the fit's values left the range the rewards allow, [{bounds[0]:.4g}, {bounds[1]:.4g}] (they spanned "
-            f"[{diverged[0][0]:.4g}, {diverged[0][1]:.4g}]): LSTDQ diverged on these samples, so the fit was redone with ridge={tried:g} instead "
-            f"of {start:g}{still}. More samples, or a larger ridge= from the start, avoid the refit")
+            f"the values of some nodes left the range the rewards allow, [{low:.4g}, {high:.4g}] (LSTDQ diverged on "
+            f"their samples), so they were re-solved with a larger ridge than ridge={solver.ridge:g} ({nodes}). More "
+            "samples, or a larger ridge= from the start, avoid the re-solve")
     if goal_reward is not None:
         result.notes.append(f"every reward is <= 0 and the episodes end at a goal (cost form): the fit rewards the "
                             f"{int(batch.terminated.sum())} goal transitions with {goal_reward:g} "

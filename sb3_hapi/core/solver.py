@@ -11,8 +11,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from sb3_hapi.core.bounds import bounded_policy_iteration
 from sb3_hapi.core.features import FeatureMap, ald_dictionary, as_states, feature_dtype, featurise
-from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, policy_iteration, q_values
+from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, q_values
 
 __all__ = [
     "AldKernelSpec",
@@ -176,6 +177,8 @@ class ApiSolver:
     :param tol: relative weight-change tolerance.
     :param backend: ``"numpy"`` (default) or ``"torch"`` (:mod:`sb3_hapi.core.backends`, on ``device``) for batch fits.
     :param device: torch device of the torch backend (``"cuda"`` or ``"cpu"``).
+    :param bound_values: redo a solve whose values leave what its rewards allow with a larger ridge
+        (:func:`~sb3_hapi.core.bounds.bounded_policy_iteration`); ``False`` solves once (the paper's LSPI).
     """
 
     feature_spec: FeatureSpec
@@ -186,6 +189,7 @@ class ApiSolver:
     tol: float = 1e-6
     backend: str = "numpy"
     device: str = "cpu"
+    bound_values: bool = False
 
     def solve(
         self,
@@ -233,6 +237,7 @@ class ApiSolver:
         shape = (self.n_actions, feature_map.n_features)
         if initial_weights is None or initial_weights.shape != shape:
             initial_weights = rng.standard_normal(shape)
-        weights, info = policy_iteration(system, initial_weights, self.max_iterations, self.tol, self.ridge)
+        weights, info = bounded_policy_iteration(system, initial_weights, self.max_iterations, self.tol, self.ridge,
+                                                 self.bound_values)
         return QFunction(feature_map, weights), info
 

@@ -187,6 +187,7 @@ class DecompositionTree:
                 f"samples={node.n_samples} boundary={node.n_boundary} maxV={node.max_value:.3f} "
                 f"features={node.q_function.features.n_features} iterations={node.info.iterations} ({node.info.stop_reason})"
                 + ("" if node.changed_actions is None else f" changed={node.changed_actions:.3f}")
+                + ("" if node.info.ridge_factor == 1.0 else f" ridge x{node.info.ridge_factor:g}")
             )
         return "\n".join(lines)
 

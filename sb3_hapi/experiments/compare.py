@@ -20,7 +20,8 @@ Every run is an rl-zoo3 run (:class:`~sb3_hapi.zoo.HapiExperimentManager`) with 
 - **``--starts N``**: evaluate every policy from N starts of the task's start distribution instead of the one
   evaluation start, the same N starts for every algorithm, seed and budget (:func:`evaluation_starts`):
   MountainCar-HAPI-v0 and its noisy models, p0 ~ U[-0.6, -0.4], v0 = 0 (Gymnasium's start distribution), as the
-  21 grid starts p0 = -0.60, -0.59, ..., -0.40 when N = 21 (their optimal steps are known for Model 1, REFERENCE.md),
+  21 grid starts p0 = -0.60, -0.59, ..., -0.40 when N = 21 (their optimal steps are known for Model 1:
+  ``docs/results/mountain_car_optima.md``, by ``python -m benchmarks.suite.optima``),
   else N seeded draws; every other task, N seeded resets of its own reset distribution (seeds 10,000 to
   10,000 + N - 1; P3ATTracker-HAPI-v0 from its random collection starts, on the noise-free 400-step evaluation env).
   Rates and steps then pool the runs' rollouts (runs x N). The report adds the **env steps to near-optimal**: the

@@ -338,7 +338,8 @@ def _starts_description(env_id: str, n: int) -> str:
     """Which starts ``--starts n`` used, in words, for the report."""
     starts = evaluation_starts(env_id, n)
     if starts[0].state is not None and n == len(MOUNTAIN_CAR_GRID):
-        known = " (optimal steps known per start, REFERENCE.md)" if starts[0].optimum is not None else ""
+        known = (" (optimal steps known per start, docs/results/mountain_car_optima.md)" if starts[0].optimum is not None
+                 else "")
         return f"the {n} grid starts p0 = -0.60, -0.59, ..., -0.40, v0 = 0{known}"
     if starts[0].state is not None:
         return f"{n} starts p0 ~ U[-0.6, -0.4], v0 = 0 (drawn with seed {START_SEED})"

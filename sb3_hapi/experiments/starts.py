@@ -20,11 +20,13 @@ __all__ = ["MOUNTAIN_CAR_GRID", "REFERENCE_MEAN_OPTIMUM", "Start", "evaluate_sta
 EVAL_ENVS: dict[str, str] = {"P3ATTracker-HAPI-v0": "P3ATTrackerEval-HAPI-v0"}
 #: Keyword arguments that give an evaluation env the task's start distribution (``--starts``).
 RANDOM_START_KWARGS: dict[str, dict[str, Any]] = {"P3ATTrackerEval-HAPI-v0": {"start": "random"}}
-#: MountainCar-HAPI-v0's 21 grid starts (p0, optimal steps to the goal from (p0, 0)), REFERENCE.md.
+#: MountainCar-HAPI-v0's 21 grid starts (p0, fewest steps to the goal from (p0, 0)):
+#: ``docs/results/mountain_car_optima.md``, by ``python -m benchmarks.suite.optima`` (a search over the dynamics).
 MOUNTAIN_CAR_GRID: tuple[tuple[float, int], ...] = tuple(zip(
     [round(-0.6 + 0.01 * i, 2) for i in range(21)],
     (98, 98, 97, 97, 97, 96, 96, 95, 92, 88, 86, 84, 82, 81, 80, 79, 78, 77, 77, 76, 75), strict=True))
-#: Optimal steps averaged over a task's own start distribution, where only the mean is known (REFERENCE.md).
+#: Fewest steps averaged over a task's own start distribution, where only the mean is known
+#: (``docs/results/mountain_car_optima.md``).
 REFERENCE_MEAN_OPTIMUM: dict[str, float] = {"MountainCar-v0": 97.66}
 MOUNTAIN_CAR_ENTRY = "hapi_envs.mountain_car:MountainCarEnv"
 START_SEED = 10_000

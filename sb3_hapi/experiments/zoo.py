@@ -147,7 +147,7 @@ def sample_hapi_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
                        algo: str = "hklspi", defaults: dict[str, Any] | None = None) -> dict[str, Any]:
     """Sample the hyperparameters of ``algo`` for one Optuna trial (rl-zoo3's sampler signature).
 
-    Ranges follow what the paper and the ablations in ``REFERENCE.md`` found sensitive: the ridge,
+    Ranges follow what the paper and the ablations (``docs/results/ablation_mountaincar.md``) found sensitive: the ridge,
     exploration (eta, sticky steps), the online re-solve interval and growth, the features (kernel width scale and
     ALD threshold, or polynomial degree) and, for the hierarchy, ``beta``, ``n_min`` and the collection policy.
 
