@@ -133,3 +133,15 @@ def test_the_mountain_car_grid_optima_are_the_searched_ones() -> None:
 
     p0, optimum = MOUNTAIN_CAR_GRID[-1]
     assert mountain_car_optima("MountainCar-HAPI-v0", np.array([p0]), RESOLUTIONS[0]) == [optimum]
+
+
+@pytest.mark.slow
+def test_gymnasium_mountain_car_at_its_200_step_limit_is_learned_as_it_is() -> None:
+    """MountainCar-v0 unwrapped (-1 at the goal too, 200 steps): learn() collects until 10 episodes reached the goal."""
+    model = HKLSPI(gym.make("MountainCar-v0"), seed=0).learn()
+    assert model.last_fit is not None and model.last_fit.diagnostics.get("hapi/goal_reward") == 100.0
+    assert model.num_timesteps <= 30_000 and len(model.tree) > 1
+    env = gym.make("MountainCar-v0")
+    rollouts = [goal_rollout(model, env, seed=10_000 + i) for i in range(10)]
+    assert sum(r.success for r in rollouts) >= 9
+    assert np.mean([r.steps for r in rollouts if r.success]) < 120  # the searched optimum averages about 98

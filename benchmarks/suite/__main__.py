@@ -84,18 +84,22 @@ def _fmt(value: float | None, spec: str = ".1f") -> str:
     return "" if value is None or (isinstance(value, float) and np.isnan(value)) else format(value, spec)
 
 
-def _cell(records: Sequence[dict[str, Any]], success: str, steps: str, reference: float | None) -> dict[str, str]:
-    """Success with its Wilson interval over every rollout, mean steps with a t interval over seeds, steps / ref."""
-    n = sum(len(r["per_start"]) for r in records)
-    wins = sum(round(r[success] * len(r["per_start"])) for r in records)
+def _cell(records: Sequence[dict[str, Any]], success: str, steps: str, per_start: str,
+          reference: Sequence[int | None]) -> dict[str, Any]:
+    """Success with its Wilson interval over every rollout, mean steps with a t interval over seeds, and steps / ref:
+    the successful rollouts' steps over the reference's steps from the same starts (summed)."""
+    n = sum(len(r[per_start]) for r in records)
+    wins = sum(s is not None for r in records for s in r[per_start])
     low, high = wilson_interval(wins, n) if n else (np.nan, np.nan)
     means = [r[steps] for r in records if r.get(steps) is not None]
     mean = float(np.mean(means)) if means else None
     interval = t_interval(means) if len(means) > 1 else (np.nan, np.nan)
-    ratio = mean / reference if mean is not None and reference else None
-    return {"success": f"{wins / n:.2f} [{low:.2f}, {high:.2f}]" if n else "",
+    pairs = np.array([(s, ref) for r in records for s, ref in zip(r[per_start], reference, strict=True)
+                      if s is not None and ref], dtype=float).reshape(-1, 2)
+    return {"rate": wins / n if n else np.nan,
+            "success": f"{wins / n:.2f} [{low:.2f}, {high:.2f}]" if n else "",
             "steps": f"{_fmt(mean)}" + (f" [{_fmt(interval[0])}, {_fmt(interval[1])}]" if len(means) > 1 else ""),
-            "ratio": _fmt(ratio, ".2f")}
+            "ratio": _fmt(float(pairs[:, 0].sum() / pairs[:, 1].sum()), ".2f") if len(pairs) else ""}
 
 
 def report(records: Sequence[dict[str, Any]], command: str) -> str:
@@ -103,28 +107,34 @@ def report(records: Sequence[dict[str, Any]], command: str) -> str:
     done = [r for r in records if r.get("status", "ok") != "failed"]
     lines = ["# Goal-task suite at the defaults", "", f"Command: `{command}`", "",
              "HKLSPI is `HKLSPI(env, seed=s).learn()` (no other argument); KLSPI is fitted on HKLSPI's samples "
-             "(paired); DQN and PPO use SB3's defaults. Success: share of greedy rollouts from the evaluation starts "
+             "(paired); DQN and PPO use SB3's default hyperparameters (their budget: the env steps of their rows). "
+             "Success: share of greedy rollouts from the evaluation starts "
              "that reach the goal, with a 95% Wilson interval over all rollouts; steps: mean over the successful "
-             "rollouts, averaged over seeds (95% t interval over seeds); steps / ref: against the task's reference "
-             "steps from the same starts. Env steps and learn time: mean per seed.", "",
+             "rollouts, averaged over seeds (95% t interval over seeds); steps / ref: the successful rollouts' "
+             "steps over the reference's steps from the same starts (summed). Env steps and learn time: mean "
+             "per seed, measured with two runs in parallel on the 2-core machine.", "",
              "## Summary", "",
              "| task | split | reference (steps) | HKLSPI success | HKLSPI steps / ref | KLSPI success | KLSPI steps / ref "
              "| DQN success | DQN steps / ref | PPO success | PPO steps / ref | HKLSPI env steps | HKLSPI learn s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     sections: list[str] = []
+    split_rates: dict[tuple[str, str], list[float]] = {}
     for key, task in TASKS.items():
         rows = [r for r in done if r["task"] == key]
         refs = [r for r in done if r["task"] == (task.reference_of or key) and r["algo"] == "reference"]
         if not refs or not any(r["algo"] != "reference" for r in rows):
             continue
-        reference = refs[0].get("steps")
-        ref_label = f"{_fmt(reference)} ({task.reference}, success {refs[0]['success']:.2f})"
+        reference = refs[0]["per_start"]
+        ref_label = f"{_fmt(refs[0].get('steps'))} ({task.reference}, success {refs[0]['success']:.2f})"
         hapi = [r for r in rows if r["algo"] == "hklspi"]
-        cells = {"hklspi": _cell(hapi, "success", "steps", reference) if hapi else None,
-                 "klspi": _cell(hapi, "klspi_success", "klspi_steps", reference) if hapi else None}
+        cells = {"hklspi": _cell(hapi, "success", "steps", "per_start", reference) if hapi else None,
+                 "klspi": _cell(hapi, "klspi_success", "klspi_steps", "klspi_per_start", reference) if hapi else None}
         for algo in ("dqn", "ppo"):
             algo_rows = [r for r in rows if r["algo"] == algo]
-            cells[algo] = _cell(algo_rows, "success", "steps", reference) if algo_rows else None
+            cells[algo] = _cell(algo_rows, "success", "steps", "per_start", reference) if algo_rows else None
+        for algo, cell in cells.items():
+            if cell is not None:
+                split_rates.setdefault((task.split, algo), []).append(cell["rate"])
         summary = [key, task.split, ref_label]
         for algo in ("hklspi", "klspi", "dqn", "ppo"):
             cell = cells[algo]
@@ -153,7 +163,13 @@ def report(records: Sequence[dict[str, Any]], command: str) -> str:
         if warned:
             sections += ["", "HKLSPI's warnings: " + "; ".join(f"*{w}...*" for w in warned[:3])]
         sections.append("")
-    return "\n".join([*lines, "", *sections])
+    splits = ["", "Mean success over the tasks of each split (tasks with a run of that algorithm):", "",
+              "| split | HKLSPI | KLSPI | DQN | PPO |", "|---|---|---|---|---|"]
+    for split in ("tune", "held-out"):
+        rates = [_fmt(float(np.mean(split_rates[(split, a)])), ".2f") if (split, a) in split_rates else ""
+                 for a in ("hklspi", "klspi", "dqn", "ppo")]
+        splits.append(f"| {split} | " + " | ".join(rates) + " |")
+    return "\n".join([*lines, *splits, "", *sections])
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -168,7 +184,8 @@ def main(argv: list[str] | None = None) -> None:
     if not args.report_only:
         run_sweep(entries, run_record, records_path, workers=args.workers, progress=not args.quick)
     records = load_records(records_path) if records_path.exists() else []
-    command = "python -m benchmarks.suite " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    given = [a for a in (argv if argv is not None else sys.argv[1:]) if a != "--report-only"]
+    command = "python -m benchmarks.suite " + " ".join(shlex.quote(a) for a in given)
     text = report(records, command.strip())
     atomic_write(out, lambda handle: None if handle.write(text.encode()) else None)
     print(f"wrote {out}")
