@@ -366,7 +366,7 @@ def _protocol_lines() -> list[str]:
         "Other tasks: 20 seeded resets (seeds 10,000 to 10,019) of their own start distribution (MountainCar-v0: "
         "p0 ~ U[-0.6, -0.4]; 3-D car: x, y ~ U[-0.6, -0.4]; P3-AT: its collection starts U([0,1] x [-1,6] x "
         "[-pi/18, 10 pi/18]), rolled out noise-free for up to 400 steps); MountainCar-v0's steps over optimum "
-        "are against 97.66, the optimum averaged over its start distribution (not per start).",
+        "are against 97.55, the optimum averaged over its start distribution (not per start).",
         "",
         "Intervals (95%): success, Wilson over the pooled rollouts (runs x starts; the rollouts of one policy are "
         "correlated, so this is narrower than an interval over seeds); steps to goal and steps over optimum, Student t "

@@ -89,7 +89,7 @@ def test_near_optimal_reference_and_test() -> None:
     assert near_optimal_reference("MountainCar-HAPI-v0", per_start) == ("per start", None)
     assert is_near_optimal(per_start[0], None) and not is_near_optimal({**per_start[0], "steps_to_goal": 96.0}, None)
     assert near_optimal_reference("MountainCar-v0", [{"success": 1.0, "steps_to_goal": 120.0}]) == (
-        "known mean optimum", 97.66)
+        "known mean optimum", 97.55)
     cells = [{"success": 1.0, "steps_to_goal": 60.0}, {"success": 0.5, "steps_to_goal": 40.0}]
     kind, best = near_optimal_reference("P3ATTracker-HAPI-v0", cells)
     assert best == 60.0 and "0.9" in kind  # the better mean of a cell below the success target does not count

@@ -1,17 +1,19 @@
 """Fewest steps to the goal of the mountain cars, by the merged breadth-first search of :func:`plan_steps`.
 
-    python -m benchmarks.suite.optima            # writes docs/results/mountain_car_optima.md (a few minutes)
+    python -m benchmarks.suite.optima --resolutions 1800x1400 --v0-starts 51   # docs/results/mountain_car_optima.md, 13 min
+    python -m benchmarks.suite.optima            # two resolutions, 101 starts: over an hour on 2 cores
 
 ``MountainCar-HAPI-v0`` (the paper's Model 1) from its 21 grid starts ``(p0, 0)``, ``p0 = -0.60, ..., -0.40``, and
-Gymnasium's ``MountainCar-v0`` from 101 evenly spaced ``p0`` in ``[-0.6, -0.4]`` (its start distribution is
-``U[-0.6, -0.4]``, ``v0 = 0``), each at two grid resolutions. Every plan found is a real trajectory, so each number
-is an upper bound on the optimum; the search merges only states of one level that share a grid cell, and where
-the two resolutions agree the merging did not cost a step.
+Gymnasium's ``MountainCar-v0`` from evenly spaced ``p0`` in ``[-0.6, -0.4]`` (its start distribution is
+``U[-0.6, -0.4]``, ``v0 = 0``), at one or more grid resolutions. Every plan found is a real trajectory, so each
+number is an upper bound on the optimum; the search merges only states of one level that share a grid cell, and
+where two resolutions agree the merging did not cost a step.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -34,7 +36,7 @@ def hapi_transition(states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray
     return np.stack([position, velocity], axis=1), mountain_car_terminal(position, HAPI)
 
 
-def mountain_car_optima(task: str, starts: np.ndarray, cells: tuple[int, int]) -> list[int | None]:
+def mountain_car_optima(task: str, starts: np.ndarray, cells: tuple[int, ...]) -> list[int | None]:
     """The searched fewest steps from each start position (zero velocity) of ``task``."""
     if task == "MountainCar-HAPI-v0":
         transition, n_actions, low, high, limit = hapi_transition, 2, HAPI.low, HAPI.high, 1000
@@ -48,18 +50,25 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.suite.optima", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "mountain_car_optima.md")
     parser.add_argument("--v0-starts", type=int, default=101)
+    parser.add_argument("--resolutions", nargs="+", default=[f"{a}x{b}" for a, b in RESOLUTIONS],
+                        help="grid cells (position x velocity) of each search, e.g. 1800x1400")
     args = parser.parse_args(argv)
+    resolutions = [tuple(int(n) for n in r.split("x")) for r in args.resolutions]
     grid = np.round(np.linspace(-0.6, -0.4, 21), 2)
     v0 = np.linspace(-0.6, -0.4, args.v0_starts)
-    lines = ["# Mountain-car optima by search", "", "Command: `python -m benchmarks.suite.optima`", "",
-             __doc__.split("\n\n", 2)[2].strip().replace("\n", " "), ""]
+    command = " ".join(["python -m benchmarks.suite.optima", *(argv if argv is not None else sys.argv[1:])])
+    lines = ["# Mountain-car optima by search", "", f"Command: `{command}`", "",
+             __doc__.split("\n\n", 2)[2].strip().replace("\n", " "), "",
+             f"This run: {len(v0)} MountainCar-v0 starts, grids of {', '.join(args.resolutions)} cells.", ""]
     start = time.perf_counter()
-    hapi = {cells: mountain_car_optima("MountainCar-HAPI-v0", grid, cells) for cells in RESOLUTIONS}
+    hapi = {cells: mountain_car_optima("MountainCar-HAPI-v0", grid, cells) for cells in resolutions}
     lines += ["## MountainCar-HAPI-v0 (Model 1), grid starts", "",
-              "| p0 | " + " | ".join(f"steps, {a} x {b} cells" for a, b in RESOLUTIONS) + " |",
-              "|---|" + "---|" * len(RESOLUTIONS)]
-    lines += [f"| {p:.2f} | " + " | ".join(str(hapi[c][i]) for c in RESOLUTIONS) + " |" for i, p in enumerate(grid)]
-    v0_steps = {cells: mountain_car_optima("MountainCar-v0", v0, cells) for cells in RESOLUTIONS}
+              "| p0 | " + " | ".join(f"steps, {a} x {b} cells" for a, b in resolutions) + " |",
+              "|---|" + "---|" * len(resolutions)]
+    lines += [f"| {p:.2f} | " + " | ".join(str(hapi[c][i]) for c in resolutions) + " |" for i, p in enumerate(grid)]
+    lines.append("| mean | " + " | ".join(f"{np.mean([s for s in hapi[c] if s is not None]):.2f}" for c in resolutions)
+                 + " |")
+    v0_steps = {cells: mountain_car_optima("MountainCar-v0", v0, cells) for cells in resolutions}
     lines += ["", f"## MountainCar-v0, {len(v0)} evenly spaced starts in [-0.6, -0.4]", "",
               "| cells | mean | min | median | max | from -0.50 |", "|---|---|---|---|---|---|"]
     middle = int(np.argmin(np.abs(v0 + 0.5)))

@@ -27,7 +27,7 @@ Every run is an rl-zoo3 run (:class:`~sb3_hapi.zoo.HapiExperimentManager`) with 
   Rates and steps then pool the runs' rollouts (runs x N). The report adds the **env steps to near-optimal**: the
   first budget (or learning-curve point) at which success >= 0.9 and the mean steps to goal over the successful
   rollouts is within 1.1 x the reference: the starts' mean optimum where known (MountainCar-HAPI-v0's grid;
-  MountainCar-v0 through GoalReward: 97.66, the optimum averaged over its start distribution), else the best
+  MountainCar-v0 through GoalReward: 97.55, the optimum averaged over its start distribution), else the best
   mean steps any algorithm and budget of the comparison reached with success >= 0.9.
 - **Steps to 0.9 success**: the first evaluation step at which the success rate across seeds reaches 0.9
   (baselines: along the zoo-budget learning curve, and for the multiples of HAPI's also at the smaller budget's

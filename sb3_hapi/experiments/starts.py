@@ -27,7 +27,7 @@ MOUNTAIN_CAR_GRID: tuple[tuple[float, int], ...] = tuple(zip(
     (98, 98, 97, 97, 97, 96, 96, 95, 92, 88, 86, 84, 82, 81, 80, 79, 78, 77, 77, 76, 75), strict=True))
 #: Fewest steps averaged over a task's own start distribution, where only the mean is known
 #: (``docs/results/mountain_car_optima.md``).
-REFERENCE_MEAN_OPTIMUM: dict[str, float] = {"MountainCar-v0": 97.66}
+REFERENCE_MEAN_OPTIMUM: dict[str, float] = {"MountainCar-v0": 97.55}
 MOUNTAIN_CAR_ENTRY = "hapi_envs.mountain_car:MountainCarEnv"
 START_SEED = 10_000
 NEAR_OPTIMAL_FACTOR = 1.1
