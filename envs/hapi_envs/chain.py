@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from hapi_envs.core import TemplateEnv, Transitions
+from hapi_envs.core import TemplateEnv, Transitions, check_level
 
 CHAIN_HALF_LENGTH = 100
 """States are the integers -100..100; state 0 is absorbing."""
@@ -25,8 +25,8 @@ class ChainParams:
     goal_reward: float = 100.0
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.slip <= 1.0:
-            raise ValueError(f"slip must be a probability, got {self.slip}")
+        object.__setattr__(self, "slip", check_level("slip", self.slip, 1.0, hint="pass the probability that a move is "
+                                                     "reversed, e.g. 0.1 (StochasticChain-HAPI-v0), or 0"))
 
 
 def chain_states() -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from abc import abstractmethod
 from typing import Any, Generic, NamedTuple, TypeVar
 
@@ -9,6 +10,20 @@ import gymnasium as gym
 import numpy as np
 
 StateT = TypeVar("StateT")
+
+
+def check_level(name: str, value: Any, high: float = np.inf, *, hint: str) -> float:
+    """``value`` as a float in ``[0, high]``, or a TypeError/ValueError naming the env argument ``name`` and ``hint``.
+
+    The envs check their constructor arguments with it, so that ``gym.make(id, **kwargs)`` fails at once: a NaN noise
+    scale would otherwise give NaN observations (or none at all), a negative one fail at the first ``step()``.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__} {value!r}; {hint}")
+    number = float(value)
+    if not (np.isfinite(number) and 0.0 <= number <= high):
+        raise ValueError(f"{name} must be a finite number in [0, {high:g}], got {value!r}; {hint}")
+    return number
 
 
 class Transitions(NamedTuple):

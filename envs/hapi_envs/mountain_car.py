@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from hapi_envs.core import TemplateEnv
+from hapi_envs.core import TemplateEnv, check_level
 
 POSITION_UPDATES = ("old_velocity", "new_velocity")
 #: "inelastic" (default): only a velocity into the wall is stopped, so a car resting against it can drive away
@@ -53,6 +53,16 @@ class MountainCarParams:
             raise ValueError(f"left_wall must be one of {LEFT_WALLS}, got {self.left_wall!r}")
         if self.noise is not None and self.noise not in MOUNTAIN_CAR_NOISE:
             raise ValueError(f"noise must be None or one of {sorted(MOUNTAIN_CAR_NOISE)}, got {self.noise!r}")
+        if self.noise_level is not None:
+            if self.noise is None:
+                raise ValueError(f"noise_level={self.noise_level!r} needs a noise model: pass noise= one of "
+                                 f"{sorted(MOUNTAIN_CAR_NOISE)} (or a noisy id such as MountainCarActionGaussian-HAPI-v0), "
+                                 "or drop noise_level")
+            _, distribution, paper_level = MOUNTAIN_CAR_NOISE[self.noise]
+            what = "half-width" if distribution == "uniform" else "standard deviation"
+            object.__setattr__(self, "noise_level", check_level(
+                "noise_level", self.noise_level, hint=f"pass the noise's {what}, e.g. the paper's {paper_level:g}, or "
+                "None for it"))
 
     @property
     def low(self) -> np.ndarray:

@@ -44,9 +44,9 @@ class MountainCar3DParams:
 
     def __post_init__(self) -> None:
         low, high = self.start_range
-        if not self.min_position <= low <= high <= self.max_position:
+        if not self.min_position <= low <= high <= self.max_position:  # NaN fails every comparison
             raise ValueError(f"start_range must satisfy {self.min_position} <= low <= high <= {self.max_position}, "
-                             f"got {self.start_range!r}")
+                             f"got {self.start_range!r}; pass e.g. start_range=(-0.6, -0.4), the default")
 
     @property
     def low(self) -> np.ndarray:
@@ -210,7 +210,12 @@ class MountainCar3DEnv(TemplateEnv[np.ndarray]):
     def __init__(self, start_range: tuple[float, float] = (-0.6, -0.4), render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        self.params = MountainCar3DParams(start_range=(float(start_range[0]), float(start_range[1])))
+        try:
+            low, high = (float(bound) for bound in start_range)
+        except (TypeError, ValueError) as error:  # not two numbers
+            raise TypeError(f"start_range must be two numbers (low, high), got {start_range!r}; pass e.g. "
+                            "start_range=(-0.6, -0.4), the default") from error
+        self.params = MountainCar3DParams(start_range=(low, high))
         self.render_mode = render_mode
         self.observation_space = spaces.Box(self.params.low.astype(np.float32), self.params.high.astype(np.float32))
         self.action_space = spaces.Discrete(len(ACTION_THRUSTS))

@@ -20,7 +20,7 @@ from highway_env.road.road import Road, RoadNetwork
 from highway_env.utils import wrap_to_pi
 from highway_env.vehicle.objects import RoadObject
 
-from hapi_envs.core import TemplateEnv
+from hapi_envs.core import TemplateEnv, check_level
 
 START_MODES = ("random", "evaluation")
 
@@ -173,8 +173,8 @@ class P3ATTrackerEnv(TemplateEnv[np.ndarray]):
             raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        if command_noise < 0:
-            raise ValueError(f"command_noise must be non-negative, got {command_noise}")
+        command_noise = check_level("command_noise", command_noise, hint="pass a scale of the execution noise: 1 for "
+                                    "the documented levels, 0 for deterministic dynamics")
         self.params = P3ATParams(command_noise=command_noise)
         self.start = start
         self.render_mode = render_mode
