@@ -6,6 +6,7 @@
 import sys
 
 import hapi_envs  # noqa: F401  (registers Chain-HAPI-v0, MountainCar-HAPI-v0, P3ATTracker-HAPI-v0, ...)
+from sb3_hapi._version import __version__ as __version__
 from sb3_hapi.base import ApiAlgorithm
 from sb3_hapi.buffers import batch_from_buffer, replay_buffer_from_arrays
 from sb3_hapi.callbacks import HAPICallback, TreeRecorder
@@ -21,8 +22,6 @@ from sb3_hapi.klspi import HKLSPI, KLSPI
 from sb3_hapi.lspi import HLSPI, LSPI
 from sb3_hapi.policies import HAPIPolicy
 from sb3_hapi.wrappers import GoalReward
-
-__version__ = "0.1.0"
 
 # Models saved before the math moved to sb3_hapi.core pickle their trees under the old module names.
 for _old, _new in (("api", _solver), ("tree", _tree), ("features", _features), ("lstdq", _lstdq), ("common", _config)):

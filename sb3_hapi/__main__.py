@@ -12,6 +12,7 @@ import time
 from hapi_envs import ENV_IDS
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI
 from sb3_hapi.evaluation import goal_rollout
+from sb3_hapi.save_util import check_writable
 
 ALGOS = {"lspi": LSPI, "klspi": KLSPI, "hlspi": HLSPI, "hklspi": HKLSPI}
 
@@ -26,6 +27,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--episodes", type=int, default=10, help="collection episodes (the paper's N)")
     parser.add_argument("--save", default=None, help="save the trained model to this path")
     args = parser.parse_args(argv)
+    if args.save:  # before training: a save that fails afterwards would lose the model
+        try:
+            check_writable(args.save)
+        except OSError as error:
+            parser.error(f"--save {args.save}: {error}")
     start = time.perf_counter()
     model = ALGOS[args.algo](args.env, seed=args.seed, collection_episodes=args.episodes).learn()
     wall = time.perf_counter() - start
@@ -39,9 +45,14 @@ def main(argv: list[str] | None = None) -> None:
               f"from the start {first}{'' if c['first_start_exact'] else ' (at least)'}, over the displaced "
               f"starts {mean}{'' if c['exact'] else ' (at least)'}, failures {c['predicted_failures']}"
               f"{'  <- kept' if c['chosen'] else ''}")
+    # a termination whose reward is no goal's (CartPole's pole falling) is no success: say how the episode ended
+    ended = "" if result.success else (f" (terminated after {result.steps} steps, not at a goal: the terminal reward is "
+                                        "not above the others)" if result.terminated else
+                                        f" (no goal within {result.steps} steps)")
     print(
         f"{args.algo.upper()} on {args.env} (seed {args.seed}, {args.episodes} collection episodes, "
-        f"{model.num_timesteps} samples): success={result.success} steps_to_goal={result.steps if result.success else 'n/a'} "
+        f"{model.num_timesteps} samples): success={result.success}{ended} "
+        f"steps_to_goal={result.steps if result.success else 'n/a'} "
         f"time={wall:.2f}s (collection {model.collection_time:.2f}s, fitting {model.fit_time:.2f}s)"
     )
     if args.save:

@@ -6,18 +6,26 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import inspect
+import os
 from collections.abc import Mapping, Sequence
 from typing import Any, TypedDict
 
 import numpy as np
+import torch as th
+from stable_baselines3.common.type_aliases import TrainFreq
 
 from sb3_hapi.collection import CollectionConfig
 from sb3_hapi.core.config import HierarchyConfig, SolverConfig, candidate_pairs, config_fields
-from sb3_hapi.core.validation import numeric
+from sb3_hapi.core.validation import check_integer, numeric
 
-__all__ = ["HKLSPIArguments", "HLSPIArguments", "KLSPIArguments", "LSPIArguments", "explicit_signature", "validate"]
+__all__ = ["HKLSPIArguments", "HLSPIArguments", "KLSPIArguments", "LSPIArguments", "check_sb3_argument",
+           "explicit_signature", "hyperparameter_names", "plain", "saved_hyperparameters", "validate"]
 
 HIERARCHY_ARGUMENTS = config_fields(HierarchyConfig)
+#: SB3's own constructor arguments that the gate checks too (``policy_kwargs`` is refused by the constructor).
+SB3_ARGUMENTS = ("seed", "verbose", "tensorboard_log", "device")
+#: numpy's and SB3's seeding take seeds in [0, 2**32 - 1].
+MAX_SEED = 2**32 - 1
 
 
 class _Common(TypedDict, total=False):
@@ -102,15 +110,96 @@ def explicit_signature(feature_config: type, hierarchical: bool, candidates: Any
     return inspect.Signature(parameters)
 
 
+def check_sb3_argument(name: str, value: Any) -> Any:
+    """``value`` of SB3's constructor argument ``name`` (:data:`SB3_ARGUMENTS`) if SB3 can use it, else a clear error.
+
+    SB3 itself fails late and without naming them: ``seed='x'`` in a numpy cast, ``verbose='loud'`` at the first
+    comparison, ``tensorboard_log=123`` only in ``learn()``.
+    """
+    if name == "seed":
+        if value is None:
+            return None
+        seed = check_integer("seed", value, 0, hint="pass an integer seed such as seed=0, or None for a fresh run")
+        if seed > MAX_SEED:
+            raise ValueError(f"seed must be at most 2**32 - 1 = {MAX_SEED} (numpy's and SB3's seeding), got {value!r}; "
+                             "pass a smaller seed such as seed=0")
+        return seed
+    if name == "verbose":
+        if isinstance(value, bool):  # verbose=True is a common spelling of 1
+            return int(value)
+        return check_integer("verbose", value, 0, hint="pass verbose=0 (silent), 1 (progress) or 2 (debug)")
+    if name == "tensorboard_log":
+        if value is not None and not isinstance(value, str | os.PathLike):
+            raise TypeError(f"tensorboard_log must be a folder path (str or pathlib.Path) or None, got "
+                            f"{type(value).__name__} {value!r}; pass e.g. tensorboard_log='runs/'")
+        return value
+    if name == "device":
+        if isinstance(value, th.device):
+            return value
+        try:
+            if not isinstance(value, str):
+                raise TypeError(type(value).__name__)
+            if value != "auto":
+                th.device(value)
+        except (TypeError, RuntimeError) as error:
+            raise ValueError(f"device must be 'auto', 'cpu', 'cuda' or another torch device name, got {value!r}; "
+                             "pass device='auto' (HAPI fits with numpy, so the device only holds SB3's empty policy)") \
+                from error
+        return value
+    raise KeyError(f"{name} is not one of SB3's arguments {SB3_ARGUMENTS}")
+
+
+def hyperparameter_names(algo: Any) -> tuple[str, ...]:
+    """Every hyperparameter of algorithm class ``algo``: its configs' fields (the hierarchy's last, if it has one)."""
+    groups: list[type] = [algo.feature_config, SolverConfig, CollectionConfig]
+    names = [name for group in groups for name in config_fields(group)]
+    return (*names, *(HIERARCHY_ARGUMENTS if algo.hierarchical else ()))
+
+
+def plain(value: Any) -> Any:
+    """``value`` as JSON-able data: tuples and arrays as lists, numpy scalars as Python numbers, TrainFreq as a pair."""
+    if isinstance(value, TrainFreq):
+        return [int(value.frequency), value.unit.value]
+    if isinstance(value, np.ndarray | tuple | list):
+        return [plain(item) for item in (value.tolist() if isinstance(value, np.ndarray) else value)]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def saved_hyperparameters(algo: Any, data: Mapping[str, Any]) -> tuple[dict[str, Any], list[str]]:
+    """The hyperparameter values a saved model of ``algo`` holds (``data``: its saved attributes), and the names it lacks.
+
+    A name the file lacks (saved by a version without it) takes today's default on load. The values are as the
+    constructor takes them (SB3's ``TrainFreq`` as ``(n, unit)``), so that they can pass :func:`validate`.
+    """
+    hierarchy = data.get("hierarchy")
+    values: dict[str, Any] = {}
+    missing = []
+    for name in hyperparameter_names(algo):
+        if name in HIERARCHY_ARGUMENTS:
+            present = hierarchy is not None and name in vars(hierarchy)
+            value = vars(hierarchy).get(name) if present else None
+        else:
+            present, value = name in data, data.get(name)
+        if not present:
+            missing.append(name)
+        elif name not in HIERARCHY_ARGUMENTS:
+            values[name] = tuple(plain(value)) if isinstance(value, TrainFreq) else value
+    return values, missing
+
+
 def validate(algo: Any, given: dict[str, Any], saved: dict[str, Any] | None = None) -> dict[str, Any]:
     """The checked attribute values of algorithm class ``algo`` for the hyperparameters ``given``.
 
     The one gate of the constructor, ``load(**kwargs)`` and rl-zoo3 YAML: each value goes through its config's checks
-    (over the ``saved`` hierarchy when loading; only the given names are returned then). Numeric strings count as the
-    numbers they spell (PyYAML reads ``1e-3`` without a dot as the string ``"1e-3"``). Raises a TypeError for an
-    unknown or misplaced name, with the closest valid one, and the config's TypeError/ValueError for a bad value.
+    (over the ``saved`` hierarchy when loading; only the given names are returned then), and SB3's own arguments
+    (:data:`SB3_ARGUMENTS`) through :func:`check_sb3_argument`. Numeric strings count as the numbers they spell
+    (PyYAML reads ``1e-3`` without a dot as the string ``"1e-3"``). Raises a TypeError for an unknown or misplaced
+    name, with the closest valid one, and the config's TypeError/ValueError for a bad value.
     """
-    given = {name: numeric(value) for name, value in given.items()}
+    sb3 = {name: check_sb3_argument(name, given[name]) for name in SB3_ARGUMENTS if name in given}
+    given = {name: numeric(value) for name, value in given.items() if name not in SB3_ARGUMENTS}
     groups: list[type] = [SolverConfig, CollectionConfig, algo.feature_config]
     known = {name for group in groups for name in config_fields(group)}
     name_ = algo.__name__
@@ -138,4 +227,4 @@ def validate(algo: Any, given: dict[str, Any], saved: dict[str, Any] | None = No
                                else HierarchyConfig(**{"candidates": algo.default_candidates, **hierarchy}))
     elif not saved:
         values["hierarchy"] = None
-    return values
+    return {**values, **sb3}

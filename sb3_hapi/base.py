@@ -27,8 +27,17 @@ from stable_baselines3.common.utils import should_collect_more_steps
 from stable_baselines3.common.vec_env import VecEnv
 from threadpoolctl import threadpool_limits
 
-from sb3_hapi.arguments import explicit_signature, validate
-from sb3_hapi.buffers import batch_from_buffer, check_batch, newest_rows
+from sb3_hapi._version import __version__
+from sb3_hapi.arguments import (
+    HIERARCHY_ARGUMENTS,
+    check_sb3_argument,
+    explicit_signature,
+    hyperparameter_names,
+    plain,
+    saved_hyperparameters,
+    validate,
+)
+from sb3_hapi.buffers import batch_from_buffer, check_batch, check_buffer_memory, newest_rows
 from sb3_hapi.callbacks import FinalFitCallback, GoalEpisodeBudget, dispatch_tree_event, prepend_callbacks
 from sb3_hapi.collection import DEFAULT_STICKY_STEPS, CollectionConfig, OnlineCollection, StickyEpsilonGreedy
 from sb3_hapi.core.config import HierarchyConfig, KernelConfig, SolverConfig, config_fields
@@ -49,7 +58,7 @@ from sb3_hapi.env_util import (
 )
 from sb3_hapi.logging_util import record_fit
 from sb3_hapi.policies import HAPIPolicy
-from sb3_hapi.save_util import atomic_write, check_same_spaces, read_model_bytes, saved_data
+from sb3_hapi.save_util import atomic_write, check_same_spaces, model_path, read_model_bytes, saved_data
 from sb3_hapi.vec_env import wrap_env
 
 __all__ = ["ApiAlgorithm"]
@@ -96,7 +105,10 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                  policy_kwargs: dict[str, Any] | None = None, tensorboard_log: str | None = None, verbose: int = 0,
                  seed: int | None = None, device: str = "auto", _init_setup_model: bool = True, **hyperparameters: Any):
         # Hyperparameters first: a bad value fails before an environment is built.
-        values = self.validate_hyperparameters(hyperparameters)
+        values = self.validate_hyperparameters({**hyperparameters, "seed": seed, "verbose": verbose,
+                                                "tensorboard_log": tensorboard_log, "device": device})
+        seed, verbose, tensorboard_log, device = (values.pop(name) for name in ("seed", "verbose", "tensorboard_log",
+                                                                                "device"))
         if policy_kwargs:
             raise ValueError(f"policy_kwargs {policy_kwargs!r} are not taken: HAPI's policy is the decomposition tree, "
                              "with no network; set the features with the algorithm's own arguments (kernel_widths, "
@@ -114,6 +126,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self.last_fit: FitResult | None = None
         #: Wall time per stage in seconds, summed over ``learn``/``fit`` calls (a public timing hook for benchmarks).
         self.timings: dict[str, float] = {}
+        #: What the last :meth:`save` recorded (a loaded model: what its file recorded): ``{"sb3_hapi": version,
+        #: "hyperparameters": {name: value}}``; ``None`` before the first save.
+        self.saved_by: dict[str, Any] | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -133,6 +148,13 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
         """SB3's wrapping (Monitor, a single-process VecEnv), with :class:`~sb3_hapi.vec_env.LeanDummyVecEnv`."""
         return OffPolicyAlgorithm._wrap_env(wrap_env(env, verbose, monitor_wrapper), verbose, monitor_wrapper)
+
+    @property
+    def hyperparameters(self) -> dict[str, Any]:
+        """Every hyperparameter's value, by name (the hierarchy's fields too), as JSON-able data."""
+        hierarchy = getattr(self, "hierarchy", None)
+        return {name: plain(getattr(hierarchy if name in HIERARCHY_ARGUMENTS else self, name))
+                for name in hyperparameter_names(type(self))}
 
     @property
     def obs_dim(self) -> int:
@@ -155,8 +177,10 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         if getattr(self, "observation_space", None) is None:
             raise ValueError(f"{type(self).__name__} needs an environment: pass env= (an instance or a registered id such "
                              f"as 'MountainCar-HAPI-v0'), or use {type(self).__name__}.load(path) for a saved model")
-        super()._setup_model()
         check_spaces(self.observation_space, self.action_space)
+        # before SB3 allocates the replay buffer: numpy's MemoryError would not say which argument asked for it
+        check_buffer_memory(self.buffer_size, self.observation_space, self.action_space, self.n_envs)
+        super()._setup_model()
         check_vec_normalize(self.env)
         self.solver = self._solver()
         # seed=None means a fresh run, as in SB3: exploration and the initial policies draw new entropy.
@@ -230,7 +254,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                 actions, buffer_actions = self._sample_action(learning_starts, action_noise, env.num_envs)
                 new_obs, rewards, dones, infos = env.step(actions)
                 check_finite_step(new_obs, rewards, infos, f"step {self.num_timesteps // env.num_envs + 1}",
-                                  self._episode_num + 1)
+                                  self._episode_num + 1, env)
                 self.num_timesteps += env.num_envs
                 n_steps += 1
                 self._update_info_buffer(infos, dones)
@@ -257,9 +281,11 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         assert self.replay_buffer is not None
         if self._rows_added > self.replay_buffer.buffer_size and not getattr(self, "_warned_wrap", False):
             self._warned_wrap = True
-            self._warn(f"the replay buffer (buffer_size={self.replay_buffer.buffer_size}) is full and overwrites its oldest "
-                       "samples: the final fit will see only the last buffer_size steps of those collected. Raise "
-                       "buffer_size to keep every sample")
+            # SB3 splits buffer_size over the envs: its buffer_size is the steps per env
+            per_env = f", {self.replay_buffer.buffer_size} steps of each of the {self.n_envs} envs" if self.n_envs > 1 else ""
+            self._warn(f"the replay buffer (buffer_size={self.buffer_size}{per_env}) is full and overwrites its oldest "
+                       f"samples: the final fit will see only the last {self.replay_buffer.buffer_size * self.n_envs} "
+                       "transitions of those collected. Raise buffer_size to keep every sample")
         new, self._rows_seen = newest_rows(self.replay_buffer, self._rows_added - self._rows_seen), self._rows_added
         return new
 
@@ -430,11 +456,15 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         if getattr(self, "_callback", None) is not None:
             self._refresh()
         callback, self._callback = getattr(self, "_callback", None), None  # callbacks are not saved
+        saved_by, self.saved_by = self.saved_by, {"sb3_hapi": __version__, "hyperparameters": self.hyperparameters}
         try:
             if isinstance(path, io.BufferedIOBase):
                 super().save(path, exclude, include)
             else:
-                atomic_write(path, lambda handle: super(ApiAlgorithm, self).save(handle, exclude, include))
+                atomic_write(model_path(path), lambda handle: super(ApiAlgorithm, self).save(handle, exclude, include))
+        except BaseException:
+            self.saved_by = saved_by
+            raise
         finally:
             self._callback = callback
 
@@ -444,15 +474,66 @@ class ApiAlgorithm(OffPolicyAlgorithm):
              print_system_info: bool = False, force_reset: bool = True, **kwargs: Any) -> SelfApiAlgorithm:
         """Load a model saved by :meth:`save` (``env`` may be omitted to only predict).
 
-        Hyperparameters in ``kwargs`` pass the same checks as in the constructor. Raises a ValueError when ``path`` is
-        not a valid saved model of this class or when ``env``'s spaces differ from the saved ones.
+        Hyperparameters in ``kwargs`` pass the same checks as in the constructor, and so do the values the file holds
+        (those not replaced by ``kwargs``). Raises a ValueError when ``path`` is not a valid saved model of this class,
+        holds a value that fails its check, or when ``env``'s spaces differ from the saved ones. Warns (a
+        :class:`HAPIWarning`) when the model was saved by another sb3-hapi version, naming the hyperparameters it did
+        not save (they take today's defaults).
         """
         raw = read_model_bytes(path)
         data = saved_data(raw, path, cls, cls._saved_attributes, cls.hierarchical, custom_objects)
-        sb3_only = {k: kwargs.pop(k) for k in list(kwargs) if k in ("seed", "verbose", "tensorboard_log")}
         changed = cls.validate_hyperparameters(kwargs, data) if kwargs else {}
+        device = check_sb3_argument("device", device)
+        values, missing = saved_hyperparameters(cls, data)
+        cls._check_saved_values(path, {name: value for name, value in values.items() if name not in kwargs},
+                                data.get("hierarchy") if not set(kwargs) & set(HIERARCHY_ARGUMENTS) else None)
+        version_note = cls._version_note(path, data.get("saved_by"), [name for name in missing if name not in kwargs])
+        if version_note is not None:
+            warnings.warn(version_note, HAPIWarning, stacklevel=2)
         if env is not None:
             env = cls._wrap_env(make_env(env) if isinstance(env, str) else env, data.get("verbose", 0))
             check_same_spaces(data, env, path)
         return super().load(io.BytesIO(raw), env=env, device=device, custom_objects=custom_objects,  # type: ignore
-                            print_system_info=print_system_info, force_reset=force_reset, **changed, **sb3_only)
+                            print_system_info=print_system_info, force_reset=force_reset, **changed)
+
+    @classmethod
+    def _check_saved_values(cls, path: Any, values: dict[str, Any], hierarchy: HierarchyConfig | None) -> None:
+        """Raise a ValueError when a value the file holds fails the constructor's check (the file was edited)."""
+        saved = {**values, **({name: vars(hierarchy)[name] for name in HIERARCHY_ARGUMENTS if name in vars(hierarchy)}
+                              if hierarchy is not None else {})}
+        for name, value in saved.items():
+            try:
+                if name in HIERARCHY_ARGUMENTS:
+                    assert hierarchy is not None
+                    hierarchy.replace(**{name: value})  # unpickling skipped the config's checks
+                else:
+                    cls.validate_hyperparameters({name: value}, {"hierarchy": None})
+            except (TypeError, ValueError) as error:
+                raise ValueError(f"the model in {path} holds {name}={value!r}, which fails its check: {error}. The file "
+                                 f"was edited or corrupted: pass a valid value when loading, {cls.__name__}.load(path, "
+                                 f"{name}=...)") from error
+
+    @classmethod
+    def _version_note(cls, path: Any, saved_by: Any, missing: list[str]) -> str | None:
+        """The warning for a model saved by another sb3-hapi version or lacking hyperparameters, or ``None``."""
+        version = saved_by.get("sb3_hapi") if isinstance(saved_by, dict) else None
+        if version == __version__ and not missing:
+            return None
+        recorded = saved_by.get("hyperparameters") if isinstance(saved_by, dict) else None
+        dropped = sorted(set(recorded or ()) - set(hyperparameter_names(cls)))
+        origin = (f"was saved by sb3-hapi {version}" if version is not None else
+                  "records no sb3-hapi version (saved before versions were recorded)")
+        defaults = validate(cls, {})
+        hierarchy = defaults["hierarchy"]
+        parts = [f"the model in {path} {origin}; this is sb3-hapi {__version__}"]
+        if missing:
+            listed = ", ".join(f"{name}={plain(getattr(hierarchy, name) if name in HIERARCHY_ARGUMENTS else defaults[name])!r}"
+                               for name in missing)
+            parts.append(f"it saved no value for {len(missing)} hyperparameter(s), which take today's defaults: {listed}. "
+                         f"Pass the values it was trained with to {cls.__name__}.load(path, ...) to keep them, and save "
+                         "it again to record them")
+        else:
+            parts.append("every hyperparameter it uses was saved and keeps its saved value")
+        if dropped:
+            parts.append(f"it records {', '.join(dropped)}, which this version no longer has (ignored)")
+        return "; ".join(parts)

@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_hapi.core.solver import SampleBatch
 
-__all__ = ["batch_from_buffer", "buffer_rows", "check_batch", "newest_rows", "replay_buffer_from_arrays"]
+__all__ = ["batch_from_buffer", "buffer_bytes", "buffer_rows", "check_batch", "check_buffer_memory", "newest_rows",
+           "physical_memory", "replay_buffer_from_arrays"]
+
+#: The largest float32 (SB3 stores rewards, and float32 observations, in float32: a larger value becomes inf).
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 def buffer_rows(replay_buffer: ReplayBuffer, rows: np.ndarray | slice) -> SampleBatch:
@@ -49,6 +55,43 @@ def batch_from_buffer(replay_buffer: ReplayBuffer) -> SampleBatch:
     return buffer_rows(replay_buffer, slice(0, size))
 
 
+def buffer_bytes(buffer_size: int, observation_space: spaces.Space, action_space: spaces.Space, n_envs: int = 1) -> int:
+    """The bytes of SB3's ``ReplayBuffer(buffer_size, ...)`` over ``n_envs`` envs (``optimize_memory_usage=False``).
+
+    SB3 keeps ``max(buffer_size // n_envs, 1)`` positions of every env: observations and next observations in the
+    observation space's dtype, actions (int64 for ``Discrete``), rewards, dones and timeouts in float32.
+    """
+    positions = max(buffer_size // n_envs, 1) * n_envs
+    obs_bytes = int(np.prod(observation_space.shape or (1,))) * np.dtype(observation_space.dtype or np.float32).itemsize
+    action_bytes = int(np.prod(action_space.shape or (1,))) * np.dtype(np.int64).itemsize
+    return positions * (2 * obs_bytes + action_bytes + 3 * np.dtype(np.float32).itemsize)
+
+
+def physical_memory() -> int | None:
+    """The machine's physical memory in bytes (POSIX ``sysconf``), or ``None`` where it cannot be read."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):  # pragma: no cover  (Windows, or an unknown name)
+        return None
+
+
+def check_buffer_memory(buffer_size: int, observation_space: spaces.Space, action_space: spaces.Space,
+                        n_envs: int = 1) -> None:
+    """Raise a ValueError naming ``buffer_size`` when its replay buffer would not fit in the machine's memory.
+
+    numpy reserves the buffer at once, so a capacity beyond the memory fails in SB3's constructor with a bare
+    MemoryError; one that fits is only touched as samples arrive.
+    """
+    needed, memory = buffer_bytes(buffer_size, observation_space, action_space, n_envs), physical_memory()
+    if memory is not None and needed > memory:
+        per_sample = needed // (max(buffer_size // n_envs, 1) * n_envs)
+        fits = memory // 2 // per_sample
+        raise ValueError(f"buffer_size={buffer_size:,} needs a replay buffer of {needed:,} bytes ({needed / 2**30:,.1f} "
+                         f"GiB, {per_sample} bytes per sample), more than this machine's memory ({memory / 2**30:,.1f} "
+                         f"GiB): pass a buffer_size that holds the samples you collect, e.g. the default 1_000_000 "
+                         f"(at most about {fits:,} fit in half the memory)")
+
+
 def replay_buffer_from_arrays(
     obs: np.ndarray,
     actions: np.ndarray,
@@ -61,7 +104,9 @@ def replay_buffer_from_arrays(
     """An SB3 :class:`ReplayBuffer` holding the given transitions (for ``model.fit``).
 
     Raises a ValueError naming the argument when the arrays are empty, disagree in length, do not fit the spaces'
-    shapes or hold non-finite values.
+    shapes or hold non-finite values, when ``terminated`` holds anything but booleans (or 0 and 1), when a
+    ``Discrete`` action is not one of its integers, or a reward lies beyond float32's range (SB3's buffer stores
+    rewards in float32).
     """
     arrays = {"obs": np.asarray(obs), "actions": np.asarray(actions), "rewards": np.asarray(rewards),
               "next_obs": np.asarray(next_obs), "terminated": np.asarray(terminated)}
@@ -71,10 +116,27 @@ def replay_buffer_from_arrays(
     for name, array in arrays.items():
         if len(array) != m:
             raise ValueError(f"{name} has {len(array)} rows but obs has {m}: pass one row per transition in every array")
+        if not (np.issubdtype(array.dtype, np.number) or array.dtype == bool):
+            raise TypeError(f"{name} must be a numeric array, got dtype {array.dtype}: pass numbers (terminated: "
+                            "booleans)")
         if name != "terminated" and not np.all(np.isfinite(array.astype(np.float64))):
             row = int(np.flatnonzero(~np.isfinite(array.astype(np.float64)).reshape(m, -1).all(axis=1))[0])
             raise ValueError(f"non-finite {name} in the samples (first at sample {row}): pass finite transitions, or "
                              "drop that row")
+    flags = arrays["terminated"].reshape(m, -1).astype(np.float64)  # NaN and 0.7 used to count as terminal
+    _check_rows("terminated", flags, (flags == 0) | (flags == 1), "one boolean per transition (True where next_obs is "
+                "absorbing)", "pass terminated as booleans or 0/1 (terminated = done and not truncated)")
+    if isinstance(action_space, spaces.Discrete):  # SB3 casts actions to int64: 0.5 used to become action 0
+        indices = arrays["actions"].reshape(m, -1).astype(np.float64)
+        _check_rows("actions", indices, (indices == np.round(indices)) & (indices >= 0) & (indices < action_space.n),
+                    f"one integer per transition in 0..{action_space.n - 1} (the indices of {action_space})",
+                    "pass the integer actions the env was stepped with")
+    huge = np.abs(arrays["rewards"].astype(np.float64)).reshape(m, -1).max(axis=1) > FLOAT32_MAX
+    if huge.any():
+        row = int(np.flatnonzero(huge)[0])
+        reward = float(arrays["rewards"].reshape(m, -1)[row, 0])
+        raise ValueError(f"rewards beyond float32's range (+-{FLOAT32_MAX:.3g}), first {reward:g} at sample {row}: SB3's "
+                         "replay buffer stores rewards in float32, where it would become inf. Scale the rewards down")
     buffer = ReplayBuffer(m, observation_space, action_space, device="cpu", handle_timeout_termination=True)
     obs_shape = buffer.observations.shape[2:]
     for name in ("obs", "next_obs"):
@@ -90,6 +152,15 @@ def replay_buffer_from_arrays(
     buffer.pos = m % buffer.buffer_size
     buffer.full = m == buffer.buffer_size
     return buffer
+
+
+def _check_rows(name: str, values: np.ndarray, ok: np.ndarray, expected: str, fix: str) -> None:
+    """Raise a ValueError at the first of the ``(m, k)`` rows ``values`` that is not one value (``k != 1``) or not ``ok``."""
+    bad = ~ok.all(axis=1) if values.shape[1] == 1 else np.ones(len(values), dtype=bool)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        shown = values[row, 0].item() if values.shape[1] == 1 else values[row].tolist()
+        raise ValueError(f"{name} must hold {expected}, got {shown!r} at sample {row}: {fix}")
 
 
 def check_batch(batch: SampleBatch, observation_space: spaces.Space, n_actions: int) -> None:

@@ -39,10 +39,19 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
         else:
             fix = "wrap the env so that its action space is a gymnasium.spaces.Discrete"
         raise ValueError(f"env has action space {action_space}, but only Discrete action spaces are supported; {fix}")
+    if int(action_space.start) != 0:
+        # SB3 collects and predicts action indices 0..n-1: the env would get 0 (invalid) and never n + start - 1
+        raise ValueError(f"env has action space {action_space}, whose actions start at {int(action_space.start)}, but the "
+                         f"algorithms act with the indices 0..{int(action_space.n) - 1} (as SB3 does): wrap the env in a "
+                         f"gymnasium.ActionWrapper whose action(a) returns a + {int(action_space.start)} and whose "
+                         f"action_space is Discrete({int(action_space.n)})")
     if isinstance(observation_space, spaces.Box):
         if len(observation_space.shape) != 1:
             raise ValueError(f"env has observations of shape {observation_space.shape}, but only flat (1-D) Box "
                              "observations are supported; wrap the env with gymnasium.wrappers.FlattenObservation")
+        if observation_space.shape[0] == 0:
+            raise ValueError("env has observations of shape (0,), with no dimension to build features on or to split "
+                             "the state space along; give the env an observation space of at least one dimension")
     elif not isinstance(observation_space, spaces.Discrete):
         raise ValueError(f"env has a {type(observation_space).__name__} observation space, but only Box or Discrete "
                          "observations are supported; flatten Dict/Tuple observations with "
@@ -124,17 +133,32 @@ def resolve_policy_and_env(algo: str, policy_aliases: dict[str, Any], policy: An
     return policy, make_env(env) if isinstance(env, str) else env
 
 
-def check_finite_step(new_obs: Any, rewards: np.ndarray, infos: list[dict[str, Any]], at: str, episode: int) -> None:
-    """Raise a ValueError naming the step (or reset), episode and env index where the env returned inf/NaN."""
+def check_finite_step(new_obs: Any, rewards: np.ndarray, infos: list[dict[str, Any]], at: str, episode: int,
+                      env: VecEnv | None = None) -> None:
+    """Raise a ValueError naming the step (or reset), episode and env index where the env returned inf/NaN.
+
+    :param env: the VecEnv stepped; a :class:`~sb3_hapi.vec_env.LeanDummyVecEnv` keeps the values its envs returned
+        before SB3's float32 buffers held them, so a finite value beyond float32's range is named as what it was.
+    """
     terminal = [info["terminal_observation"] for info in infos if "terminal_observation" in info]
     if np.isfinite(new_obs).all() and np.isfinite(rewards).all() and all(np.isfinite(t).all() for t in terminal):
         return  # the per-step fast path: one check over the batch
     terminal = [info.get("terminal_observation", 0.0) for info in infos]
+    returned_obs, returned_rewards = (getattr(env, name, None) for name in ("returned_observations", "returned_rewards"))
     n_envs = len(infos)
     for i, (obs, reward, last) in enumerate(zip(np.asarray(new_obs), np.asarray(rewards), terminal, strict=False)):
-        for what, value in (("observation", obs), ("reward", reward), ("observation", last)):
+        # the terminal observation is the env's own array; the others went through SB3's float32 buffers
+        for what, value, returned in (("observation", obs, returned_obs[i] if returned_obs else None),
+                                      ("reward", reward, returned_rewards[i] if returned_rewards else None),
+                                      ("observation", last, None)):
             if not np.all(np.isfinite(value)):
                 env_part = f", env {i}" if n_envs > 1 else ""
+                if returned is not None and np.all(np.isfinite(np.asarray(returned, dtype=np.float64))):
+                    raise ValueError(
+                        f"the environment returned the {what} {np.asarray(returned, dtype=np.float64).tolist()} at {at} "
+                        f"(episode {episode}{env_part}), beyond float32's range (+-{np.finfo(np.float32).max:.3g}): SB3 "
+                        f"stores {what}s in float32, where it became {np.asarray(value).tolist()}. Scale the {what}s "
+                        f"down with a gymnasium wrapper (gymnasium.wrappers.Transform{what.capitalize()})")
                 raise ValueError(
                     f"the environment returned a non-finite {what} {np.asarray(value).tolist()} at {at} (episode "
                     f"{episode}{env_part}): fix the environment, or clip/transform its {what}s with a gymnasium wrapper "

@@ -9,8 +9,10 @@ buffer directly.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.env_util import is_wrapped
@@ -24,11 +26,27 @@ __all__ = ["LeanDummyVecEnv", "wrap_env"]
 
 
 class LeanDummyVecEnv(DummyVecEnv):
-    """``DummyVecEnv`` with shallow info copies and a direct observation copy (Box / Discrete observations)."""
+    """``DummyVecEnv`` with shallow info copies and a direct observation copy (Box / Discrete observations).
+
+    It also keeps each env's last reward and observation as the env returned them (``returned_rewards``,
+    ``returned_observations``), before the float32 buffers hold them: a finite value beyond float32's range becomes
+    inf there, and the check of the step names the value the env really returned.
+    """
+
+    def __init__(self, env_fns: list[Callable[[], gym.Env]]):
+        super().__init__(env_fns)
+        self.returned_rewards: list[Any] = [0.0] * self.num_envs
+        self.returned_observations: list[Any] = [None] * self.num_envs
+
+    def reset(self) -> VecEnvObs:
+        obs = super().reset()
+        self.returned_observations = [None] * self.num_envs  # reset() went through DummyVecEnv's own path
+        return obs
 
     def step_wait(self) -> VecEnvStepReturn:
         for i in range(self.num_envs):
-            obs, self.buf_rews[i], terminated, truncated, info = self.envs[i].step(self.actions[i])
+            obs, reward, terminated, truncated, info = self.envs[i].step(self.actions[i])
+            self.buf_rews[i] = self.returned_rewards[i] = reward
             self.buf_dones[i] = terminated or truncated
             info = dict(info)
             info["TimeLimit.truncated"] = truncated and not terminated
@@ -36,6 +54,7 @@ class LeanDummyVecEnv(DummyVecEnv):
                 info["terminal_observation"] = obs
                 obs, self.reset_infos[i] = self.envs[i].reset()
             self.buf_infos[i] = info
+            self.returned_observations[i] = obs
             self._save_obs(i, obs)
         # Each info is already this step's own copy: the list is returned as SB3's deepcopy would, without the copying.
         return self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones), list(self.buf_infos)

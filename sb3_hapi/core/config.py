@@ -42,6 +42,14 @@ def _set(config: Any, name: str, value: Any) -> None:
     object.__setattr__(config, name, value)
 
 
+def _floats(name: str, value: Any, hint: str) -> np.ndarray:
+    """``value`` as a float64 array, or a TypeError naming ``name`` when it holds something that is not a number."""
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:  # numpy's "could not convert string to float: 'a'" named nothing
+        raise TypeError(f"{name} must hold numbers, got {value!r}; {hint}") from error
+
+
 def config_fields(config_class: type) -> tuple[str, ...]:
     """The hyperparameter names a config class owns (its constructor keywords)."""
     return tuple(f.name for f in dataclasses.fields(config_class) if f.init and not f.name.startswith("_"))
@@ -88,7 +96,8 @@ class PolynomialConfig:
         _set(self, "degree", check_integer("degree", self.degree,
                                            hint="pass the polynomial degree of eq. (46), e.g. the paper's degree=4"))
         if self.feature_scale is not None:
-            scale = np.atleast_1d(np.asarray(self.feature_scale, dtype=float))
+            scale = np.atleast_1d(_floats("feature_scale", self.feature_scale, "pass e.g. feature_scale=10/201 (the "
+                                          "paper's chain), one positive number per observation dimension, or None"))
             if scale.ndim != 1 or not np.all(np.isfinite(scale)) or not np.all(scale > 0):
                 raise ValueError(f"feature_scale must be a positive finite number or one per observation dimension, got "
                                  f"{self.feature_scale!r}; pass e.g. feature_scale=10/201 (the paper's chain) or None")
@@ -123,14 +132,16 @@ class KernelConfig:
         _set(self, "max_dictionary_size", check_integer("max_dictionary_size", self.max_dictionary_size,
                                                         hint="pass a cap on the ALD dictionary, e.g. 500"))
         if self.kernel_widths is not None:
-            widths = np.atleast_1d(np.asarray(self.kernel_widths, dtype=float))
+            widths = np.atleast_1d(_floats("kernel_widths", self.kernel_widths, "give one Gaussian width per observation "
+                                           "dimension, e.g. kernel_widths=(0.5, 0.05) on mountain car, or None"))
             if widths.ndim != 1 or not np.all(np.isfinite(widths)) or not np.all(widths > 0):
                 raise ValueError(f"kernel_widths must be positive and finite, got {self.kernel_widths!r}; give one Gaussian "
                                  "width per observation dimension, e.g. kernel_widths=(0.5, 0.05) on mountain car")
             _set(self, "kernel_widths", float(widths[0]) if np.ndim(self.kernel_widths) == 0
                  else tuple(float(w) for w in widths))
         if self.dictionary is not None:
-            centres = np.asarray(self.dictionary, dtype=np.float64)
+            centres = _floats("dictionary", self.dictionary, "pass the centres of eq. (47) as an array of states (n, d), "
+                              "or None for an ALD dictionary")
             centres = centres.reshape(-1, 1) if centres.ndim == 1 else centres
             if centres.ndim != 2 or len(centres) == 0 or not np.all(np.isfinite(centres)):
                 raise ValueError(f"dictionary must be a non-empty finite array of states (n, d), got shape "
