@@ -154,7 +154,9 @@ def write_report(records: list[dict[str, Any]], env_id: str, runs: int, path: Pa
            f"{FEW_GOALS} times." if f"collections with <= {FEW_GOALS} goals" in columns else ""), "",
         table, "",
     ]
-    path.write_text("\n".join(lines))
+    from sb3_hapi.save_util import write_text_atomic
+
+    write_text_atomic(path, "\n".join(lines))
 
 
 def main() -> None:

@@ -45,6 +45,7 @@ from hapi_envs.core import Transitions  # noqa: E402
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, DecompositionTree, replay_buffer_from_arrays  # noqa: E402
 from sb3_hapi.base import ApiAlgorithm  # noqa: E402
 from sb3_hapi.experiments.plotting import plot_local_policies_1d, plot_node_values_1d  # noqa: E402
+from sb3_hapi.save_util import save_figure_atomic, write_text_atomic  # noqa: E402
 
 GAMMA = 0.9
 STOCHASTIC_SLIP = 0.1
@@ -187,7 +188,7 @@ def figure_policies(models: dict[str, ApiAlgorithm], chain: str, path: Path) -> 
     axes[-1].set_xlabel("chain state x (0 is absorbing; optimal: right for x < 0, left for x > 0)")
     fig.suptitle(f"Fig. 5 ({'a' if chain == 'deterministic' else 'b'}): local and combined policies, {chain} chain"
                  f" (gamma {GAMMA}, N_min {N_MIN}; row level up = right, down = left)")
-    fig.savefig(path, dpi=110)
+    save_figure_atomic(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -236,7 +237,7 @@ def figure_values(models: dict[str, dict[str, ApiAlgorithm]], path: Path) -> Non
         # the exact gap of M_0 shrinks like gamma^|x|, below the flat fit's error; each sub-MDP restores it
         gap_ax.set_yscale("symlog", linthresh=1e-3)
         gap_ax.legend(fontsize="small", loc="upper right")
-    fig.savefig(path, dpi=100)
+    save_figure_atomic(fig, path, dpi=100)
     plt.close(fig)
 
 
@@ -319,7 +320,7 @@ def write_report(runs: list[Run], seeds: int, elapsed: float, path: Path) -> Non
         "sign is the greedy action, for the exact Q*, flat KLSPI and HKLSPI's acting node.",
         "",
     ]
-    path.write_text("\n".join(lines))
+    write_text_atomic(path, "\n".join(lines))
 
 
 def main() -> None:

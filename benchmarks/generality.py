@@ -57,6 +57,7 @@ from sb3_hapi.experiments.compare import (
 )
 from sb3_hapi.experiments.configs import config_dir
 from sb3_hapi.experiments.sweep import load_records, markdown_table, run_sweep, t_interval, wilson_interval
+from sb3_hapi.save_util import save_figure_atomic, write_text_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = ROOT / "benchmarks" / "records"
@@ -207,7 +208,7 @@ def drop_records(path: Path, algos: Sequence[str], env_ids: Sequence[str] | None
     records = load_records(path, latest=False)
     keep = [line for line, record in zip(lines, records, strict=True)
             if not (_belongs(record, algos) and (env_ids is None or record.get("env_id") in env_ids))]
-    path.write_text("".join(line + "\n" for line in keep))
+    write_text_atomic(path, "".join(line + "\n" for line in keep))
     return len(lines) - len(keep)
 
 
@@ -334,7 +335,7 @@ def report(records: Sequence[Mapping[str, Any]], out: Path, command: str, stem: 
         lines += [f"- {r['env_id']} {r.get('algo', 'hapi')} seed {r['seed']}: {str(r.get('error', ''))[:200]}"
                   for r in failures]
     path = out / f"{stem}.md"
-    path.write_text("\n".join(lines) + "\n")
+    write_text_atomic(path, "\n".join(lines) + "\n")
     return path
 
 
@@ -408,7 +409,7 @@ def _plot(all_cells: Sequence[Mapping[str, Any]], out: Path, stem: str) -> list[
             max(labelled, key=lambda ax: len(ax.get_legend_handles_labels()[0])).legend(fontsize="small")
         fig.tight_layout()
         path = out / f"{stem}_{kind}.png"
-        fig.savefig(path, dpi=100)
+        save_figure_atomic(fig, path, dpi=100)
         plt.close(fig)
         paths.append(path)
     return paths

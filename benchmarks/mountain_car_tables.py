@@ -152,6 +152,7 @@ def collection_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def write_tables(records: list[dict[str, Any]], config: str, episodes: list[int], path: Path, wall: float) -> None:
     from sb3_hapi.experiments.sweep import format_interval, markdown_table, summarise
+    from sb3_hapi.save_util import write_text_atomic
 
     rows = summarise(records, by=["model", "episodes"],
                      metrics=["klspi_success", "hklspi_success", "klspi_steps", "hklspi_steps", "samples", "tree_nodes",
@@ -200,7 +201,7 @@ def write_tables(records: list[dict[str, Any]], config: str, episodes: list[int]
               f"Run time of the recorded runs: {sum(r.get('wall_s', 0.0) for r in records) / 60:.1f} min in all"
               f", about half that in wall time on 2 workers (this invocation: {wall:.0f} s; a rerun resumes from the "
               "records).", ""]
-    path.write_text("\n".join(lines))
+    write_text_atomic(path, "\n".join(lines))
 
 
 def _rate(rate: float | None, runs: int) -> str:
@@ -214,6 +215,7 @@ def plot_curves(records: list[dict[str, Any]], config: str, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     from sb3_hapi.experiments.sweep import summarise
+    from sb3_hapi.save_util import save_figure_atomic
 
     rows = [r for r in summarise(records, by=["model", "episodes"], metrics=["klspi_success", "hklspi_success",
                                                                            "klspi_steps", "hklspi_steps"])
@@ -236,7 +238,7 @@ def plot_curves(records: list[dict[str, Any]], config: str, path: Path) -> None:
         ax.grid(alpha=0.3)
     fig.suptitle(f"{config} settings, 95% intervals")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure_atomic(fig, path, dpi=110)
 
 
 def main() -> None:

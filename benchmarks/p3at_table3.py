@@ -20,6 +20,7 @@ import numpy as np
 
 from sb3_hapi import HKLSPI, KLSPI, replay_buffer_from_arrays
 from sb3_hapi.evaluation import goal_rollout
+from sb3_hapi.save_util import save_figure_atomic, write_text_atomic
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "results"
 # The paper's settings: gamma 0.9, N_min 50, ALD threshold 0.01, RBF width 4 (in every state dimension); one tree.
@@ -97,7 +98,7 @@ def main() -> None:
                      f"{flat_s:.2f} | {hapi_s:.2f} |")
     lines += ["", "Fixed PD gains from (0, 0, 0):", "", "| gains | N_goal / E_total |", "|---|---|"]
     lines += [f"| {name}{' (best)' if name == best_name else ''} | {cell(r)} |" for name, r in fixed.items()]
-    (OUT / f"p3at_table3_{args.config}.md").write_text("\n".join(lines) + "\n")
+    write_text_atomic(OUT / f"p3at_table3_{args.config}.md", "\n".join(lines) + "\n")
 
     import matplotlib
 
@@ -115,7 +116,7 @@ def main() -> None:
     ax.set(xlabel="x [m]", ylabel="y [m]", title="Fig. 10: path tracking from (0, 0, 0)")
     ax.legend(loc="lower right")
     fig.tight_layout()
-    fig.savefig(OUT / f"p3at_fig10_{args.config}.png", dpi=110)
+    save_figure_atomic(fig, OUT / f"p3at_fig10_{args.config}.png", dpi=110)
     print((OUT / f"p3at_table3_{args.config}.md").read_text())
 
 

@@ -75,8 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     before = json.loads(args.compare.read_text())["runs"] if args.compare else None
     print(table(before, rows))
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"runs": rows}, indent=1))
+        from sb3_hapi.save_util import write_text_atomic
+
+        write_text_atomic(args.out, json.dumps({"runs": rows}, indent=1))
     if before is None:
         return 0
     diff = differences(before, rows)

@@ -78,7 +78,7 @@ from sb3_hapi.core.solver import SampleBatch  # noqa: E402
 from sb3_hapi.core.tree import DecompositionTree  # noqa: E402
 from sb3_hapi.experiments.starts import evaluate_starts, evaluation_starts  # noqa: E402
 from sb3_hapi.experiments.sweep import load_records, markdown_table, run_sweep, t_interval, wilson_interval  # noqa: E402
-from sb3_hapi.save_util import atomic_write  # noqa: E402
+from sb3_hapi.save_util import atomic_write, write_text_atomic  # noqa: E402
 
 Record = dict[str, Any]
 
@@ -410,7 +410,7 @@ def report(records: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, A
         lines += ["", "## Failed runs", ""]
         lines += [f"- seed {r['seed']}: {str(r.get('error', ''))[:200]}" for r in failed]
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n")
+    write_text_atomic(path, "\n".join(lines) + "\n")
     return path
 
 

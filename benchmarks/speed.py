@@ -41,7 +41,6 @@ import json
 import os
 import platform
 import sys
-import tempfile
 import time
 import warnings
 from collections.abc import Callable
@@ -366,27 +365,11 @@ def part_end_to_end(quick: bool, dqn_steps: int | None) -> dict[str, Any]:
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
-    """Write ``data`` as JSON to ``path`` so that a reader sees the old file or the new one, never a part of it.
+    """Write ``data`` as JSON to ``path`` so that a reader sees the old file or the new one, never a part of it
+    (:func:`sb3_hapi.save_util.write_text_atomic`: a temporary file beside it, fsynced, then renamed)."""
+    from sb3_hapi.save_util import write_text_atomic
 
-    A temporary file beside ``path`` (same file system) is written and fsynced, then ``os.replace``-d over it.
-    """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as file:
-            file.write(json.dumps(data, indent=1, default=str))
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    if hasattr(os, "O_DIRECTORY"):  # make the rename itself durable (POSIX)
-        directory = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
-        try:
-            os.fsync(directory)
-        finally:
-            os.close(directory)
+    write_text_atomic(path, json.dumps(data, indent=1, default=str))
 
 
 # ------------------------------------------------------------------------------------------------ command line
@@ -461,6 +444,17 @@ def measure(parts: list[str], args: argparse.Namespace, records_path: Path, argv
     return float(meta["wall_s"])
 
 
+def parts_dropped(records_path: Path, parts: list[str], update: bool) -> list[str]:
+    """The parts recorded in ``records_path`` that a run of ``parts`` would drop: those not rerun, unless ``update``."""
+    if update or not records_path.is_file():
+        return []
+    try:
+        recorded = json.loads(records_path.read_text()).get("results", {})
+    except (ValueError, AttributeError):  # not a records file: nothing measured to keep
+        return []
+    return sorted(set(recorded) - set(parts))
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     out_dir = args.out or (ROOT / "benchmarks" / "records" / "speed_quick" if args.quick else ROOT / "docs" / "results")
@@ -475,6 +469,10 @@ def main(argv: list[str] | None = None) -> None:
     unknown = sorted(set(parts) - set(PARTS))
     if unknown or not parts:
         raise SystemExit(f"--parts: unknown part(s) {', '.join(unknown)}; the parts are {', '.join(PARTS)}")
+    if (dropped := parts_dropped(records_path, parts, args.update)):
+        raise SystemExit(f"{records_path} holds the finished measurements of part(s) {', '.join(dropped)}, which "
+                         f"--parts {args.parts} without --update would drop (from it and from the report): pass --update "
+                         "to rerun only these parts and keep the others, or --records (and --out) for a new records file")
     wall = measure(parts, args, records_path, argv)
     try:
         plots = render_report(records_path, out_dir)

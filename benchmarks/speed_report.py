@@ -103,10 +103,12 @@ def save_figure(fig: Any, legend_axes: Any, path: Path) -> str:
     """Legends on ``legend_axes``, tight layout, write ``path`` and close the figure; returns the file name."""
     import matplotlib.pyplot as plt
 
+    from sb3_hapi.save_util import save_figure_atomic
+
     for ax in legend_axes:
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure_atomic(fig, path, dpi=110)
     plt.close(fig)
     return path.name
 
@@ -394,7 +396,9 @@ def write_markdown(results: dict[str, Any], meta: dict[str, Any], plots: list[st
     for key in sorted(results):
         lines += REPORTS[key].markdown(results[key])
     lines += ["## Plots", ""] + [f"![{name}]({name})" for name in plots] + [""]
-    path.write_text("\n".join(lines))
+    from sb3_hapi.save_util import write_text_atomic
+
+    write_text_atomic(path, "\n".join(lines))
 
 
 def render_report(records_path: Path, out_dir: Path) -> list[str]:

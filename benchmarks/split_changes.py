@@ -40,6 +40,7 @@ from selection_oracle import TreePolicy, capture_comparisons  # noqa: E402
 from sb3_hapi.core.tree import DecompositionTree  # noqa: E402
 from sb3_hapi.experiments.starts import evaluate_starts, evaluation_starts  # noqa: E402
 from sb3_hapi.experiments.sweep import load_records, markdown_table, run_sweep  # noqa: E402
+from sb3_hapi.save_util import write_text_atomic  # noqa: E402
 
 RECORDS = ROOT / "benchmarks" / "records" / "split_changes"
 OUT = ROOT / "docs" / "results" / "split_changes.md"
@@ -195,8 +196,7 @@ def report(records: Sequence[Mapping[str, Any]], command: str) -> Path:
         "does), averaged over the trees. The library stops a tree at the first node below `split_tolerance` (0.01).",
         "", markdown_table(summary(records), columns), "## Trees", "", *tree_lines(records),
     ]
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text("\n".join(lines) + "\n")
+    write_text_atomic(OUT, "\n".join(lines) + "\n")
     return OUT
 
 

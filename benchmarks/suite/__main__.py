@@ -27,7 +27,7 @@ import numpy as np
 from benchmarks.suite.run import run_record
 from benchmarks.suite.tasks import TASKS
 from sb3_hapi.experiments.sweep import load_records, run_sweep, t_interval, wilson_interval
-from sb3_hapi.save_util import atomic_write
+from sb3_hapi.save_util import write_text_atomic
 
 ROOT = Path(__file__).resolve().parents[2]
 RECORDS = ROOT / "benchmarks" / "records"
@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> None:
     given = [a for a in (argv if argv is not None else sys.argv[1:]) if a != "--report-only"]
     command = "python -m benchmarks.suite " + " ".join(shlex.quote(a) for a in given)
     text = report(records, command.strip())
-    atomic_write(out, lambda handle: None if handle.write(text.encode()) else None)
+    write_text_atomic(out, text)
     print(f"wrote {out}")
 
 

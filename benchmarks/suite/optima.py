@@ -21,7 +21,7 @@ import numpy as np
 
 from benchmarks.suite.references import mountain_car_v0_transition, plan_steps
 from hapi_envs import MountainCarParams, mountain_car_terminal, mountain_car_transition
-from sb3_hapi.save_util import atomic_write
+from sb3_hapi.save_util import write_text_atomic
 
 __all__ = ["hapi_transition", "mountain_car_optima"]
 
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
                      f"{values.max():.0f} | {steps[middle]} |")
     lines += ["", f"Search time: {time.perf_counter() - start:.0f} s.", ""]
     text = "\n".join(lines)
-    atomic_write(args.out, lambda handle: None if handle.write(text.encode()) else None)
+    write_text_atomic(args.out, text)
     print(text)
 
 

@@ -44,11 +44,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
+import difflib
 import math
 import shlex
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -78,7 +80,7 @@ from sb3_hapi.experiments.starts import (
     near_optimal_reference,
     rollout_summary,
 )
-from sb3_hapi.experiments.sweep import run_sweep
+from sb3_hapi.experiments.sweep import load_records, run_sweep, task_key
 from sb3_hapi.experiments.zoo import HAPI_ALGOS, HapiExperimentManager, register
 
 __all__ = ["EVAL_ENVS", "MOUNTAIN_CAR_GRID", "NEAR_OPTIMAL_FACTOR", "REFERENCE_MEAN_OPTIMUM", "SUCCESS_TARGET",
@@ -309,8 +311,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="multiplies the baselines' zoo budgets (n_timesteps); < 1 for a quicker comparison")
     parser.add_argument("--hapi-scales", type=float, nargs="+", default=[1.0],
                         help="HAPI budgets as multiples of the configured one (1 2 3: N = 10, 20, 30 episodes)")
-    parser.add_argument("--matched-to", default="hklspi",
-                        help="the --algos entry whose mean env steps (scale 1) set the baselines' second budget; 'none': skip")
+    parser.add_argument("--matched-to", default=None,
+                        help="the HAPI entry of --algos whose mean env steps (scale 1) set the baselines' second budget "
+                             "(default: hklspi when --algos has it, else none); 'none': no second budget")
     parser.add_argument("--curve-points", type=int, default=20, help="evaluations along each zoo-budget baseline run")
     parser.add_argument("--starts", type=int, default=None, metavar="N",
                         help="evaluate every policy from N starts of the task's start distribution (21 on "
@@ -320,10 +323,58 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def matched_entry(matched_to: str | None, algos: Sequence[str]) -> str | None:
+    """The ``--algos`` entry ``--matched-to`` names (``None``: no matched budget), or SystemExit when it names none.
+
+    Unset, it is ``hklspi`` when the comparison has it, else none (said in a line when there are baselines to match).
+    """
+    hapi = [name for name in algos if parse_algo(name)[0] in HAPI_ALGOS]
+    if matched_to is None:
+        if "hklspi" in hapi:
+            return "hklspi"
+        if len(hapi) < len(algos):  # baselines that get no second budget
+            print(f"no matched-budget baseline runs: --algos has no hklspi; pass --matched-to one of {', '.join(hapi)} "
+                  "for them" if hapi else "no matched-budget baseline runs: --algos has no HAPI algorithm to match")
+        return None
+    if matched_to == "none":
+        return None
+    if matched_to not in hapi:
+        close = difflib.get_close_matches(matched_to, hapi, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        listed = ", ".join(hapi) if hapi else "none: --algos has no HAPI algorithm"
+        raise SystemExit(f"--matched-to {matched_to!r} is not a HAPI entry of --algos{hint}: pass one of {listed}, or "
+                         "'none' for no matched-budget baseline runs")
+    return matched_to
+
+
+def recorded(records_path: Path, tasks: Sequence[Mapping[str, Any]]) -> tuple[list[dict[str, Any]], int]:
+    """The complete records of ``tasks`` in ``records_path`` (same settings, seeds and log folder: the same
+    :func:`~sb3_hapi.experiments.sweep.task_key`), and the number of other records there."""
+    if not records_path.exists():
+        return [], 0
+    with warnings.catch_warnings():  # a cut-off last line (a run killed while recorded) is no record
+        warnings.simplefilter("ignore")
+        records = load_records(records_path)
+    keys = {task_key(task) for task in tasks}
+    mine = [record for record in records if record["key"] in keys]
+    return mine, len(records) - len(mine)
+
+
+def reuse_line(records_path: Path, tasks: Sequence[Mapping[str, Any]], what: str) -> str | None:
+    """The line saying how many of ``tasks`` a rerun reuses from ``records_path`` (``None``: no records file)."""
+    if not records_path.exists():
+        return None
+    mine, _ = recorded(records_path, tasks)
+    failed = sum(record.get("status") == "failed" for record in mine)
+    return (f"resuming from {records_path}: {len(mine)} of the {len({task_key(task) for task in tasks})} {what} run(s) "
+            "are recorded and reused, not rerun" + (f" ({failed} of them failed, and stay so)" if failed else ""))
+
+
 def main(argv: list[str] | None = None) -> None:
     args = _parser().parse_args(argv)
     command = "python -m sb3_hapi.compare " + shlex.join(sys.argv[1:] if argv is None else argv)
     baselines = [a for a in args.algos if parse_algo(a)[0] not in HAPI_ALGOS]
+    args.matched_to = matched_entry(args.matched_to, args.algos)
     baseline_seeds = parse_baseline_seeds(args.baseline_seeds, args.seeds)
     unknown = sorted(set(baseline_seeds) - {""} - set(baselines))
     if unknown:
@@ -335,10 +386,6 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit("--seeds, --baseline-seeds and --curve-points must be >= 1, --budget-scale and --hapi-scales > 0")
     out: Path = args.out or default_out(args.env, args.log_folder)
     records_path = out / "records.jsonl"
-    if records_path.exists():
-        with records_path.open() as handle:
-            count = sum(1 for line in handle if line.strip())
-        print(f"resuming from {records_path}: {count} finished run(s) are reused, not rerun")
     conf_dir = args.conf_dir or config_dir()
     configs = {name: load_config(conf_dir, parse_algo(name)[1], args.env) for name in args.algos}
     start = time.perf_counter()
@@ -358,13 +405,17 @@ def main(argv: list[str] | None = None) -> None:
         for scale in args.hapi_scales:
             config = scale_budget(configs[name], scale)
             hapi_tasks += [task(name, seed, f"x{scale:g}", _budget_label(config), None, config=config) for seed in seeds]
+    if hapi_tasks and (line := reuse_line(records_path, hapi_tasks, "HAPI")):
+        print(line)
     records = run_sweep(hapi_tasks, run_task, records_path, workers=args.workers) if hapi_tasks else []
 
     matched = None
     own_scale = 1.0 if 1.0 in args.hapi_scales else args.hapi_scales[0]
     reference = [r for r in _ok(records, variant=f"x{own_scale:g}") if _name(r) == args.matched_to]
-    if args.matched_to != "none" and reference:
+    if args.matched_to is not None and reference:
         matched = math.ceil(float(np.mean([r["env_steps"] for r in reference])))
+    elif args.matched_to is not None and baselines:
+        print(f"no matched-budget baseline runs: every {args.matched_to} run at scale {own_scale:g} failed")
     baseline_tasks = []
     for name in baselines:
         budget = max(1, round(float(configs[name]["n_timesteps"]) * args.budget_scale))
@@ -375,7 +426,13 @@ def main(argv: list[str] | None = None) -> None:
             label = f"{_display(args.matched_to)} budget, {matched:,} steps"
             baseline_tasks += [task(name, seed, "matched", label, matched) for seed in seeds_of]
     if baseline_tasks:
+        if line := reuse_line(records_path, baseline_tasks, "baseline"):
+            print(line)
         records = [*records, *run_sweep(baseline_tasks, run_task, records_path, workers=args.workers)]
+    _, others = recorded(records_path, [*hapi_tasks, *baseline_tasks])
+    if others:
+        print(f"{records_path} also holds {others} record(s) of other settings (another --log-folder, seeds, budgets or "
+              "configs), which this comparison does not use")
     write_report(records, args.env, args.algos, out, command, time.perf_counter() - start, args.workers,
                  None if matched is None else (args.matched_to, matched), args.starts)
     print(f"wrote {out / 'results.md'} and its plots ({len(records)} runs, {time.perf_counter() - start:.0f} s)")

@@ -24,6 +24,7 @@ from sb3_hapi.experiments.starts import (
 )
 from sb3_hapi.experiments.sweep import format_interval, markdown_table, summarise, t_interval, wilson_interval
 from sb3_hapi.experiments.zoo import HAPI_ALGOS
+from sb3_hapi.save_util import save_figure_atomic, write_text_atomic
 
 __all__ = ["parse_algo", "write_report"]
 
@@ -145,7 +146,7 @@ def _plot(series: list[dict[str, Any]], out: Path, env_id: str, max_steps: float
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
         path = out / name
-        fig.savefig(path, dpi=120)
+        save_figure_atomic(fig, path, dpi=120)  # a full disk or a kill leaves the previous plot whole
         plt.close(fig)
         paths.append(path)
     return paths
@@ -265,7 +266,8 @@ def _efficiency_lines(table_rows: Rows, reference: str) -> list[str]:
 
 def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Sequence[str], out: Path, command: str,
                  elapsed_s: float, workers: int, matched: tuple[str, int] | None, starts: int | None = None) -> None:
-    """Write ``results.md`` and the two PNG plots from the comparison's records (``starts``: ``--starts``)."""
+    """Write ``results.md`` and the two PNG plots from the comparison's records (``starts``: ``--starts``), each
+    atomically (:func:`~sb3_hapi.save_util.atomic_write`): an interrupted or failed write keeps the previous file."""
     table_rows, series = _summaries(records, algos)
     out.mkdir(parents=True, exist_ok=True)
     eval_env = EVAL_ENVS.get(env_id, env_id)
@@ -331,7 +333,7 @@ def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Seque
         lines += ["## Failed runs", ""]
         lines += [f"- {_display(_name(r))} {r['label']} seed {r['seed']}: {r.get('error', '')[:200]}" for r in failures]
         lines.append("")
-    (out / "results.md").write_text("\n".join(lines))
+    write_text_atomic(out / "results.md", "\n".join(lines))
 
 
 def _starts_description(env_id: str, n: int) -> str:
