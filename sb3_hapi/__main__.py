@@ -11,6 +11,7 @@ import time
 
 from hapi_envs import ENV_IDS
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI
+from sb3_hapi.core.pipeline import candidate_label
 from sb3_hapi.evaluation import goal_rollout
 from sb3_hapi.save_util import check_writable
 
@@ -40,7 +41,8 @@ def main(argv: list[str] | None = None) -> None:
     for i, c in enumerate(getattr(model, "selection_report", None) or []):  # the model-based choice among trees
         first = "n/a" if c["first_start_steps"] is None else c["first_start_steps"]
         mean = "n/a" if c["predicted_steps"] is None else f"{c['predicted_steps']:.1f}"
-        label = "flat (KLSPI on the same samples)" if c.get("flat") else f"beta={c['beta']:g} width_scale={c['width_scale']:g}"
+        label = ("flat (KLSPI on the same samples)" if c.get("flat")
+                 else candidate_label((c["beta"], c["width_scale"], c.get("gamma"))))
         print(f"candidate {i}: {label} nodes={c['nodes']} predicted steps: "
               f"from the start {first}{'' if c['first_start_exact'] else ' (at least)'}, over the displaced "
               f"starts {mean}{'' if c['exact'] else ' (at least)'}, failures {c['predicted_failures']}"

@@ -57,8 +57,9 @@ HIERARCHY_DOC = """
         in a k-nearest-neighbour local-linear model of the samples from the collected episodes' start states, and keep
         the tree with the fewest predicted steps to the goal (no environment interaction). ``None``: one tree (the paper).
         Without terminal samples or identifiable start states the model's own settings are fitted alone.
-    :param candidates: the candidate trees, dicts of ``beta`` and (HKLSPI) ``width_scale`` (a factor on the kernel
-        widths); ``{}`` is the model's own settings, always the first candidate.
+    :param candidates: the candidate trees, dicts of ``beta``, ``gamma`` (a discount other than the model's) and
+        (HKLSPI) ``width_scale`` (a factor on the kernel widths); ``{}`` is the model's own settings, always the first
+        candidate.
     :param model_neighbours: neighbours of each local-linear fit of the selection's model.
     :param selection_threads: threads fitting the candidates (``None``, the default: one per core, at most one per
         candidate; 1: inline). The choice is the same either way.

@@ -15,7 +15,7 @@ import torch as th
 from stable_baselines3.common.type_aliases import TrainFreq
 
 from sb3_hapi.collection import CollectionConfig
-from sb3_hapi.core.config import HierarchyConfig, SolverConfig, candidate_pairs, config_fields
+from sb3_hapi.core.config import HierarchyConfig, SolverConfig, candidate_settings, config_fields
 from sb3_hapi.core.validation import check_integer, numeric
 
 __all__ = ["HKLSPIArguments", "HLSPIArguments", "KLSPIArguments", "LSPIArguments", "check_sb3_argument",
@@ -222,7 +222,7 @@ def validate(algo: Any, given: dict[str, Any], saved: dict[str, Any] | None = No
         previous: HierarchyConfig | None = (saved or {}).get("hierarchy")
         beta = hierarchy.get("beta", previous.beta if previous is not None else HierarchyConfig.beta)
         if "candidates" in hierarchy:
-            hierarchy["candidates"] = candidate_pairs(hierarchy["candidates"], beta, algo.candidate_keys)
+            hierarchy["candidates"] = candidate_settings(hierarchy["candidates"], beta, algo.candidate_keys)
         values["hierarchy"] = (previous.replace(**hierarchy) if previous is not None
                                else HierarchyConfig(**{"candidates": algo.default_candidates, **hierarchy}))
     elif not saved:

@@ -80,7 +80,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"HAPIPolicy": HAPIPolicy, "MlpPolicy": HAPIPolicy}
     hierarchical: ClassVar[bool] = False
     feature_config: ClassVar[type]
-    candidate_keys: ClassVar[tuple[str, ...]] = ("beta",)
+    candidate_keys: ClassVar[tuple[str, ...]] = ("beta", "gamma")
     default_candidates: ClassVar[tuple[dict[str, float], ...]] = ({},)
     _saved_attributes: ClassVar[tuple[str, ...]] = ("ridge", "max_iterations", "collection_episodes")
     policy: HAPIPolicy

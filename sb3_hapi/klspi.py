@@ -30,7 +30,7 @@ class KLSPI(ApiAlgorithm):
 
     __doc__ = (__doc__ or "") + COMMON_DOC
     feature_config = KernelConfig
-    candidate_keys = ("beta", "width_scale")
+    candidate_keys = ("beta", "width_scale", "gamma")
     _saved_attributes = (*ApiAlgorithm._saved_attributes, "kernel_widths", "dictionary", "ald_threshold")
 
     def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, **kwargs: Unpack[KLSPIArguments]) -> None:

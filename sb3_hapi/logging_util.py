@@ -28,6 +28,7 @@ def record_fit(logger: Logger, result: FitResult, n_samples: int, timings: dict[
         logger.record("hapi/selected_candidate", result.selection_report.index(chosen))
         logger.record("hapi/selected_beta", float("nan") if chosen["beta"] is None else chosen["beta"])  # nan: flat
         logger.record("hapi/selected_width_scale", chosen["width_scale"])
+        logger.record("hapi/selected_gamma", float("nan") if chosen.get("gamma") is None else chosen["gamma"])  # nan: own
         if chosen["predicted_steps"] is not None:
             logger.record("hapi/predicted_steps", chosen["predicted_steps"])
     logger.record("time/fit_s", result.timings.get("total_s", 0.0))

@@ -153,5 +153,5 @@ def test_load_kwargs_pass_the_constructor_checks(saved: Path, kwargs, match) -> 
 def test_load_kwargs_reach_the_hierarchy(saved: Path) -> None:
     model = HKLSPI.load(saved, env=MC, beta=0.4, n_min=50, exploration_rate=0.2)
     assert model.hierarchy.beta == 0.4 and model.hierarchy.n_min == 50 and model.exploration_rate == 0.2
-    assert model.hierarchy.candidates[0] == (0.4, 1.0)
+    assert model.hierarchy.candidates[0] == (0.4, 1.0, None)
     assert not hasattr(model, "beta")

@@ -122,6 +122,7 @@ def test_a_model_in_which_every_candidate_mostly_fails_keeps_the_first() -> None
 def test_selection_keeps_the_fewest_predicted_steps(collected: HKLSPI) -> None:
     report = collected.selection_report
     assert report is not None and len(report) == 5 and sum(c["chosen"] for c in report) == 1
+    assert all(c["gamma"] is None for c in report)  # every default candidate keeps the model's discount
     flat = report[-1]  # the flat fit (KLSPI on the same samples) is the last candidate
     assert flat["flat"] and flat["nodes"] == 1 and not any(c["flat"] for c in report[:-1])
     chosen = next(c for c in report if c["chosen"])
@@ -190,7 +191,8 @@ def test_save_load_keeps_the_choice(collected: HKLSPI, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("algo", "kwargs", "match"), [
     (HKLSPI, {"selection": "rollouts"}, "selection must be 'model' or None"),
-    (HKLSPI, {"candidates": [{"gamma": 0.99}]}, "keys from"),
+    (HKLSPI, {"candidates": [{"alpha": 0.99}]}, "keys from"),
+    (HKLSPI, {"candidates": [{"gamma": 1.5}]}, "candidate gamma"),
     (HKLSPI, {"candidates": {"beta": 0.4}}, "non-empty list of dicts"),
     (HKLSPI, {"candidates": [{"beta": 1.5}]}, "candidate beta"),
     (HKLSPI, {"candidates": [{"width_scale": 0.0}]}, "candidate width_scale"),
@@ -231,8 +233,8 @@ def test_large_batches_compare_candidates_on_a_subsample(monkeypatch: pytest.Mon
     if result.selection_report[chosen]["flat"]:  # the flat fit, refitted on the whole batch
         assert len(result.tree) == 1 and result.tree.nodes[0].n_samples == len(batch)
         return
-    beta, scale = model.hierarchy.candidates[chosen]
-    solver = model.solver if scale == 1.0 else model._solver(scale)
+    beta, scale, gamma = model.hierarchy.candidates[chosen]
+    solver = pipeline.candidate_solver(model.solver, scale, gamma, model._solver)
     # the refit keeps the compared fit's dictionary (an ALD pass over a random half of the batch), not its own
     dictionary = result.tree.nodes[0].q_function.features
     rows = np.sort(np.random.default_rng([1, 6]).choice(len(batch), len(batch) // 2, replace=False))  # the compared ones
@@ -245,3 +247,26 @@ def test_large_batches_compare_candidates_on_a_subsample(monkeypatch: pytest.Mon
     for a, b in zip(result.tree.nodes, alone.nodes, strict=True):
         np.testing.assert_array_equal(a.q_function.weights, b.q_function.weights)
     assert any("subsample" in note for note in result.notes)
+
+
+def test_a_gamma_candidate_is_fitted_with_its_own_discount(collected: HKLSPI) -> None:
+    from sb3_hapi.core import pipeline
+
+    buffer = collected.replay_buffer
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HAPIWarning)
+        model = HKLSPI(MC, seed=0, candidates=[{}, {"gamma": 0.97}, {"gamma": 0.97, "width_scale": 1.25}]).fit(buffer)
+    assert model.hierarchy.candidates == ((0.3, 1.0, None), (0.3, 1.0, 0.97), (0.3, 1.25, 0.97))
+    report = model.selection_report
+    assert report is not None and [c["gamma"] for c in report] == [None, 0.97, 0.97, None]
+    solver = pipeline.candidate_solver(model.solver, 1.25, 0.97, model._solver)
+    assert solver.gamma == 0.97 and model.solver.gamma == 0.9
+    assert np.allclose(solver.feature_spec.widths, 1.25 * np.asarray(model.solver.feature_spec.widths))  # type: ignore[attr-defined]
+    assert pipeline.candidate_solver(model.solver, 1.0, None, model._solver) is model.solver
+    # same features, another discount: the roots' values differ (a goal's worth decays more slowly at 0.97)
+    batch = batch_from_buffer(buffer)
+    solvers = {key[1:]: pipeline.candidate_solver(model.solver, key[1], key[2], model._solver)
+               for key in model.hierarchy.candidates}
+    trees = pipeline.fit_candidates(batch, solvers, model.hierarchy, [np.random.default_rng(i) for i in range(3)])
+    values = [tree.nodes[0].q_function.value(batch.obs) for tree in trees]
+    assert values[1].mean() > values[0].mean() + 1.0  # gamma 0.97 values the far-off goal more than 0.9 does

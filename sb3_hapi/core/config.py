@@ -17,7 +17,7 @@ from sb3_hapi.core.features import KernelFeatures, PolynomialFeatures
 from sb3_hapi.core.solver import AldKernelSpec, ApiSolver, FeatureSpec, FixedFeatureSpec
 from sb3_hapi.core.validation import check_choice, check_integer, check_real
 
-__all__ = ["HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig", "config_fields"]
+__all__ = ["Candidate", "HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig", "config_fields"]
 
 #: Default Gaussian width per state dimension as a fraction of the observation range in up to 2 dimensions:
 #: (0.2, 0.014) on mountain car. See :func:`default_width_fraction` for more dimensions.
@@ -32,8 +32,10 @@ def default_width_fraction(obs_dim: int) -> float:
     fit's cost) about the same in any dimension: 0.32 of each range in 4-D (the 3-D mountain car), 0.46 in 6-D.
     """
     return DEFAULT_WIDTH_FRACTION if obs_dim <= 2 else float(100.0 ** (-1.0 / obs_dim))
-#: Candidate trees of the model-based choice, as ``{}`` (the model's own settings) or changes of ``beta`` and, with
-#: kernel features, ``width_scale`` (a factor on the kernel widths).
+#: Candidate trees of the model-based choice, as ``{}`` (the model's own settings) or changes of ``beta``, ``gamma``
+#: and, with kernel features, ``width_scale`` (a factor on the kernel widths). A ``gamma`` candidate, e.g.
+#: ``{"gamma": 0.97}``, tries a longer horizon than the model's (a goal 80 steps away is worth ``0.9 ** 80 = 2e-4`` of
+#: its reward, at 0.97 ``0.09``).
 KERNEL_CANDIDATES: tuple[dict[str, float], ...] = ({}, {"beta": 0.4}, {"beta": 0.5}, {"width_scale": 1.25})
 LINEAR_CANDIDATES: tuple[dict[str, float], ...] = ({}, {"beta": 0.4}, {"beta": 0.5})
 
@@ -182,25 +184,37 @@ class KernelConfig:
         return AldKernelSpec(widths, self.ald_threshold, self.max_dictionary_size, fractions)
 
 
-def candidate_pairs(candidates: Sequence[Mapping[str, float]] | Sequence[tuple[float, float]], beta: float,
-                    allowed: tuple[str, ...] = ("beta", "width_scale")) -> tuple[tuple[float, float], ...]:
-    """``(beta, width_scale)`` per candidate, the model's own settings first, duplicates dropped."""
+#: One candidate of the model-based choice: ``(beta, width_scale, gamma)``; ``gamma=None`` is the model's own discount.
+Candidate = tuple[float, float, float | None]
+
+
+def candidate_settings(candidates: Sequence[Mapping[str, float]] | Sequence[tuple[float, ...]], beta: float,
+                       allowed: tuple[str, ...] = ("beta", "width_scale", "gamma")) -> tuple[Candidate, ...]:
+    """``(beta, width_scale, gamma)`` per candidate, the model's own settings first, duplicates dropped.
+
+    A stored ``(beta, width_scale)`` pair (models saved before candidates could change ``gamma``) keeps the model's
+    discount.
+    """
     if isinstance(candidates, Mapping | str) or not isinstance(candidates, Sequence) or not candidates:
         raise ValueError(f"candidates must be a non-empty list of dicts, got {candidates!r}; pass e.g. "
                          "candidates=[{}, {'beta': 0.4}] ({} is the model's own settings)")
-    out = [(beta, 1.0)]
+    out: list[Candidate] = [(beta, 1.0, None)]
     for candidate in candidates:
-        if isinstance(candidate, tuple) and len(candidate) == 2:  # already a (beta, width_scale) pair
-            candidate = {"beta": candidate[0], "width_scale": candidate[1]}
+        if isinstance(candidate, tuple) and len(candidate) in (2, 3):  # already a stored candidate
+            candidate = dict(zip(("beta", "width_scale", "gamma"), candidate, strict=False))
+            if candidate.get("gamma") is None:
+                candidate.pop("gamma", None)
         if not isinstance(candidate, Mapping) or set(candidate) - set(allowed):
             raise ValueError(f"each candidate must be a dict with keys from {allowed}, got {candidate!r}"
                              + ("" if "width_scale" in allowed else " (width_scale needs kernel features: HKLSPI)"))
         b = check_real("candidate beta", candidate.get("beta", beta), 0.0, 1.0, hint="pass e.g. {'beta': 0.4}")
         w = check_real("candidate width_scale", candidate.get("width_scale", 1.0), 0.0,
                        hint="pass a positive factor on the kernel widths, e.g. {'width_scale': 1.25}")
+        g = None if candidate.get("gamma") is None else check_real(
+            "candidate gamma", candidate["gamma"], 0.0, 1.0, hint="pass a discount factor, e.g. {'gamma': 0.97}")
         if "width_scale" not in allowed and w != 1.0:
             raise ValueError(f"candidate width_scale={w:g} needs kernel features: use HKLSPI, or drop width_scale")
-        out.append((float(b), float(w)))
+        out.append((float(b), float(w), g))
     return tuple(dict.fromkeys(out))
 
 
@@ -219,7 +233,7 @@ class HierarchyConfig:
     #: ``"model"``: fit one tree per candidate and keep the one with the fewest steps to the goal predicted in a
     #: model of the samples (:mod:`sb3_hapi.core.selection`); ``None``: one tree with the settings above.
     selection: str | None = "model"
-    #: Candidates as dicts (``{}``: the settings above) or ``(beta, width_scale)`` pairs; stored as pairs.
+    #: Candidates as dicts (``{}``: the settings above) or :data:`Candidate` tuples; stored as tuples.
     candidates: Any = KERNEL_CANDIDATES
     model_neighbours: int = 8
     selection_threads: int | None = None
@@ -251,7 +265,7 @@ class HierarchyConfig:
         if self.selection_threads is not None:
             _set(self, "selection_threads", check_integer("selection_threads", self.selection_threads,
                                                           hint="pass e.g. selection_threads=2, or None for one per core"))
-        _set(self, "candidates", candidate_pairs(self.candidates, self.beta))
+        _set(self, "candidates", candidate_settings(self.candidates, self.beta))
 
     def replace(self, **changes: Any) -> HierarchyConfig:
         """A checked copy with ``changes``; a new ``beta`` keeps the candidates' other betas."""

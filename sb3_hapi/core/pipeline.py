@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from sb3_hapi.core.bounds import value_bounds
-from sb3_hapi.core.config import HierarchyConfig
+from sb3_hapi.core.config import Candidate, HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
 from sb3_hapi.core.goal import COST_FORM_GOAL_STEPS, cost_form_goal_reward, terminal_looks_like_failure, with_goal_reward
 from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo
@@ -93,6 +93,23 @@ def _timed(timings: dict[str, float], key: str, fn: Callable[[], Any]) -> Any:
             timings[key] = timings.get(key, 0.0) + seconds
 
 
+#: A candidate's solver: ``(width_scale, gamma)``, ``gamma=None`` for the model's own discount.
+SolverKey = tuple[float, float | None]
+
+
+def candidate_label(candidate: Candidate) -> str:
+    """``beta=0.3, width_scale=1`` and, where the candidate sets one, ``gamma=0.9``."""
+    beta, scale, gamma = candidate
+    return f"beta={beta:g}, width_scale={scale:g}" + ("" if gamma is None else f", gamma={gamma:g}")
+
+
+def candidate_solver(solver: ApiSolver, width_scale: float, gamma: float | None,
+                     width_solver: Callable[[float], ApiSolver] | None) -> ApiSolver:
+    """``solver`` with its kernel widths scaled by ``width_scale`` (through ``width_solver``) and its discount set."""
+    scaled = solver if width_scale == 1.0 or width_solver is None else width_solver(width_scale)
+    return scaled if gamma is None or gamma == scaled.gamma else replace(scaled, gamma=gamma)
+
+
 def flat_tree(q_function: QFunction, info: PolicyIterationInfo, values: np.ndarray, batch: SampleBatch) -> DecompositionTree:
     """A one-node tree acting with ``q_function`` everywhere: the flat API fit as a tree."""
     n_actions = int(q_function.weights.shape[0])
@@ -100,36 +117,37 @@ def flat_tree(q_function: QFunction, info: PolicyIterationInfo, values: np.ndarr
                                        np.bincount(batch.actions, minlength=n_actions))])
 
 
-def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: HierarchyConfig,
+def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config: HierarchyConfig,
                    rngs: list[np.random.Generator], timings: dict[str, float] | None = None,
                    flat: list[DecompositionTree] | None = None,
                    progress: Callable[[str], None] | None = None) -> list[DecompositionTree]:
-    """One tree per ``(beta, width_scale)`` candidate of ``config`` on ``batch``.
+    """One tree per ``(beta, width_scale, gamma)`` candidate of ``config`` on ``batch``.
 
-    Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.core.tree.fit_root`); the first
-    candidate draws from ``rngs[0]`` exactly as a single fit would, so it is the tree ``selection=None`` gives.
-    ``timings`` receives ``root_s`` (the roots) and ``candidate_<i>_s`` (each tree's growth after its root). A
-    ``flat`` list receives the one-node tree of the first candidate's root: flat API (KLSPI) on the same samples.
+    Candidates with the same solver (kernel widths and discount) share one root fit
+    (:func:`~sb3_hapi.core.tree.fit_root`); the first candidate draws from ``rngs[0]`` exactly as a single fit would,
+    so it is the tree ``selection=None`` gives. ``timings`` receives ``root_s`` (the roots) and ``candidate_<i>_s``
+    (each tree's growth after its root). A ``flat`` list receives the one-node tree of the first candidate's root:
+    flat API (KLSPI) on the same samples.
     """
     timings = {} if timings is None else timings
     candidates = list(config.candidates)
-    groups: dict[float, list[int]] = {}
-    for i, (_, scale) in enumerate(candidates):
-        groups.setdefault(scale, []).append(i)
+    groups: dict[SolverKey, list[int]] = {}
+    for i, (_, scale, gamma) in enumerate(candidates):
+        groups.setdefault((scale, gamma), []).append(i)
     threads = config.selection_threads or min(len(candidates), os.cpu_count() or 1)
     trees: list[DecompositionTree | None] = [None] * len(candidates)
 
-    def root_of(scale: float) -> RootFit | None:
+    def root_of(key: SolverKey) -> RootFit | None:
         if not config.shared_features:
             return None
-        return _timed(timings, "root_s", lambda: fit_root(batch, solvers[scale], rngs[groups[scale][0]]))
+        return _timed(timings, "root_s", lambda: fit_root(batch, solvers[key], rngs[groups[key][0]]))
 
     def grow(i: int, root: RootFit | None) -> DecompositionTree:
-        beta, scale = candidates[i]
-        tree = _timed(timings, f"candidate_{i}_s", lambda: grow_tree(batch, solvers[scale], rngs[i], config, beta,
-                                                                     None, root))
+        beta, scale, gamma = candidates[i]
+        tree = _timed(timings, f"candidate_{i}_s", lambda: grow_tree(batch, solvers[scale, gamma], rngs[i], config,
+                                                                     beta, None, root))
         if progress is not None:
-            progress(f"candidate {i + 1}/{len(candidates)} (beta={beta:g}, width_scale={scale:g}): {len(tree)} nodes, "
+            progress(f"candidate {i + 1}/{len(candidates)} ({candidate_label(candidates[i])}): {len(tree)} nodes, "
                      f"{tree.nodes[0].q_function.features.n_features} features, {timings[f'candidate_{i}_s']:.1f} s")
         return tree
 
@@ -139,11 +157,11 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
         run: Callable[..., Any] = pool.map if pool is not None else map
         for scales in batches:
             roots = dict(zip(scales, run(root_of, scales), strict=True))
-            first = roots.get(candidates[0][1])
+            first = roots.get(candidates[0][1:])
             if flat is not None and first is not None:  # the root of the model's own widths is the flat fit
                 flat.append(flat_tree(first.q_function, first.info, first.values, batch))
             members = [i for scale in scales for i in groups[scale]]
-            grown = run(lambda i, roots=roots: grow(i, roots[candidates[i][1]]), members)
+            grown = run(lambda i, roots=roots: grow(i, roots[candidates[i][1:]]), members)
             for i, tree in zip(members, grown, strict=True):
                 trees[i] = tree
             del roots, grown
@@ -168,19 +186,19 @@ def select_tree(batch: SampleBatch, trees: list[DecompositionTree], config: Hier
     steps, exact = _timed(timings, "rollouts_s", lambda: predicted_steps(
         model, [tree.predict for tree in trees], jittered(starts, span), horizon))
     chosen, ranked = choose(steps, horizon), informative(steps, horizon)
-    labels = [*config.candidates, *[(None, 1.0)] * (len(trees) - len(config.candidates))]  # then the flat fit
+    labels = [*config.candidates, *[(None, 1.0, None)] * (len(trees) - len(config.candidates))]  # then the flat fit
     # predicted_steps: mean over the (jittered) starts that reach the goal in the model; a lower bound where not exact
     report = [
-        {"beta": beta, "width_scale": scale, "flat": beta is None, "nodes": len(tree), "chosen": i == chosen,
+        {"beta": beta, "width_scale": scale, "gamma": gamma, "flat": beta is None, "nodes": len(tree), "chosen": i == chosen,
          "informative_model": ranked, "predicted_failures": int((row > horizon).sum()), "exact": bool(ok.all()),
          "predicted_steps": float(row[row <= horizon].mean()) if (row <= horizon).any() else None,
          "first_start_steps": int(row[0]) if row[0] <= horizon else None, "first_start_exact": bool(ok[0])}
-        for i, ((beta, scale), tree, row, ok) in enumerate(zip(labels, trees, steps, exact, strict=True))
+        for i, ((beta, scale, gamma), tree, row, ok) in enumerate(zip(labels, trees, steps, exact, strict=True))
     ]
     return chosen, report
 
 
-def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: HierarchyConfig, rng: np.random.Generator,
+def choose_tree(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config: HierarchyConfig, rng: np.random.Generator,
                 starts: np.ndarray, seed: int, horizon: int, result: FitResult,
                 progress: Callable[[str], None] | None = None) -> DecompositionTree:
     """The model-based choice (beyond the paper): fit every candidate, keep the one with the fewest predicted steps.
@@ -215,15 +233,16 @@ def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: Hie
         return replace(solver, feature_spec=FixedFeatureSpec(trees[chosen].nodes[0].q_function.features))
 
     if chosen >= len(config.candidates):  # the flat fit, refitted on the whole batch
-        q_function, info = _timed(result.timings, "refit_s", lambda: reusing(solvers[1.0]).solve(batch, rngs[0]))
+        q_function, info = _timed(result.timings, "refit_s", lambda: reusing(solvers[1.0, None]).solve(batch, rngs[0]))
         result.notes.append(f"the candidates were compared on {len(compared)} of the {len(batch)} samples; the chosen "
                             "flat fit was refitted on all of them")
         return flat_tree(q_function, info, q_function.value(batch.obs), batch)
-    beta, scale = config.candidates[chosen]
+    beta, scale, gamma = config.candidates[chosen]
     result.notes.append(f"the {len(config.candidates)} candidate trees were compared on {len(compared)} of the "
-                        f"{len(batch)} samples (a random subsample); the chosen one (beta={beta:g}, width_scale={scale:g}) "
-                        "was refitted on all of them")
-    return _timed(result.timings, "refit_s", lambda: grow_tree(batch, reusing(solvers[scale]), rngs[chosen], config, beta))
+                        f"{len(batch)} samples (a random subsample); the chosen one "
+                        f"({candidate_label(config.candidates[chosen])}) was refitted on all of them")
+    return _timed(result.timings, "refit_s", lambda: grow_tree(batch, reusing(solvers[scale, gamma]), rngs[chosen], config,
+                                                               beta))
 
 
 def fit_tree(
@@ -278,12 +297,12 @@ def fit_tree(
                                            q_function, info, np.bincount(batch.actions, minlength=n_actions))])
     elif hierarchy.selection == "model" and len(hierarchy.candidates) > 1 and batch.terminated.sum() >= MIN_MODEL_GOALS \
             and len(starts := _timed(result.timings, "starts_s", lambda: episode_starts(batch))):
-        solvers = {scale: solver if scale == 1.0 or width_solver is None else width_solver(scale)
-                   for _, scale in hierarchy.candidates}
+        solvers = {(scale, gamma): candidate_solver(solver, scale, gamma, width_solver)
+                   for _, scale, gamma in hierarchy.candidates}
         say(f"fitting {len(hierarchy.candidates)} candidate trees and the flat fit on {len(batch)} samples")
         tree = choose_tree(batch, solvers, hierarchy, rng, starts, seed, horizon, result, progress)
         kept = next(c for c in result.selection_report or [] if c["chosen"])
-        label = "the flat fit" if kept["flat"] else f"beta={kept['beta']:g}, width_scale={kept['width_scale']:g}"
+        label = "the flat fit" if kept["flat"] else candidate_label((kept["beta"], kept["width_scale"], kept["gamma"]))
         say(f"kept {label}: {len(tree)} nodes (stopped: {tree.stop_reason or 'flat'}), "
             f"{kept['predicted_failures']} predicted failures")
     else:  # one tree, or nothing to choose between (no start or goal to count steps between)
