@@ -126,6 +126,19 @@ def test_the_suite_runs_in_quick_mode(tmp_path) -> None:  # type: ignore[no-unty
     assert "| point2d | tune |" in text and "KLSPI (same samples)" in text
 
 
+def test_the_suite_runs_what_ifs_beside_the_defaults(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from benchmarks.suite.__main__ import main
+
+    records, out = tmp_path / "g.jsonl", tmp_path / "g.md"
+    main(["--quick", "--tasks", "point2d", "--starts", "2", "--records", str(records), "--out", str(out), "--workers", "1",
+          "--hklspi-kwargs", '{"gamma": 0.97, "selection": null}'])
+    rows = [json.loads(line) for line in records.read_text().splitlines()]
+    assert [r["kwargs"] for r in rows if r["algo"] == "hklspi"] == [{"gamma": 0.97, "selection": None}]
+    assert 'HKLSPI(env, seed=s, **{"gamma": 0.97, "selection": null}).learn()' in out.read_text()
+
+
 def test_the_mountain_car_grid_optima_are_the_searched_ones() -> None:
     """sb3_hapi's known per-start optima come from benchmarks/suite/optima.py (one start checked here)."""
     from benchmarks.suite.optima import RESOLUTIONS, mountain_car_optima

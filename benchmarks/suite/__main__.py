@@ -5,6 +5,7 @@
     python -m benchmarks.suite --algos hklspi --split held-out
     python -m benchmarks.suite --algos dqn ppo --deep-budget 100000
     python -m benchmarks.suite --report-only
+    python -m benchmarks.suite --hklspi-kwargs '{"gamma": 0.97}' --records /tmp/g97.jsonl --out /tmp/g97.md
 
 Each run is one line of ``benchmarks/records/suite.jsonl`` (``--quick``: ``suite_quick.jsonl``); an interrupted
 run resumes. HKLSPI runs ``HKLSPI(env, seed=s).learn()`` exactly as a user would (``--budget N``:
@@ -16,6 +17,7 @@ hyperparameters at ``--deep-budget`` steps. The reference of a task is its exact
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from collections.abc import Sequence
@@ -43,6 +45,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--starts", type=int, default=20)
     parser.add_argument("--budget", type=int, default=None, help="HKLSPI: learn(total_timesteps=N); default learn()")
     parser.add_argument("--deep-budget", type=int, default=100_000)
+    parser.add_argument("--hklspi-kwargs", type=json.loads, default=None, help="HKLSPI constructor arguments as JSON "
+                        "(KLSPI gets those it accepts): a what-if beside the defaults; pair it with --records and --out")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="two tasks, 1 seed, 5 starts, 3,000-step budget")
     parser.add_argument("--records", type=Path, default=None)
@@ -75,7 +79,8 @@ def runs(args: argparse.Namespace) -> list[dict[str, Any]]:
             out.append({"task": reference, "algo": "reference", "seed": 0, "budget": None, "starts": args.starts})
         for algo in args.algos:
             budget = args.budget if algo == "hklspi" else args.deep_budget
-            out += [{"task": key, "algo": algo, "seed": s, "budget": budget, "starts": args.starts}
+            extra = {"kwargs": args.hklspi_kwargs} if algo == "hklspi" and args.hklspi_kwargs else {}
+            out += [{"task": key, "algo": algo, "seed": s, "budget": budget, "starts": args.starts, **extra}
                     for s in range(args.seeds)]
     return out
 
@@ -105,8 +110,11 @@ def _cell(records: Sequence[dict[str, Any]], success: str, steps: str, per_start
 def report(records: Sequence[dict[str, Any]], command: str) -> str:
     """Markdown: one summary table over the tasks, then each task's table."""
     done = [r for r in records if r.get("status", "ok") != "failed"]
-    lines = ["# Goal-task suite at the defaults", "", f"Command: `{command}`", "",
-             "HKLSPI is `HKLSPI(env, seed=s).learn()` (no other argument); KLSPI is fitted on HKLSPI's samples "
+    settings = sorted({json.dumps(r["kwargs"], sort_keys=True) for r in done if r.get("kwargs")})
+    hklspi = f"HKLSPI(env, seed=s, **{' or '.join(settings)}).learn()" if settings else "HKLSPI(env, seed=s).learn()"
+    lines = ["# Goal-task suite" + (" (not at the defaults)" if settings else " at the defaults"), "",
+             f"Command: `{command}`", "",
+             f"HKLSPI is `{hklspi}`" + ("" if settings else " (no other argument)") + "; KLSPI is fitted on HKLSPI's samples "
              "(paired); DQN and PPO use SB3's default hyperparameters (their budget: the env steps of their rows). "
              "Success: share of greedy rollouts from the evaluation starts "
              "that reach the goal, with a 95% Wilson interval over all rollouts; steps: mean over the successful "

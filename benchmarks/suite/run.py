@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import time
 import warnings
 from typing import Any
@@ -79,11 +80,11 @@ def _rank(steps: list[int | None]) -> tuple[int, float]:
     return (-len(reached), float(np.mean(reached)) if reached else np.inf)
 
 
-def _hapi(task: Task, seed: int, budget: int | None, n_starts: int) -> dict[str, Any]:
+def _hapi(task: Task, seed: int, budget: int | None, n_starts: int, kwargs: dict[str, Any]) -> dict[str, Any]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         start = time.perf_counter()
-        model = HKLSPI(make_env(task), seed=seed).learn(budget)
+        model = HKLSPI(make_env(task), seed=seed, **kwargs).learn(budget)
         learn_s = time.perf_counter() - start
     buffer = model.replay_buffer
     assert buffer is not None
@@ -93,7 +94,9 @@ def _hapi(task: Task, seed: int, budget: int | None, n_starts: int) -> dict[str,
                               "warnings": sorted({str(w.message)[:160] for w in caught if "HAPI" in type(w.message).__name__})}
     record.update(evaluate(model, task, n_starts))
     start = time.perf_counter()
-    flat = KLSPI(make_env(task), seed=seed).fit(buffer)  # paired: the same samples
+    accepted = inspect.signature(KLSPI).parameters
+    flat_kwargs = {name: value for name, value in kwargs.items() if name in accepted}
+    flat = KLSPI(make_env(task), seed=seed, **flat_kwargs).fit(buffer)  # paired: the same samples
     flat_result = evaluate(flat, task, n_starts)
     record.update({"klspi_fit_s": time.perf_counter() - start, "klspi_success": flat_result["success"],
                    "klspi_steps": flat_result["steps"], "klspi_per_start": flat_result["per_start"]})
@@ -114,11 +117,12 @@ def _deep(algo: str, task: Task, seed: int, budget: int, n_starts: int) -> dict[
 
 
 def run_record(run: dict[str, Any]) -> dict[str, Any]:
-    """The record of one sweep entry: ``{"task", "algo" ("reference", "hklspi", "dqn", "ppo"), "seed", "budget"}``."""
+    """The record of one sweep entry: ``{"task", "algo" ("reference", "hklspi", "dqn", "ppo"), "seed", "budget"}``
+    and, for HKLSPI, optional constructor ``"kwargs"``."""
     task = TASKS[run["task"]]
     gym.logger.min_level = 40
     if run["algo"] == "reference":
         return reference_record(task, run["starts"])
     if run["algo"] == "hklspi":
-        return _hapi(task, run["seed"], run["budget"], run["starts"])
+        return _hapi(task, run["seed"], run["budget"], run["starts"], run.get("kwargs") or {})
     return _deep(run["algo"], task, run["seed"], run["budget"], run["starts"])
