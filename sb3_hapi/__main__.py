@@ -37,10 +37,12 @@ def main(argv: list[str] | None = None) -> None:
     wall = time.perf_counter() - start
     result = goal_rollout(model, args.env, seed=args.seed)
     print(model.tree)
+    flat_name = "KLSPI" if isinstance(model, KLSPI) else "LSPI"  # the flat fit of HKLSPI is KLSPI, of HLSPI LSPI
     for i, c in enumerate(getattr(model, "selection_report", None) or []):  # the model-based choice among trees
         first = "n/a" if c["first_start_steps"] is None else c["first_start_steps"]
         mean = "n/a" if c["predicted_steps"] is None else f"{c['predicted_steps']:.1f}"
-        label = "flat (KLSPI on the same samples)" if c.get("flat") else f"beta={c['beta']:g} width_scale={c['width_scale']:g}"
+        label = f"flat ({flat_name} on the same samples)" if c.get("flat") else \
+            f"beta={c['beta']:g} width_scale={c['width_scale']:g}"
         print(f"candidate {i}: {label} nodes={c['nodes']} predicted steps: "
               f"from the start {first}{'' if c['first_start_exact'] else ' (at least)'}, over the displaced "
               f"starts {mean}{'' if c['exact'] else ' (at least)'}, failures {c['predicted_failures']}"

@@ -10,7 +10,6 @@ from __future__ import annotations
 import io
 import pathlib
 import time
-import warnings
 from collections.abc import Iterable
 from contextlib import AbstractContextManager, nullcontext
 from typing import Any, ClassVar, TypeVar
@@ -44,7 +43,7 @@ from sb3_hapi.core.config import HierarchyConfig, KernelConfig, SolverConfig, co
 from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_goal_task, grow_tree
 from sb3_hapi.core.solver import ApiSolver, FeatureSpec, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree
-from sb3_hapi.core.validation import HAPIWarning, check_integer
+from sb3_hapi.core.validation import check_integer, warn_at_caller
 from sb3_hapi.env_util import (
     check_finite_step,
     check_spaces,
@@ -385,7 +384,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
 
     def _warn(self, message: str) -> None:
         """A :class:`HAPIWarning` and the same line in the SB3 logger."""
-        warnings.warn(message, HAPIWarning, stacklevel=3)
+        warn_at_caller(message)  # at the user's learn()/fit() line, not inside SB3's loop
         self._ensure_logger().warn(message)
 
     # ------------------------------------------------------------------ learn, predict, save, load
@@ -489,7 +488,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                                 data.get("hierarchy") if not set(kwargs) & set(HIERARCHY_ARGUMENTS) else None)
         version_note = cls._version_note(path, data.get("saved_by"), [name for name in missing if name not in kwargs])
         if version_note is not None:
-            warnings.warn(version_note, HAPIWarning, stacklevel=2)
+            warn_at_caller(version_note)
         if env is not None:
             env = cls._wrap_env(make_env(env) if isinstance(env, str) else env, data.get("verbose", 0))
             check_same_spaces(data, env, path)

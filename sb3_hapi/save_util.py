@@ -20,7 +20,7 @@ import stable_baselines3
 from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_hapi.core.tree import DecompositionTree
-from sb3_hapi.core.validation import HAPIWarning
+from sb3_hapi.core.validation import warn_at_caller
 from sb3_hapi.policies import HAPIPolicy
 
 try:  # POSIX advisory locks tell a write under way from a killed one's leftover
@@ -206,9 +206,8 @@ def saved_data(raw: bytes, path: Any, cls: type, attributes: tuple[str, ...], hi
                 "writes")
         raise invalid(f"{what} (the file was edited or corrupted)")
     if sb3_version.split(".")[0] != stable_baselines3.__version__.split(".")[0]:
-        warnings.warn(f"the model in {path} was saved with stable-baselines3 {sb3_version}, this is "
-                      f"{stable_baselines3.__version__}: another major version, whose saved format may differ",
-                      HAPIWarning, stacklevel=3)
+        warn_at_caller(f"the model in {path} was saved with stable-baselines3 {sb3_version}, this is "
+                       f"{stable_baselines3.__version__}: another major version, whose saved format may differ")
     policy_class = data.get("policy_class")
     if not (isinstance(policy_class, type) and issubclass(policy_class, HAPIPolicy)):
         name = getattr(policy_class, "__name__", repr(policy_class))

@@ -192,7 +192,7 @@ def test_every_hapi_zoo_config_builds_its_algorithm(path: Path) -> None:
 
     algo = HAPI_ALGOS[path.stem.split("_")[0]]
     for env_id, entry in yaml.safe_load(path.read_text()).items():
-        kwargs = {k: v for k, v in entry.items() if k not in ("n_timesteps", "callback", "policy")}
+        kwargs = {k: v for k, v in entry.items() if k not in ("n_timesteps", "callback", "policy", "env_wrapper")}
         model = algo(entry["policy"], env_id, **kwargs)
         assert model.collection_episodes == entry.get("collection_episodes", model.collection_episodes)
 

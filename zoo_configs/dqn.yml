@@ -71,3 +71,21 @@ MountainCar3D-HAPI-v0:
   <<: *mountain_car
   n_timesteps: !!float 1e5
   exploration_fraction: 0.3
+
+# Gymnasium's Acrobot-v1 through GoalReward (-1 per step, +100 at the goal), as the HAPI entries; otherwise rl-zoo3
+# 2.9.2's tuned Acrobot-v1 entry (rl_zoo3/hyperparams/dqn.yml), unchanged: tuned on the raw reward, not on this one.
+Acrobot-v1:
+  env_wrapper: sb3_hapi.wrappers.GoalReward
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 6.3e-4
+  batch_size: 128
+  buffer_size: 50000
+  learning_starts: 0
+  gamma: 0.99
+  target_update_interval: 250
+  train_freq: 4
+  gradient_steps: -1
+  exploration_fraction: 0.12
+  exploration_final_eps: 0.1
+  policy_kwargs: "dict(net_arch=[256, 256])"

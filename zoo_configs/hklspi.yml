@@ -58,3 +58,42 @@ P3ATTracker-HAPI-v0:
   ald_threshold: 0.01
   beta: 0.3
   n_min: 50
+
+# Beyond the paper: the 3-D mountain car and Gymnasium's goal tasks. These entries collect as HKLSPI(...).learn()
+# does without total_timesteps: N episodes, and more until N of them reached the goal, at most 30,000 steps
+# (max_collection_steps); sb3_hapi.callbacks.GoalEpisodeBudget stops the run. On these tasks most early episodes
+# time out, so a plain episode count (StopTrainingOnMaxEpisodes) could stop before the samples hold a goal.
+# The 3-D car (4-D state, 5 actions, 2000-step limit): docs/results/generality.md measured HKLSPI at N = 20 (about
+# 28,000 steps, success 1.00, 5 min on one core) and N = 10 (15,500 steps, success 0.93).
+MountainCar3D-HAPI-v0:
+  n_timesteps: 30000              # max_collection_steps, an upper bound (see above)
+  policy: 'HAPIPolicy'
+  callback:
+    - sb3_hapi.callbacks.GoalEpisodeBudget:
+        episodes: 20
+        goal_episodes: 20
+  collection_episodes: 20
+
+# Gymnasium's MountainCar-v0 through rl-zoo3's env_wrapper: GoalReward gives -1 per step and +100 at the flag (the
+# paper's absorbing goal), no new env id. generality.md: HKLSPI at N = 30 (about 5,900 steps) succeeds 1.00.
+MountainCar-v0:
+  env_wrapper: sb3_hapi.wrappers.GoalReward
+  n_timesteps: 30000
+  policy: 'HAPIPolicy'
+  callback:
+    - sb3_hapi.callbacks.GoalEpisodeBudget:
+        episodes: 30
+        goal_episodes: 30
+  collection_episodes: 30
+
+# Gymnasium's Acrobot-v1 through GoalReward, with the library's collection defaults (N = 10). Measured so far only
+# on the raw Acrobot-v1 (docs/results/suite.md: HKLSPI about 5,200 steps, success 0.72): a starting point.
+Acrobot-v1:
+  env_wrapper: sb3_hapi.wrappers.GoalReward
+  n_timesteps: 30000
+  policy: 'HAPIPolicy'
+  callback:
+    - sb3_hapi.callbacks.GoalEpisodeBudget:
+        episodes: 10
+        goal_episodes: 10
+  collection_episodes: 10

@@ -55,3 +55,17 @@ MountainCar-v0:
 
 # The 3-D mountain car: the 2-D car's tuned settings, not tuned for it.
 MountainCar3D-HAPI-v0: *mountain_car
+
+# Gymnasium's Acrobot-v1 through GoalReward (-1 per step, +100 at the goal), as the HAPI entries; otherwise rl-zoo3
+# 2.9.2's tuned Acrobot-v1 entry (rl_zoo3/hyperparams/ppo.yml), unchanged: tuned on the raw reward, not on this one.
+Acrobot-v1:
+  env_wrapper: sb3_hapi.wrappers.GoalReward
+  normalize: true
+  n_envs: 16
+  n_timesteps: !!float 1e6
+  policy: 'MlpPolicy'
+  n_steps: 256
+  gae_lambda: 0.94
+  gamma: 0.99
+  n_epochs: 4
+  ent_coef: 0.0

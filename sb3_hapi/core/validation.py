@@ -3,16 +3,41 @@
 from __future__ import annotations
 
 import numbers
+import sys
+import warnings
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["HAPIWarning", "check_choice", "check_integer", "check_real", "numeric"]
+__all__ = ["HAPIWarning", "check_choice", "check_integer", "check_real", "numeric", "warn_at_caller"]
 
 
 class HAPIWarning(UserWarning):
     """Data or numerics that the algorithms handle but that deserve the user's attention."""
+
+
+def _library_folders() -> tuple[str, ...]:
+    """The package folders whose frames a warning skips: sb3-hapi's and Stable-Baselines3's."""
+    folders = [str(Path(__file__).resolve().parents[1])]
+    sb3 = sys.modules.get("stable_baselines3")
+    if sb3 is not None and sb3.__file__ is not None:
+        folders.append(str(Path(sb3.__file__).resolve().parent))
+    return tuple(folder + "/" for folder in folders)
+
+
+def warn_at_caller(message: str, category: type[Warning] = HAPIWarning) -> None:
+    """Issue ``message`` at the first frame outside sb3-hapi and Stable-Baselines3: the user's own call.
+
+    A warning raised during ``learn()`` sits under SB3's loop and callbacks, so no fixed ``stacklevel`` reaches the
+    user's line (``model.learn(...)`` in a script, a test, rl-zoo3's ``train``); the frames are walked instead.
+    """
+    folders = _library_folders()
+    frame, level = sys._getframe(1), 2  # level 2: the caller of this function
+    while frame.f_back is not None and str(Path(frame.f_code.co_filename).resolve()).startswith(folders):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, category, stacklevel=level)
 
 
 def _hint(hint: str) -> str:

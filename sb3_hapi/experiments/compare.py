@@ -87,7 +87,12 @@ __all__ = ["EVAL_ENVS", "MOUNTAIN_CAR_GRID", "NEAR_OPTIMAL_FACTOR", "REFERENCE_M
            "GoalCurveCallback", "Start", "evaluate_starts", "evaluation_starts", "is_near_optimal", "main", "make_eval_env",
            "near_optimal_reference", "parse_algo", "rollout_summary", "run_one", "run_task", "scale_budget", "write_report"]
 
-EPISODE_CALLBACK = "stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes"
+#: The callbacks of a config entry that end a run after a number of episodes, each with its episode-count arguments
+#: (the first one the budget's label and ``collection_episodes``).
+EPISODE_CALLBACKS: dict[str, tuple[str, ...]] = {
+    "stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes": ("max_episodes",),
+    "sb3_hapi.callbacks.GoalEpisodeBudget": ("episodes", "goal_episodes"),
+}
 
 
 
@@ -254,25 +259,27 @@ def load_config(conf_dir: Path, conf: str, env_id: str) -> dict[str, Any]:
     return copy.deepcopy(entry)
 
 
-def _episode_callbacks(config: Mapping[str, Any]) -> list[dict[str, Any]]:
+def _episode_callbacks(config: Mapping[str, Any]) -> list[tuple[dict[str, Any], tuple[str, ...]]]:
+    """The episode-budget callbacks of ``config``: each one's keyword arguments and its episode-count names."""
     callbacks = config.get("callback") or []
     callbacks = callbacks if isinstance(callbacks, list) else [callbacks]
-    return [entry for entry in callbacks if isinstance(entry, dict) and EPISODE_CALLBACK in entry]
+    return [(entry[name], counts) for entry in callbacks if isinstance(entry, dict)
+            for name, counts in EPISODE_CALLBACKS.items() if name in entry]
 
 
 def scale_budget(config: Mapping[str, Any], scale: float) -> dict[str, Any]:
     """A copy of ``config`` with its budget times ``scale``: ``n_timesteps``, and the episode count if it stops by episodes."""
     scaled = copy.deepcopy(dict(config))
     scaled["n_timesteps"] = max(1, round(float(config["n_timesteps"]) * scale))
-    for entry in _episode_callbacks(scaled):
-        kwargs = entry[EPISODE_CALLBACK]
-        kwargs["max_episodes"] = max(1, round(kwargs["max_episodes"] * scale))
-        scaled["collection_episodes"] = kwargs["max_episodes"]
+    for kwargs, counts in _episode_callbacks(scaled):
+        for count in counts:
+            kwargs[count] = max(1, round(kwargs[count] * scale))
+        scaled["collection_episodes"] = kwargs[counts[0]]
     return scaled
 
 
 def _budget_label(config: Mapping[str, Any]) -> str:
-    episodes = [entry[EPISODE_CALLBACK]["max_episodes"] for entry in _episode_callbacks(config)]
+    episodes = [kwargs[counts[0]] for kwargs, counts in _episode_callbacks(config)]
     return f"{episodes[0]} episodes" if episodes else f"{int(config['n_timesteps'])} steps"
 
 

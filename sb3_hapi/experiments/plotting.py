@@ -282,10 +282,10 @@ def plot_local_policies_1d(
     _pyplot()  # fail early, naming the extra, when matplotlib is missing
     from matplotlib.patches import Patch
 
+    tree = _as_tree(tree)  # a model (its fitted tree) or a tree, as every plot takes
     n_actions = _n_actions(tree)
     if len(action_names) != n_actions:
         raise ValueError(f"action_names has {len(action_names)} names, the tree has {n_actions} actions")
-    tree = _as_tree(tree)
     obs, x, order = _sorted_1d(states)
     local = tree.local_policies(obs)  # (n_nodes, m)
     combined = tree.predict(obs)

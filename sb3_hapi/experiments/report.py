@@ -144,7 +144,10 @@ def _plot(series: list[dict[str, Any]], out: Path, env_id: str, max_steps: float
         ax.set_ylabel(ylabel)
         ax.set_title(env_id)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        else:  # no run reached the goal: nothing drawn, and an empty legend would only warn
+            ax.text(0.5, 0.5, "no successful run", transform=ax.transAxes, ha="center", va="center", color="grey")
         path = out / name
         save_figure_atomic(fig, path, dpi=120)  # a full disk or a kill leaves the previous plot whole
         plt.close(fig)
