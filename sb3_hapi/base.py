@@ -16,7 +16,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.logger import Logger, configure
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -37,7 +37,7 @@ from sb3_hapi.arguments import (
     validate,
 )
 from sb3_hapi.buffers import batch_from_buffer, check_batch, check_buffer_memory, newest_rows
-from sb3_hapi.callbacks import FinalFitCallback, GoalEpisodeBudget, dispatch_tree_event, prepend_callbacks
+from sb3_hapi.callbacks import FinalFitCallback, FitProgressBar, GoalEpisodeBudget, dispatch_tree_event, prepend_callbacks
 from sb3_hapi.collection import DEFAULT_STICKY_STEPS, CollectionConfig, OnlineCollection, StickyEpsilonGreedy
 from sb3_hapi.core.config import HierarchyConfig, KernelConfig, SolverConfig, config_fields
 from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_goal_task, grow_tree
@@ -190,12 +190,13 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self._explore = StickyEpsilonGreedy(self.n_envs, int(self.action_space.n), self.exploration_rate,  # type: ignore
                                             sticky, np.random.default_rng([self._rng_seed, 2]))
         self._collector: OnlineCollection | None = None
+        self._progress_bar: FitProgressBar | None = None  # learn(progress_bar=True)'s bar, while learn() runs
         self._rows_seen = self._rows_added = 0
         self._fitted_at: int | None = getattr(self, "num_timesteps", 0)
         self.policy.tree = getattr(self, "tree", None)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_collector", "solver", "_explore", "last_fit"]
+        return [*super()._excluded_save_params(), "_collector", "solver", "_explore", "last_fit", "_progress_bar"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy"], []
@@ -319,7 +320,10 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         far, excess = outside_fraction(batch.obs, self.observation_space)
         # A refit for an evaluation draws from its own generator, so the final tree is the same with or without them.
         rng = np.random.default_rng([self._rng_seed, 5, self.num_timesteps]) if quiet else self._fit_rng
-        progress = self._progress_line if self.verbose >= 1 or getattr(self, "_progress", False) else None
+        bar = self._progress_bar
+        progress = self._fit_progress if self.verbose >= 1 or bar is not None else None
+        if bar is not None and not quiet:
+            bar.start_fit(len(batch))
         with self._blas_limit():
             result = fit_goal_task(batch, self.solver, self.hierarchy, rng, width_solver=self._solver,
                                    seed=self._rng_seed, horizon=min(self._horizon(), SELECTION_HORIZON),
@@ -341,6 +345,11 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self._fitted_at, self._fit_was_quiet = self.num_timesteps, quiet
         for stage, seconds in result.timings.items():
             self._time(f"fit_{stage}", seconds)
+        if bar is not None and quiet:  # an evaluation's refit during collection: back to collecting
+            bar.describe("collecting")
+        elif bar is not None:
+            bar.describe(f"fitted: {len(result.tree)} nodes (stopped: {result.tree.stop_reason or 'flat'}) in "
+                         f"{result.timings.get('total_s', 0.0):.1f} s")
         dispatch_tree_event(callback, tree=result.tree)
         record_fit(self._ensure_logger(), result, len(batch), self.timings)
         self._ensure_logger().dump(step=self.num_timesteps)
@@ -368,14 +377,31 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self.fit_batch(batch_from_buffer(replay_buffer), callback)
         return self
 
-    def _progress_line(self, message: str) -> None:
-        """One line of a long fit's progress (``verbose >= 1`` or ``progress_bar=True``), beside SB3's progress bar."""
-        try:
-            from tqdm import tqdm
-        except ImportError:  # tqdm comes with SB3's progress-bar extra
-            print(f"[hapi fit] {message}", flush=True)
-        else:
-            tqdm.write(f"[hapi fit] {message}")
+    def _fit_progress(self, message: str, *, passing: bool = False) -> None:
+        """A stage of a long fit: the progress bar's description (``progress_bar=True``) and, at ``verbose >= 1``, a
+        line per stage (the nodes grown, ``passing``, only on the bar)."""
+        if self._progress_bar is not None:
+            self._progress_bar.describe(f"fit: {message}")
+        if self.verbose >= 1 and not passing:
+            try:
+                from tqdm import tqdm
+            except ImportError:  # tqdm comes with SB3's progress-bar extra
+                print(f"[hapi fit] {message}", flush=True)
+            else:
+                tqdm.write(f"[hapi fit] {message}")
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        """SB3's callback set-up, with :class:`~sb3_hapi.callbacks.FitProgressBar` as the progress bar: it also
+        covers the final fit."""
+        if isinstance(callback, list):
+            callback = CallbackList(callback)
+        if not isinstance(callback, BaseCallback):
+            callback = ConvertCallback(callback)
+        self._progress_bar = FitProgressBar() if progress_bar else None
+        if self._progress_bar is not None:
+            callback = CallbackList([callback, self._progress_bar])
+        callback.init_callback(self)
+        return callback
 
     def _ensure_logger(self) -> Logger:
         if getattr(self, "_logger", None) is None:
@@ -417,7 +443,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             self._collector = None
             self._rows_seen = self._rows_added = 0
         # Ours first: the final fit runs before the user's callbacks see on_training_end.
-        self._callback, self._progress = prepend_callbacks(own, callback), progress_bar
+        self._callback = prepend_callbacks(own, callback)
         try:
             with self._blas_limit():
                 super().learn(total_timesteps, self._callback, log_interval, tb_log_name, reset_num_timesteps,
@@ -430,7 +456,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             self._collector = None
             raise
         finally:
-            self._callback = None
+            self._callback, self._progress_bar = None, None
         if (shortfall := budget.shortfall()) is not None:
             self._warn(shortfall)
         return self

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, EventCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, EventCallback, ProgressBarCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
 
-__all__ = ["FinalFitCallback", "GoalEpisodeBudget", "HAPICallback", "TreeRecorder", "dispatch_tree_event", "prepend_callbacks"]
+__all__ = ["FinalFitCallback", "FitProgressBar", "GoalEpisodeBudget", "HAPICallback", "TreeRecorder", "dispatch_tree_event",
+           "prepend_callbacks"]
 
 
 class HAPICallback(BaseCallback):
@@ -134,3 +135,35 @@ def prepend_callbacks(own: list[BaseCallback], callback: MaybeCallback) -> Callb
     if callback is not None and not isinstance(callback, BaseCallback):
         callback = ConvertCallback(callback)
     return CallbackList([*own, *([callback] if callback is not None else [])])
+
+
+class FitProgressBar(ProgressBarCallback):
+    """SB3's progress bar (``learn(progress_bar=True)``) over the collection and the final fit.
+
+    Collection fills the bar as SB3's does. When it ends before ``total_timesteps`` (an episode budget, whose step
+    budget is only an upper bound), the bar's total becomes the steps collected, so the bar ends full; its description
+    then shows the fit's stages (the candidates, each node as it is grown, the choice) and finally the fitted tree.
+    :attr:`stages` keeps every description shown, in order.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stages: list[str] = []
+
+    def _on_training_start(self) -> None:
+        super()._on_training_start()
+        self.describe("collecting")
+
+    def start_fit(self, n_samples: int) -> None:
+        """Collection is over: end its part of the bar at the steps collected, and say that the fit began."""
+        if self.pbar.n < (self.pbar.total or 0):
+            self.pbar.total = self.pbar.n
+            rich_progress = getattr(self.pbar, "_prog", None)  # tqdm.rich keeps its own copy of the total
+            if rich_progress is not None:
+                rich_progress.update(self.pbar._task_id, total=self.pbar.n)  # type: ignore[attr-defined]
+        self.describe(f"fitting on {n_samples:,} samples")
+
+    def describe(self, text: str) -> None:
+        """Show ``text`` as the bar's description (the stage under way)."""
+        self.stages.append(text)
+        self.pbar.set_description(text + " ")

@@ -10,7 +10,8 @@ __all__ = ["record_fit"]
 
 
 def record_fit(logger: Logger, result: FitResult, n_samples: int, timings: dict[str, float]) -> None:
-    """Record the tree's size, the diagnostics, the model-based choice and the stage times of ``result``."""
+    """Record the tree's size, the diagnostics, the model-based choice, the stage times of ``result`` (``time/fit_<stage>``)
+    and the model's collection and online times (``timings``)."""
     tree = result.tree
     thresholds = [n.threshold for n in tree.nodes if not n.is_last]
     logger.record("hapi/tree_nodes", len(tree))
@@ -31,4 +32,10 @@ def record_fit(logger: Logger, result: FitResult, n_samples: int, timings: dict[
         if chosen["predicted_steps"] is not None:
             logger.record("hapi/predicted_steps", chosen["predicted_steps"])
     logger.record("time/fit_s", result.timings.get("total_s", 0.0))
+    # Each stage of this fit (FitResult.timings: root_s, tree_s or candidates_s with candidate_<i>_s, selection_s,
+    # model_s, rollouts_s, refit_s, diagnostics_s, ...), so TensorBoard shows where a long fit spent its time.
+    for stage, seconds in result.timings.items():
+        if stage != "total_s":
+            logger.record(f"time/fit_{stage}", seconds)
     logger.record("time/collection_s", timings.get("collection_s", 0.0))
+    logger.record("time/online_s", timings.get("online_s", 0.0))  # the online estimate's re-solves during collection

@@ -155,3 +155,72 @@ def test_chain_fig5_writes_outside_docs_results_unless_told(tmp_path: Path, monk
     monkeypatch.setattr(sys, "argv", ["chain_fig5.py", "--update", "--out", str(tmp_path)])
     with pytest.raises(SystemExit):
         chain_fig5.main()
+
+
+# ------------------------------------------------------------------------------------ progress
+def test_the_progress_bar_ends_full_and_shows_the_fits_stages(monkeypatch: pytest.MonkeyPatch,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """An episode budget stops collection before its step bound: the bar still ends at 100% and names the fit's stages."""
+    pytest.importorskip("tqdm")
+    pytest.importorskip("rich")
+    import sb3_hapi.base
+    from sb3_hapi.callbacks import FitProgressBar
+
+    bars: list[FitProgressBar] = []
+
+    class Recorded(FitProgressBar):
+        def __init__(self) -> None:
+            super().__init__()
+            bars.append(self)
+
+    monkeypatch.setattr(sb3_hapi.base, "FitProgressBar", Recorded)
+    model = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=3, verbose=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.learn(progress_bar=True)
+    (bar,) = bars
+    assert bar.pbar.n == bar.pbar.total == model.num_timesteps < model.max_collection_steps
+    stages = bar.stages
+    assert stages[0] == "collecting" and stages[-1].startswith(f"fitted: {len(model.tree)} nodes")
+    assert any(s.startswith("fit: candidate ") and ": node " in s for s in stages)  # each node as it is grown
+    assert any(s.startswith("fit: choosing among") for s in stages) and any(s.startswith("fit: kept ") for s in stages)
+    captured = capsys.readouterr()
+    shown = captured.out + captured.err
+    assert "100%" in shown and "fitted: " in shown and "[hapi fit]" not in shown  # the stages are on the bar only
+
+
+@pytest.mark.parametrize("verbose", [0, 1])
+def test_verbose_0_says_nothing_of_the_fit_and_verbose_1_its_stages(verbose: int,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    model = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=3, verbose=verbose)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.learn()
+    captured = capsys.readouterr()
+    shown = captured.out + captured.err
+    if verbose == 0:
+        assert shown == ""
+    else:
+        lines = [line for line in shown.splitlines() if line.startswith("[hapi fit] ")]
+        assert any("candidate 1/" in line for line in lines) and any(" kept " in line for line in lines)
+        assert not any(": node " in line for line in lines)  # the nodes one by one only on a progress bar
+
+
+def test_the_logger_records_every_stage_of_the_fit(tmp_path: Path) -> None:
+    import csv
+
+    from stable_baselines3.common.logger import configure
+
+    model = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=3)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.learn()
+    model.logger.close()
+    with open(tmp_path / "progress.csv") as file:
+        last = list(csv.DictReader(file))[-1]
+    assert model.last_fit is not None
+    for stage in model.last_fit.timings:
+        key = "time/fit_s" if stage == "total_s" else f"time/fit_{stage}"
+        assert last[key] != "", key
+    assert {"time/fit_candidates_s", "time/fit_selection_s", "time/collection_s", "time/online_s"} <= set(last)

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -27,7 +27,14 @@ from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, inf
 from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root
 
-__all__ = ["FitResult", "NoTerminalSamples", "diagnose", "fit_goal_task", "fit_tree", "grow_tree"]
+__all__ = ["FitProgress", "FitResult", "NoTerminalSamples", "diagnose", "fit_goal_task", "fit_tree", "grow_tree"]
+
+
+class FitProgress(Protocol):
+    """Where a long fit reports its stages: one line per stage (the candidates, the choice, the tree), and with
+    ``passing=True`` the nodes as they are grown (a progress bar shows them; a log may skip them)."""
+
+    def __call__(self, message: str, *, passing: bool = False) -> None: ...
 
 #: The model-based choice needs at least this many terminal samples: with one, the k-NN model's terminal fit (over the
 #: 16 nearest successors) cannot predict a goal, every candidate fails in the model and the tie keeps the first one,
@@ -103,7 +110,7 @@ def flat_tree(q_function: QFunction, info: PolicyIterationInfo, values: np.ndarr
 def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: HierarchyConfig,
                    rngs: list[np.random.Generator], timings: dict[str, float] | None = None,
                    flat: list[DecompositionTree] | None = None,
-                   progress: Callable[[str], None] | None = None) -> list[DecompositionTree]:
+                   progress: FitProgress | None = None) -> list[DecompositionTree]:
     """One tree per ``(beta, width_scale)`` candidate of ``config`` on ``batch``.
 
     Candidates with the same kernel widths share one root fit (:func:`~sb3_hapi.core.tree.fit_root`); the first
@@ -126,8 +133,10 @@ def fit_candidates(batch: SampleBatch, solvers: dict[float, ApiSolver], config: 
 
     def grow(i: int, root: RootFit | None) -> DecompositionTree:
         beta, scale = candidates[i]
+        on_node = None if progress is None else \
+            lambda node: progress(f"candidate {i + 1}/{len(candidates)}: node {node.index + 1}", passing=True)
         tree = _timed(timings, f"candidate_{i}_s", lambda: grow_tree(batch, solvers[scale], rngs[i], config, beta,
-                                                                     None, root))
+                                                                     on_node, root))
         if progress is not None:
             progress(f"candidate {i + 1}/{len(candidates)} (beta={beta:g}, width_scale={scale:g}): {len(tree)} nodes, "
                      f"{tree.nodes[0].q_function.features.n_features} features, {timings[f'candidate_{i}_s']:.1f} s")
@@ -182,7 +191,7 @@ def select_tree(batch: SampleBatch, trees: list[DecompositionTree], config: Hier
 
 def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: HierarchyConfig, rng: np.random.Generator,
                 starts: np.ndarray, seed: int, horizon: int, result: FitResult,
-                progress: Callable[[str], None] | None = None) -> DecompositionTree:
+                progress: FitProgress | None = None) -> DecompositionTree:
     """The model-based choice (beyond the paper): fit every candidate, keep the one with the fewest predicted steps.
 
     Above :data:`SELECTION_MAX_SAMPLES` samples the candidates are compared on a random subsample of that size (from
@@ -204,6 +213,8 @@ def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: Hie
                                                                            result.timings, flat, progress))
     # The flat fit is a candidate too (last: a tie keeps a tree), so the choice never predicts worse than KLSPI.
     trees = [*trees, *flat[:1]]
+    if progress is not None:
+        progress(f"choosing among {len(trees)} fits: model rollouts", passing=True)
     chosen, result.selection_report = _timed(result.timings, "selection_s", lambda: select_tree(
         compared, trees, config, n_actions, horizon, result.timings, starts))
     if not result.selection_report[0]["informative_model"]:
@@ -211,6 +222,8 @@ def choose_tree(batch: SampleBatch, solvers: dict[float, ApiSolver], config: Hie
                             "rank them: the first candidate (the tree selection=None fits) was kept")
     if compared is batch:
         return trees[chosen]
+    if progress is not None:
+        progress(f"refitting the chosen fit on all {len(batch)} samples", passing=True)
     def reusing(solver: ApiSolver) -> ApiSolver:  # the compared fit's features, kept for the whole-batch refit
         return replace(solver, feature_spec=FixedFeatureSpec(trees[chosen].nodes[0].q_function.features))
 
@@ -237,7 +250,7 @@ def fit_tree(
     horizon: int = SELECTION_HORIZON,
     on_node: Callable[[TreeNode], None] | None = None,
     flat_fallback: bool = False,
-    progress: Callable[[str], None] | None = None,
+    progress: FitProgress | None = None,
 ) -> FitResult:
     """Fit the final tree on ``batch``: HAPI's decomposition when ``hierarchy`` is given, else one flat API fit.
 
@@ -251,9 +264,9 @@ def fit_tree(
     """
     start = time.perf_counter()
 
-    def say(message: str) -> None:
+    def say(message: str, passing: bool = False) -> None:
         if progress is not None:
-            progress(message)
+            progress(message, passing=passing)
 
     if len(batch) == 0:
         raise ValueError("no samples to fit: collect some (learn) or pass a non-empty replay buffer")
@@ -273,9 +286,12 @@ def fit_tree(
             "terminal_reward= explicitly")
     n_actions = solver.n_actions
     if hierarchy is None or undecomposable:
+        say(f"flat fit on {len(batch)} samples", passing=True)
         q_function, info = _timed(result.timings, "root_s", lambda: solver.solve(batch, rng))
         tree = DecompositionTree([TreeNode(0, 0, -np.inf, len(batch), 0, float(q_function.value(batch.obs).max()),
                                            q_function, info, np.bincount(batch.actions, minlength=n_actions))])
+        say(f"flat fit on {len(batch)} samples: {q_function.features.n_features} features, {info.iterations} "
+            f"iterations ({info.stop_reason})")
     elif hierarchy.selection == "model" and len(hierarchy.candidates) > 1 and batch.terminated.sum() >= MIN_MODEL_GOALS \
             and len(starts := _timed(result.timings, "starts_s", lambda: episode_starts(batch))):
         solvers = {scale: solver if scale == 1.0 or width_solver is None else width_solver(scale)
@@ -288,9 +304,11 @@ def fit_tree(
             f"{kept['predicted_failures']} predicted failures")
     else:  # one tree, or nothing to choose between (no start or goal to count steps between)
         # fit_root then decompose from it is the same tree as decompose alone; timed apart (root_s, tree_s)
+        say(f"tree on {len(batch)} samples: root", passing=True)
         root = _timed(result.timings, "root_s", lambda: fit_root(batch, solver, rng)) if hierarchy.shared_features \
             else None
-        tree = _timed(result.timings, "tree_s", lambda: grow_tree(batch, solver, rng, hierarchy, hierarchy.beta, None,
+        grown = None if progress is None else lambda node: progress(f"tree: node {node.index + 1}", passing=True)
+        tree = _timed(result.timings, "tree_s", lambda: grow_tree(batch, solver, rng, hierarchy, hierarchy.beta, grown,
                                                                   root))
         say(f"tree on {len(batch)} samples: {len(tree)} nodes (stopped: {tree.stop_reason or 'flat'}), "
             f"{tree.nodes[0].q_function.features.n_features} features")
