@@ -224,3 +224,77 @@ def test_the_logger_records_every_stage_of_the_fit(tmp_path: Path) -> None:
         key = "time/fit_s" if stage == "total_s" else f"time/fit_{stage}"
         assert last[key] != "", key
     assert {"time/fit_candidates_s", "time/fit_selection_s", "time/collection_s", "time/online_s"} <= set(last)
+
+
+# ------------------------------------------------------------------------------------ docs and examples
+def _example(name: str) -> object:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"example_{name}", ROOT / "examples" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize(("name", "args"), [
+    ("train_and_inspect", ["--episodes", "2"]),
+    ("own_env", ["--steps", "1500"]),
+    ("plotting", ["--episodes", "2"]),
+    ("zoo_and_compare", ["--quick"]),
+])
+def test_every_example_runs_on_a_tiny_budget(name: str, args: list[str], tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    if name == "plotting":
+        pytest.importorskip("matplotlib")
+    if name == "zoo_and_compare":
+        pytest.importorskip("rl_zoo3")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # tiny budgets: the fits warn that the samples hold few goals
+        _example(name).main([*args, "--out", str(tmp_path)])  # type: ignore[attr-defined]
+    out = capsys.readouterr().out
+    expected = {"train_and_inspect": "saved and reloaded", "own_env": "KLSPI: ", "plotting": "wrote 5 figures",
+                "zoo_and_compare": "| HKLSPI |"}[name]
+    assert expected in out
+    assert sorted(p.name for p in (ROOT / "examples").glob("*.py")) == sorted(
+        f"{n}.py" for n in ("train_and_inspect", "own_env", "plotting", "zoo_and_compare"))  # each one tested here
+
+
+def test_the_results_page_links_every_result_file_and_shows_every_figure() -> None:
+    import re
+
+    page = (ROOT / "docs" / "guide" / "results.rst").read_text()
+    linked = set(re.findall(r"<\.\./results/([^>]+)>", page))
+    shown = set(re.findall(r"\.\. figure:: \.\./results/(\S+)", page))
+    results = ROOT / "docs" / "results"
+    files = {str(p.relative_to(results)) for p in results.rglob("*") if p.is_file()}
+    assert files - linked == set(), "result files the results page does not link"
+    assert {f for f in files if f.endswith(".png")} - shown == set(), "figures the results page does not show"
+    assert linked <= files, "links to result files that do not exist"
+
+
+def test_the_guide_explains_every_stop_reason() -> None:
+    """Every stop reason the code can write (tree growth and policy iteration) has an entry in the guide."""
+    import re
+
+    tree_source = (ROOT / "sb3_hapi" / "core" / "tree.py").read_text()
+    stops = re.search(r"stops = \{(.*?)\}\n", tree_source, re.S)
+    assert stops is not None
+    tree_reasons = set(re.findall(r'"(\w+)":', stops.group(1))) | set(re.findall(r'stop_reason = "(\w+)"', tree_source))
+    lstdq_source = (ROOT / "sb3_hapi" / "core" / "lstdq.py").read_text()
+    iteration_reasons = set(re.findall(r'reason(?:, change)? = "(\w+)"', lstdq_source))
+    assert {"n_min", "empty_split"} <= tree_reasons and {"converged", "cycled"} <= iteration_reasons
+    guide = (ROOT / "docs" / "guide" / "algorithms.rst").read_text()
+    section = guide[guide.index(".. _stop-reasons:"):guide.index(".. _plotting:")]
+    missing = [reason for reason in sorted(tree_reasons | iteration_reasons) if f"``{reason}``\n" not in section]
+    assert not missing, f"stop reasons the guide does not explain: {missing}"
+
+
+def test_the_guide_says_collection_episodes_counts_per_env() -> None:
+    guide = (ROOT / "docs" / "guide" / "algorithms.rst").read_text()
+    assert "count episodes *per environment*" in guide and "12 episodes, not 3" in guide
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env("Chain-HAPI-v0", n_envs=2, seed=0)
+    model = HKLSPI(env, seed=0, collection_episodes=2, goal_episodes=0, learning_starts=10**6).learn()
+    assert model._episode_num >= 4  # 2 envs x 2 episodes each, counted over both
