@@ -187,6 +187,11 @@ def test_the_progress_bar_ends_full_and_shows_the_fits_stages(monkeypatch: pytes
     captured = capsys.readouterr()
     shown = captured.out + captured.err
     assert "100%" in shown and "fitted: " in shown and "[hapi fit]" not in shown  # the stages are on the bar only
+    plain = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=3, verbose=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        plain.learn()
+    assert str(plain.tree) == str(model.tree)  # the bar changes no result
 
 
 @pytest.mark.parametrize("verbose", [0, 1])
