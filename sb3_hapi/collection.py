@@ -32,7 +32,7 @@ class CollectionConfig:
     #: ``None``: the default, 10.
     sticky_steps: int | None = DEFAULT_STICKY_STEPS
     #: ``learn()`` without ``total_timesteps`` collects this many episodes (per env) ...
-    collection_episodes: int = 10
+    collection_episodes: int = 25
     #: ... and more until this many of them (per env) reached the goal (``None``: ``collection_episodes``; 0: exactly
     #: ``collection_episodes`` episodes, the paper's protocol) ...
     goal_episodes: int | None = None

@@ -24,7 +24,7 @@ def quiet_hapi_warnings():
 
 @pytest.fixture(scope="session")
 def mountain_car_models() -> dict[int, HKLSPI]:
-    """HKLSPI learned on mountain car per seed (the default 10 collection episodes, about 3 s each).
+    """HKLSPI learned on mountain car per seed (the default 25 collection episodes, about 6 s each).
 
     Learned once per session and shared by test_learn, test_predict, test_save_load and test_tree,
     which only read them (predict, save, compare weights).

@@ -37,11 +37,11 @@ def test_hklspi_reaches_the_goal_for_most_seeds(mountain_car_models) -> None:
 
 def test_default_budget_is_collection_episodes(mountain_car_models) -> None:
     model = mountain_car_models[0]
-    assert model.collection_episodes == 10 and model._episode_num == 10
+    assert model.collection_episodes == 25 and model._episode_num == 25
     lengths = [info["l"] for info in model.ep_info_buffer]
     buffer = model.replay_buffer
-    assert len(lengths) == 10 and buffer.size() == sum(lengths) == model.num_timesteps
-    assert buffer.dones[: buffer.size(), 0].sum() == 10
+    assert len(lengths) == 25 and buffer.size() == sum(lengths) == model.num_timesteps
+    assert buffer.dones[: buffer.size(), 0].sum() == 25
     assert buffer.dones[buffer.size() - 1, 0] == 1.0  # the last transition of the last episode is in
     assert model.tree is not None and len(model.tree) > 1
 
