@@ -1,7 +1,7 @@
 """Train one algorithm on one environment and print the greedy policy's result.
 
-    python -m sb3_hapi                       # HKLSPI on MountainCar-HAPI-v0, 10 collection episodes
-    python -m sb3_hapi --algo klspi --seed 3 --episodes 20
+    python -m sb3_hapi                       # HKLSPI on MountainCar-HAPI-v0 at the defaults (25 collection episodes)
+    python -m sb3_hapi --algo klspi --seed 3 --episodes 10   # the paper's N = 10
 """
 
 from __future__ import annotations
@@ -25,7 +25,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--algo", choices=sorted(ALGOS), default="hklspi")
     parser.add_argument("--env", default="MountainCar-HAPI-v0", help="a registered id (listed below) or any Gymnasium id")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--episodes", type=int, default=10, help="collection episodes (the paper's N)")
+    parser.add_argument("--episodes", type=int, default=None, help="collection episodes (the paper's N = 10; default: "
+                        "the algorithm's collection_episodes)")
     parser.add_argument("--save", default=None, help="save the trained model to this path")
     args = parser.parse_args(argv)
     if args.save:  # before training: a save that fails afterwards would lose the model
@@ -34,7 +35,8 @@ def main(argv: list[str] | None = None) -> None:
         except OSError as error:
             parser.error(f"--save {args.save}: {error}")
     start = time.perf_counter()
-    model = ALGOS[args.algo](args.env, seed=args.seed, collection_episodes=args.episodes).learn()
+    budget = {} if args.episodes is None else {"collection_episodes": args.episodes}
+    model = ALGOS[args.algo](args.env, seed=args.seed, **budget).learn()
     wall = time.perf_counter() - start
     result = goal_rollout(model, args.env, seed=args.seed)
     print(model.tree)
@@ -53,7 +55,7 @@ def main(argv: list[str] | None = None) -> None:
                                         "not above the others)" if result.terminated else
                                         f" (no goal within {result.steps} steps)")
     print(
-        f"{args.algo.upper()} on {args.env} (seed {args.seed}, {args.episodes} collection episodes, "
+        f"{args.algo.upper()} on {args.env} (seed {args.seed}, {model.collection_episodes} collection episodes, "
         f"{model.num_timesteps} samples): success={result.success}{ended} "
         f"steps_to_goal={result.steps if result.success else 'n/a'} "
         f"time={wall:.2f}s (collection {model.collection_time:.2f}s, fitting {model.fit_time:.2f}s)"
