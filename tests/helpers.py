@@ -94,3 +94,17 @@ def assert_same_tree(a: DecompositionTree, b: DecompositionTree) -> None:
 def random_states(space: spaces.Box, n: int = 1000, seed: int = 0) -> np.ndarray:
     space = spaces.Box(space.low, space.high, dtype=np.float32, seed=seed)
     return np.stack([space.sample() for _ in range(n)])
+
+
+class OneStepEnv(gym.Env):
+    """An env with the given spaces whose every step ends the episode (for construction tests)."""
+
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        self.observation_space, self.action_space = observation_space, action_space
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[object, dict]:
+        super().reset(seed=seed)
+        return self.observation_space.sample(), {}
+
+    def step(self, action: object) -> tuple[object, float, bool, bool, dict]:
+        return self.observation_space.sample(), 0.0, True, False, {}

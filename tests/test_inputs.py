@@ -8,27 +8,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from helpers import CHAIN_KERNEL, MC, Walk, chain_buffer
+from helpers import CHAIN_KERNEL, MC, OneStepEnv, Walk, chain_buffer
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from hapi_envs.chain import chain_transitions
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, HAPIWarning, replay_buffer_from_arrays
 
-
 # -------------------------------------------------------------------------------------------------------- spaces
-class TinyEnv(gym.Env):
-    """A one-step env with the given spaces (only construction is tested)."""
-
-    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space):
-        self.observation_space, self.action_space = observation_space, action_space
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        return self.observation_space.sample(), 0.0, True, False, {}
 
 
 BOX = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -43,7 +30,7 @@ BOX = spaces.Box(-1.0, 1.0, (2,), np.float32)
 @pytest.mark.parametrize("algo", [KLSPI, HLSPI])
 def test_unsupported_spaces_fail_at_construction(algo, observation_space, action_space, match) -> None:
     with pytest.raises(ValueError, match=match):
-        algo("HAPIPolicy", TinyEnv(observation_space, action_space))
+        algo("HAPIPolicy", OneStepEnv(observation_space, action_space))
 
 
 @pytest.mark.parametrize(("observation_space", "action_space", "match"), [

@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from helpers import CHAIN, CHAIN_KERNEL, MC, chain_buffer, load_benchmark
+from helpers import CHAIN, CHAIN_KERNEL, MC, OneStepEnv, chain_buffer, load_benchmark
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_hapi
@@ -29,20 +29,6 @@ from sb3_hapi import HKLSPI, KLSPI, HAPIWarning, replay_buffer_from_arrays
 from sb3_hapi.evaluation import goal_rollout
 
 pytestmark = pytest.mark.usefixtures("quiet_hapi_warnings")  # see conftest.py
-
-
-class OneStepEnv(gym.Env):
-    """An env with the given spaces whose every step ends the episode (only construction is tested)."""
-
-    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space):
-        self.observation_space, self.action_space = observation_space, action_space
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        return self.observation_space.sample(), 0.0, True, False, {}
 
 
 class RewardsEnv(gym.Env):
@@ -398,27 +384,11 @@ def test_case19_the_wrap_warning_names_the_users_buffer_size() -> None:
         model.learn(total_timesteps=400)
 
 
-class HugeReward(gym.Env):
-    """Reward 1e300 (finite, beyond float32) at the third step."""
-
-    observation_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
-    action_space = spaces.Discrete(2)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.t = 0
-        return np.zeros(1, np.float32), {}
-
-    def step(self, action):
-        self.t += 1
-        return np.zeros(1, np.float32), 1e300 if self.t == 3 else -1.0, False, self.t >= 20, {}
-
-
 def test_case20_a_finite_reward_beyond_float32_is_named_as_it_was() -> None:
     """A reward of 1e300 was reported as the env having returned inf (SB3's float32 cast overflowed)."""
     with pytest.raises(ValueError, match=r"the environment returned the reward 1e\+300 at step 3 \(episode 1\), beyond "
                                          r"float32's range.*where it became inf. Scale the rewards down"):
-        KLSPI(HugeReward(), seed=0).learn(total_timesteps=50)
+        KLSPI(RewardsEnv([-1.0, -1.0, 1e300] + [-1.0] * 17), seed=0).learn(total_timesteps=50)
 
 
 def test_case21_a_bad_save_path_fails_before_training(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
