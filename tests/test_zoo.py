@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -74,6 +75,63 @@ def test_zoo_monitor_files_record_success_for_plot_train(zoo_run: Path, tmp_path
                              str(zoo_run), "-y", "success", "-w", "1"], cwd=tmp_path, capture_output=True, text=True,
                             timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
     assert result.returncode == 0, result.stderr[-3000:]
+
+
+def _curve_points() -> list[int]:
+    """The number of points of every line in the open matplotlib figures."""
+    import matplotlib.pyplot as plt
+
+    return [len(line.get_xdata()) for number in plt.get_fignums() for axes in plt.figure(number).axes
+            for line in axes.get_lines()]
+
+
+def test_rl_zoo_plots_draw_a_hapi_runs_learning_curve(zoo_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    """The zoo run is evaluated after 1, 2, 4 and 8 collection episodes and on its final policy, and rl-zoo3's own
+    plot_train, all_plots and plot_from_file draw curves of it (they draw nothing for a single evaluation, and
+    plot_from_file nothing for a single run: a second seed is trained beside it)."""
+    pytest.importorskip("seaborn")
+    pytest.importorskip("pytablewriter")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    monkeypatch.setattr(plt, "show", lambda *args, **kwargs: None)
+    run = zoo_run / "hklspi" / f"{ENV}_1"
+    lengths = [int(row.split(",")[1]) for row in (run / "0.monitor.csv").read_text().strip().splitlines()[2:]]
+    evaluations = np.load(run / "evaluations.npz")
+    assert list(evaluations["timesteps"]) == list(np.cumsum(lengths)[[0, 1, 3, 7, 9]])
+    assert evaluations["results"].shape == (5, 5)  # 5 evaluations of rl-zoo3's 5 episodes
+    logs = tmp_path / "logs"
+    shutil.copytree(zoo_run, logs)
+    _python("-m", "sb3_hapi.zoo", "train", "--algo", "hklspi", "--env", ENV, "--conf-file", str(CONFIGS / "hklspi_paper.yml"),
+            "-f", str(logs), "--seed", "1", cwd=ROOT)
+    plt.close("all")
+    main(["plot_train", "--algo", "hklspi", "--env", ENV, "-f", str(logs)])  # no -w: a window that fits 10 episodes
+    assert max(_curve_points(), default=0) >= 2
+    plt.close("all")
+    main(["all_plots", "-a", "hklspi", "-e", ENV, "-f", str(logs), "--no-display", "-o", str(tmp_path / "results")])
+    assert max(_curve_points(), default=0) == 5
+    assert "0.0 +/- 0.0" not in capsys.readouterr().out
+    plt.close("all")
+    main(["plot_from_file", "-i", str(tmp_path / "results.pkl"), "-o", str(tmp_path / "scores"), "--format", "png"])
+    assert max(_curve_points(), default=0) == 5 and (tmp_path / "scores").is_file()
+    plt.close("all")
+
+
+def test_the_plot_train_window_fits_the_shortest_run(tmp_path: Path) -> None:
+    from sb3_hapi.experiments.zoo import episode_window, milestone_reached
+
+    for name, episodes in (("MountainCar-HAPI-v0_1", 10), ("MountainCar-HAPI-v0_2", 25), ("Other-v0_1", 2)):
+        folder = tmp_path / "hklspi" / name
+        folder.mkdir(parents=True)
+        rows = "".join(f"-1.0,1,{i}.0\n" for i in range(episodes))
+        (folder / "0.monitor.csv").write_text('#{"t_start": 0.0, "env_id": "x"}\nr,l,t\n' + rows)
+    assert episode_window(["--algo", "hklspi", "--env", ENV, "-f", str(tmp_path)]) == 5
+    assert episode_window(["--algo", "dqn", "--env", ENV, "-f", str(tmp_path)]) == 100  # no runs: rl-zoo3's window
+    assert [n for n in range(1, 20) if milestone_reached(n - 1, n)] == [1, 2, 4, 8, 16]
+    assert milestone_reached(2, 5) and not milestone_reached(4, 7)  # two envs finishing at once
 
 
 def test_zoo_enjoy_replays_the_trained_model(zoo_run: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -19,12 +19,15 @@ layout, ``logs/<algo>/<env>_<n>/<env>.zip`` beside ``<env>/config.yml``. What th
   strings (a float needs a dot, ``1.0e-3``), so a numeric hyperparameter of a HAPI algorithm (and ``n_timesteps``)
   written as a numeric string is converted with ``float``/``int`` (:func:`hapi_numbers`); any other string is
   passed on as written, for the algorithm's own check to reject;
-- evaluation callbacks that score a HAPI model once, on its final policy at the end of ``learn()``: an evaluation
-  during collection would refit the whole tree on the samples so far (correct, but about one fit per evaluation).
+- evaluation callbacks that score a HAPI model at collection milestones (when 1, 2, 4, 8, ... episodes have
+  finished, the tree refitted on the samples so far) and on its final policy at the end of ``learn()``, so that
+  rl-zoo3's plots get a learning curve at the cost of a few refits;
+- ``plot_train`` with an episode window that fits the runs it plots (see :func:`episode_window`).
 """
 
 from __future__ import annotations
 
+import argparse
 import functools
 import importlib
 import inspect
@@ -36,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import optuna
 import rl_zoo3.exp_manager
 import rl_zoo3.train
@@ -45,6 +49,7 @@ from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from rl_zoo3.utils import ALGOS
 from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.monitor import LoadMonitorResultsError, load_results
 
 import sb3_hapi  # noqa: F401  (registers the HAPI environments with gymnasium)
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI
@@ -57,8 +62,10 @@ __all__ = [
     "HapiExperimentManager",
     "HapiTrialEvalCallback",
     "convert_hapi_params",
+    "episode_window",
     "hapi_numbers",
     "main",
+    "milestone_reached",
     "pruning_objective",
     "numeric_parameters",
     "register",
@@ -198,29 +205,44 @@ def pruning_objective(objective: Callable[[optuna.Trial], float]) -> Callable[[o
 
 
 class _FinalPolicyEvaluation(EvalCallback):
-    """For a HAPI model: no evaluation during collection, one of the final policy at the end of ``learn()``.
+    """For a HAPI model: evaluations at collection milestones and one of the final policy at the end of ``learn()``.
 
-    An evaluation during collection would refit the HAPI tree on the samples so far (about one fit each); the
-    policy worth scoring (and saving as ``best_model.zip``) is the one fitted after the last sample. Other models
-    are evaluated as rl-zoo3 does.
+    A HAPI model is evaluated when the collection episodes finished so far (over all envs) reach 1, 2, 4, 8, ...
+    (:func:`milestone_reached`), on the tree refitted on the samples so far, and once more on the final policy
+    (unless the last milestone already evaluated those samples). So ``evaluations.npz`` holds a short learning curve,
+    which rl-zoo3's ``all_plots`` and ``plot_from_file`` draw (they skip runs with a single evaluation), and a few
+    refits cost what a log-spaced curve needs. ``eval_freq`` keeps rl-zoo3's meaning for other models; for a HAPI
+    model only ``eval_freq <= 0`` matters (no evaluation). Other models are evaluated as rl-zoo3 does.
     """
 
-    _final_evaluated_at: int | None = None
+    #: Whether a HAPI model is evaluated at the collection milestones (else only its final policy).
+    milestones: bool = True
+    _evaluated_at: int | None = None
+    _episodes: int = 0
 
     def _on_step(self) -> bool:
-        if isinstance(self.model, ApiAlgorithm):
-            return True
-        return super()._on_step()
+        if not isinstance(self.model, ApiAlgorithm):
+            return super()._on_step()
+        finished = int(np.sum(self.locals.get("dones", 0)))
+        reached = milestone_reached(self._episodes, self._episodes + finished)
+        self._episodes += finished
+        if self.milestones and reached and self.eval_freq > 0:
+            return self._evaluate_now()
+        return True
+
+    def _evaluate_now(self) -> bool:
+        """EvalCallback's evaluation (log, ``evaluations.npz``, best model) at this step, whatever ``eval_freq``."""
+        self._evaluated_at = self.num_timesteps
+        eval_freq, self.eval_freq = self.eval_freq, 1  # EvalCallback evaluates when n_calls % eval_freq == 0
+        try:
+            return EvalCallback._on_step(self)
+        finally:
+            self.eval_freq = eval_freq
 
     def _on_training_end(self) -> None:
         # rl-zoo3 calls on_training_end of its first callback a second time: evaluate once per model state.
-        if isinstance(self.model, ApiAlgorithm) and self.eval_freq > 0 and self._final_evaluated_at != self.num_timesteps:
-            self._final_evaluated_at = self.num_timesteps
-            eval_freq, self.eval_freq = self.eval_freq, 1  # EvalCallback evaluates when n_calls % eval_freq == 0
-            try:
-                EvalCallback._on_step(self)
-            finally:
-                self.eval_freq = eval_freq
+        if isinstance(self.model, ApiAlgorithm) and self.eval_freq > 0 and self._evaluated_at != self.num_timesteps:
+            self._evaluate_now()
             self._on_final_evaluation()
         super()._on_training_end()
 
@@ -228,12 +250,20 @@ class _FinalPolicyEvaluation(EvalCallback):
         """Called after the final policy's evaluation (``last_mean_reward`` holds its mean reward)."""
 
 
+def milestone_reached(before: int, after: int) -> bool:
+    """Whether the episode count passed a power of two (1, 2, 4, ...) going from ``before`` to ``after``."""
+    return after > 0 and 1 << (after.bit_length() - 1) > before
+
+
 class HapiEvalCallback(_FinalPolicyEvaluation):
-    """rl-zoo3's evaluation callback (``--eval-freq``); a HAPI model is evaluated once, on its final policy."""
+    """rl-zoo3's evaluation callback (``--eval-freq``); a HAPI model is evaluated at the collection milestones (1, 2,
+    4, ... episodes) and on its final policy."""
 
 
 class HapiTrialEvalCallback(_FinalPolicyEvaluation, TrialEvalCallback):
     """rl-zoo3's Optuna trial callback; a HAPI model reports one value to the trial, its final policy's mean reward."""
+
+    milestones = False
 
     def _on_final_evaluation(self) -> None:
         self.eval_idx += 1
@@ -364,6 +394,31 @@ def _with_config(args: list[str]) -> list[str]:
     return args
 
 
+#: rl-zoo3's plot_train window (episodes), kept where every plotted run has at least twice as many episodes.
+PLOT_TRAIN_WINDOW = 100
+
+
+def episode_window(args: list[str]) -> int:
+    """``plot_train``'s rolling window for the runs that ``args`` select: rl-zoo3's 100 episodes, or half the episodes
+    of the shortest run where that is fewer (plot_train draws nothing for a run shorter than its window, and a HAPI
+    run collects tens of episodes), at least 1."""
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("-a", "--algo", default="")
+    parser.add_argument("-e", "--env", nargs="+", default=[])
+    parser.add_argument("-f", "--exp-folder", default="")
+    known, _ = parser.parse_known_args(args)
+    log_path = Path(known.exp_folder) / known.algo
+    runs = [run for run in log_path.iterdir() if run.is_dir() and any(env in run.name for env in known.env)] \
+        if log_path.is_dir() else []
+    counts = []
+    for run in runs:
+        try:
+            counts.append(len(load_results(str(run))))
+        except LoadMonitorResultsError:
+            continue
+    return max(1, min([PLOT_TRAIN_WINDOW, *(count // 2 for count in counts)]))
+
+
 def main(argv: list[str] | None = None) -> None:
     """``python -m sb3_hapi.zoo SCRIPT [rl-zoo3 flags]``: register, then run rl-zoo3's own SCRIPT."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -372,6 +427,8 @@ def main(argv: list[str] | None = None) -> None:
     script, rest = argv[0], argv[1:]
     if script == "train":
         rest = _with_config(rest)
+    if script == "plot_train" and not {"-w", "--episode-window"} & set(rest):
+        rest = [*rest, "--episode-window", str(episode_window(rest))]
     if script in ("train", "enjoy") and "--num-threads" not in rest:
         rest = ["--num-threads", "1", *rest]
     register()
