@@ -21,7 +21,7 @@ from stable_baselines3.common.logger import Logger, configure
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, TrainFreq
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, TrainFreq, TrainFrequencyUnit
 from stable_baselines3.common.utils import should_collect_more_steps
 from stable_baselines3.common.vec_env import VecEnv
 from threadpoolctl import threadpool_limits
@@ -241,40 +241,53 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     def collect_rollouts(self, env: VecEnv, callback: BaseCallback, train_freq: TrainFreq,  # type: ignore[override]
                          replay_buffer: ReplayBuffer, action_noise: ActionNoise | None = None, learning_starts: int = 0,
                          log_interval: int | None = None) -> RolloutReturn:
-        """SB3's collection loop, with each transition stored (and episode counted) before the callbacks run.
+        """SB3's collection loop (``OffPolicyAlgorithm.collect_rollouts`` of stable-baselines3 2.9.2, line by line), with
+        the callbacks at the end of each step instead of right after ``env.step``.
 
         SB3 stores after ``callback.on_step()``, so a callback that stops training (the episode budget's
-        :class:`~sb3_hapi.callbacks.GoalEpisodeBudget`) would drop the last transition: the goal that ends the run.
+        :class:`~sb3_hapi.callbacks.GoalEpisodeBudget`) would drop the last transition, the goal that ends the run,
+        and not count its episode.
+        Beside SB3's body: the step's observations and rewards are checked (:func:`~sb3_hapi.env_util.check_finite_step`),
+        an env's held exploratory action ends with its episode (SB3 resets that env's action noise), and the loop's
+        time is recorded (``timings["collection_s"]``). SDE and action noise do not apply (discrete actions).
         """
         start = time.perf_counter()
-        n_steps = n_episodes = 0
+        self.policy.set_training_mode(False)
+        num_collected_steps, num_collected_episodes = 0, 0
+        assert isinstance(env, VecEnv), "You must pass a VecEnv"
+        assert train_freq.frequency > 0, "Should at least collect one step or episode."
+        if env.num_envs > 1:
+            assert train_freq.unit == TrainFrequencyUnit.STEP, "You must use only one env when doing episodic training."
         callback.on_rollout_start()
         try:
-            while should_collect_more_steps(train_freq, n_steps, n_episodes):
+            while should_collect_more_steps(train_freq, num_collected_steps, num_collected_episodes):
                 actions, buffer_actions = self._sample_action(learning_starts, action_noise, env.num_envs)
                 new_obs, rewards, dones, infos = env.step(actions)
                 check_finite_step(new_obs, rewards, infos, f"step {self.num_timesteps // env.num_envs + 1}",
                                   self._episode_num + 1, env)
                 self.num_timesteps += env.num_envs
-                n_steps += 1
+                num_collected_steps += 1
+                # (SB3 runs the callbacks here; they run at the end of the step instead.)
                 self._update_info_buffer(infos, dones)
                 self._store_transition(replay_buffer, buffer_actions, new_obs, rewards, dones, infos)  # type: ignore[arg-type]
                 self._rows_added += 1
                 self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-                for done in dones:
+                self._on_step()
+                for idx, done in enumerate(dones):
                     if done:
-                        n_episodes += 1
+                        num_collected_episodes += 1
                         self._episode_num += 1
-                        self._explore.reset()
+                        self._explore.reset(idx)  # SB3: action_noise.reset(indices=[idx])
                         if log_interval is not None and self._episode_num % log_interval == 0:
                             self.dump_logs()
                 callback.update_locals(locals())
                 if not callback.on_step():
-                    return RolloutReturn(n_steps * env.num_envs, n_episodes, continue_training=False)
+                    return RolloutReturn(num_collected_steps * env.num_envs, num_collected_episodes,
+                                         continue_training=False)
         finally:
             self._time("collection_s", time.perf_counter() - start)
         callback.on_rollout_end()
-        return RolloutReturn(n_steps * env.num_envs, n_episodes, continue_training=True)
+        return RolloutReturn(num_collected_steps * env.num_envs, num_collected_episodes, continue_training=True)
 
     def _new_samples(self) -> SampleBatch | None:
         """Transitions stored since the last call; when the buffer wrapped, only those it still holds (no duplicates)."""

@@ -99,9 +99,12 @@ class StickyEpsilonGreedy:
         self.left = np.zeros(n_envs, dtype=np.int64)
         self.action = np.zeros(n_envs, dtype=np.int64)
 
-    def reset(self) -> None:
-        """Drop the held actions (at an episode's end)."""
-        self.left[:] = 0
+    def reset(self, index: int | None = None) -> None:
+        """Drop env ``index``'s held action at its episode's end (``None``: every env's)."""
+        if index is None:
+            self.left[:] = 0
+        else:
+            self.left[index] = 0
 
     def __call__(self, obs: np.ndarray, greedy: Callable[[np.ndarray], np.ndarray] | None) -> np.ndarray:
         """Actions ``(n_envs,)`` for observations ``(n_envs, d)``; held random actions while ``greedy`` is None."""

@@ -199,3 +199,19 @@ def test_same_seed_reproduces_across_processes_and_seeds_differ() -> None:
     assert child.returncode == 0
     assert here == there
     assert here["0"][1] != here["1"][1] and here["0"][2] != here["1"][2]
+
+
+def test_an_episode_end_drops_only_its_own_envs_held_action() -> None:
+    """With ``n_envs=2``, env 0 ending an episode at every step does not cut env 1's held exploratory actions."""
+    from gymnasium import spaces
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from tests.helpers import OneStepEnv, Walk
+
+    env = DummyVecEnv([lambda: OneStepEnv(spaces.Box(-1.0, 1.0, (1,), np.float32), spaces.Discrete(2)), Walk])
+    model = HKLSPI(env, seed=0, sticky_steps=50, learning_starts=10**6).learn(total_timesteps=80)
+    actions = model.replay_buffer.actions[: model.replay_buffer.pos, :, 0]
+    changes = (np.diff(actions, axis=0) != 0).sum(axis=0)
+    # env 1 holds for ~50 steps at a time, cut by its own 20-step episodes; resampled at every step of env 0, its
+    # actions would change about every other step, as env 0's do
+    assert changes[1] <= 5 and changes[0] >= 20, changes
