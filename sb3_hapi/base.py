@@ -37,7 +37,15 @@ from sb3_hapi.arguments import (
     validate,
 )
 from sb3_hapi.buffers import batch_from_buffer, check_batch, check_buffer_memory, newest_rows
-from sb3_hapi.callbacks import FinalFitCallback, FitProgressBar, GoalEpisodeBudget, dispatch_tree_event, prepend_callbacks
+from sb3_hapi.callbacks import (
+    FitProgressBar,
+    GoalEpisodeBudget,
+    RefreshForSB3Tools,
+    TrainingEndAfterFit,
+    dispatch_tree_event,
+    prepend_callbacks,
+    walk_callbacks,
+)
 from sb3_hapi.collection import DEFAULT_STICKY_STEPS, CollectionConfig, OnlineCollection, StickyEpsilonGreedy
 from sb3_hapi.core.config import HierarchyConfig, KernelConfig, SolverConfig, config_fields
 from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_goal_task, grow_tree
@@ -71,9 +79,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
 
     Subclasses name their feature config (``feature_config``) and whether the final fit decomposes (``hierarchical``).
     Hyperparameters are keyword arguments checked by :meth:`validate_hyperparameters`, the one gate for the
-    constructor, ``load(**kwargs)`` and rl-zoo3 YAML. Whenever SB3 tools look at the model during ``learn()``
-    (``predict``, e.g. from ``EvalCallback``, and ``save``, e.g. from ``CheckpointCallback``), the final tree is
-    refitted on the samples so far, so they see the model ``learn()`` would return at that point.
+    constructor, ``load(**kwargs)`` and rl-zoo3 YAML. ``learn()`` collects (SB3's loop), then fits the final tree;
+    just before SB3's ``EvalCallback`` evaluates or ``CheckpointCallback`` saves during ``learn()``, the tree is
+    refitted on the samples so far (:meth:`refresh_tree`), so they see the model ``learn()`` would return there.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"HAPIPolicy": HAPIPolicy, "MlpPolicy": HAPIPolicy}
@@ -98,7 +106,6 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     resolve_growth: float = CollectionConfig.resolve_growth
     blas_threads: int | None = CollectionConfig.blas_threads
     hierarchy: HierarchyConfig
-    _callback: CallbackList | None = None
 
     def __init__(self, policy: str | type[HAPIPolicy] | GymEnv = "HAPIPolicy", env: GymEnv | str | None = None, *,
                  policy_kwargs: dict[str, Any] | None = None, tensorboard_log: str | None = None, verbose: int = 0,
@@ -128,6 +135,11 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         #: What the last :meth:`save` recorded (a loaded model: what its file recorded): ``{"sb3_hapi": version,
         #: "hyperparameters": {name: value}}``; ``None`` before the first save.
         self.saved_by: dict[str, Any] | None = None
+        self._callback: TrainingEndAfterFit | None = None  # learn()'s callbacks, while learn() runs
+        self._progress_bar: FitProgressBar | None = None  # learn(progress_bar=True)'s bar, while learn() runs
+        self._fitted_at: int | None = None  # num_timesteps of the last fit
+        self._fit_was_quiet = False  # whether the last fit was refresh_tree()'s (no warnings or tree events)
+        self._warned_wrap = False  # the full-buffer warning is given once
         if _init_setup_model:
             self._setup_model()
 
@@ -190,10 +202,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self._explore = StickyEpsilonGreedy(self.n_envs, int(self.action_space.n), self.exploration_rate,  # type: ignore
                                             sticky, np.random.default_rng([self._rng_seed, 2]))
         self._collector: OnlineCollection | None = None
-        self._progress_bar: FitProgressBar | None = None  # learn(progress_bar=True)'s bar, while learn() runs
         self._rows_seen = self._rows_added = 0
-        self._fitted_at: int | None = getattr(self, "num_timesteps", 0)
-        self.policy.tree = getattr(self, "tree", None)
+        self._fitted_at = self.num_timesteps
+        self.policy.tree = self.tree
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_collector", "solver", "_explore", "last_fit", "_progress_bar"]
@@ -203,7 +214,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
 
     def _blas_limit(self) -> AbstractContextManager[Any]:
         """Cap BLAS threads while fitting: the systems are small and extra threads only contend for cores."""
-        if getattr(self, "blas_threads", None) is None:
+        if self.blas_threads is None:
             return nullcontext()
         return threadpool_limits(limits=self.blas_threads, user_api="blas")
 
@@ -292,7 +303,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     def _new_samples(self) -> SampleBatch | None:
         """Transitions stored since the last call; when the buffer wrapped, only those it still holds (no duplicates)."""
         assert self.replay_buffer is not None
-        if self._rows_added > self.replay_buffer.buffer_size and not getattr(self, "_warned_wrap", False):
+        if self._rows_added > self.replay_buffer.buffer_size and not self._warned_wrap:
             self._warned_wrap = True
             # SB3 splits buffer_size over the envs: its buffer_size is the steps per env
             per_env = f", {self.replay_buffer.buffer_size} steps of each of the {self.n_envs} envs" if self.n_envs > 1 else ""
@@ -342,13 +353,14 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                                    seed=self._rng_seed, horizon=min(self._horizon(), SELECTION_HORIZON),
                                    on_node=lambda node: dispatch_tree_event(callback, node=node),
                                    flat_fallback=flat_fallback, progress=progress)
-        messages = result.warnings
         if far > 0.01:  # far-off observations make every feature ~0, which the value warnings would blame on rewards
             messages = [f"{far:.0%} of the observations lie far outside the observation space {self.observation_space} "
                         f"(up to {excess:.3g} ranges beyond its bounds): the features, built for that space, are ~0 "
                         "there, so the fitted policy is nearly constant. Rescale the observations with a gymnasium "
                         "wrapper, or give the env an observation space that covers them",
-                        *[m for m in messages if "<= 0" not in m]]
+                        *[w.message for w in result.warnings if w.kind != "no_split_value"]]
+        else:
+            messages = [w.message for w in result.warnings]
         for message in messages if not quiet else []:
             self._warn(message)
         for note in result.notes:
@@ -368,14 +380,28 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self._ensure_logger().dump(step=self.num_timesteps)
         return result.tree
 
-    def _refresh(self, final: bool = False) -> None:
-        """Refit the final tree on the buffer when it holds samples the current tree was not fitted on."""
-        stale = self._fitted_at is None or self.num_timesteps > self._fitted_at
-        stale = stale or (final and getattr(self, "_fit_was_quiet", False))  # the final fit warns, an evaluation's not
-        if stale and self.replay_buffer is not None and (self.replay_buffer.full or self.replay_buffer.pos > 0):
-            # Tree events (HAPICallback) belong to the final fit; an evaluation's refit reports none.
-            self._fit(batch_from_buffer(self.replay_buffer), getattr(self, "_callback", None) if final else None,
-                      flat_fallback=True, quiet=not final)
+    def refresh_tree(self) -> None:
+        """Refit the tree on the samples collected so far, when some arrived since the last fit: the model ``learn()``
+        would return at this step. ``learn()`` calls it just before SB3's ``EvalCallback`` evaluates and
+        ``CheckpointCallback`` saves; call it from a callback of your own that evaluates or saves the model.
+
+        The refit warns nothing, reports no tree events (those belong to the final fit) and draws from its own
+        generator, so the final tree is the same with or without such refits. A tree fitted before the first goal is
+        a single flat node.
+        """
+        if self._fitted_at is None or self.num_timesteps > self._fitted_at:
+            self._fit_buffer(final=False)
+
+    def _final_fit(self) -> None:
+        """The final fit of ``learn()``: the tree on the whole replay buffer, with its warnings and tree events (unless
+        the last fit was already the final one on these samples)."""
+        if self._fitted_at is None or self.num_timesteps > self._fitted_at or self._fit_was_quiet:
+            self._fit_buffer(final=True)
+
+    def _fit_buffer(self, final: bool) -> None:
+        if self.replay_buffer is not None and (self.replay_buffer.full or self.replay_buffer.pos > 0):
+            self._fit(batch_from_buffer(self.replay_buffer), self._callback if final else None, flat_fallback=True,
+                      quiet=not final)
 
     def fit_batch(self, batch: SampleBatch, callback: BaseCallback | None = None) -> DecompositionTree:
         """Fit the final policy on ``batch``: the decomposition (HLSPI/HKLSPI) or one flat API (LSPI/KLSPI).
@@ -404,20 +430,22 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                 tqdm.write(f"[hapi fit] {message}")
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
-        """SB3's callback set-up, with :class:`~sb3_hapi.callbacks.FitProgressBar` as the progress bar: it also
-        covers the final fit."""
+        """SB3's callback set-up, with :class:`~sb3_hapi.callbacks.FitProgressBar` as the progress bar (it also covers
+        the final fit) and every ``on_training_end`` after the final fit (:class:`~sb3_hapi.callbacks.TrainingEndAfterFit`)."""
         if isinstance(callback, list):
             callback = CallbackList(callback)
         if not isinstance(callback, BaseCallback):
             callback = ConvertCallback(callback)
         self._progress_bar = FitProgressBar() if progress_bar else None
-        if self._progress_bar is not None:
-            callback = CallbackList([callback, self._progress_bar])
-        callback.init_callback(self)
-        return callback
+        self._callback = TrainingEndAfterFit([callback, *([self._progress_bar] if self._progress_bar else [])])
+        for own in walk_callbacks(callback):
+            if isinstance(own, RefreshForSB3Tools):
+                own.set_tools(callback)
+        self._callback.init_callback(self)
+        return self._callback
 
     def _ensure_logger(self) -> Logger:
-        if getattr(self, "_logger", None) is None:
+        if getattr(self, "_logger", None) is None:  # SB3 creates its logger in learn()
             self.set_logger(configure(None, ["stdout"] if self.verbose >= 1 else []))
         return self.logger
 
@@ -430,7 +458,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     def learn(self: SelfApiAlgorithm, total_timesteps: int | None = None, callback: MaybeCallback = None,  # type: ignore
               log_interval: int = 4, tb_log_name: str = "run", reset_num_timesteps: bool = True,
               progress_bar: bool = False) -> SelfApiAlgorithm:
-        """Collect samples adaptively, then fit the final policy on the whole buffer.
+        """Collect samples adaptively (SB3's loop), then fit the final policy on the whole buffer; the HAPI callbacks
+        get the final tree (``on_tree``) and then every callback its ``on_training_end``.
 
         :param total_timesteps: environment steps to collect; ``None`` (default) collects ``collection_episodes``
             episodes per environment (the paper's N, 10), and more until ``goal_episodes`` of them reached the goal,
@@ -441,7 +470,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                              "env=env)), set one with model.set_env(env), or call fit(replay_buffer) to fit without "
                              "collecting")
         check_vec_normalize(self.env)
-        own: list[BaseCallback] = [FinalFitCallback()]
+        own: list[BaseCallback] = [RefreshForSB3Tools()]
         goal_episodes = self.collection_episodes if self.goal_episodes is None else self.goal_episodes
         if total_timesteps is None:  # goal_episodes=0: exactly collection_episodes episodes, however long
             total_timesteps = self.max_collection_steps if goal_episodes else \
@@ -455,12 +484,14 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         if reset_num_timesteps:
             self._collector = None
             self._rows_seen = self._rows_added = 0
-        # Ours first: the final fit runs before the user's callbacks see on_training_end.
-        self._callback = prepend_callbacks(own, callback)
         try:
             with self._blas_limit():
-                super().learn(total_timesteps, self._callback, log_interval, tb_log_name, reset_num_timesteps,
-                              progress_bar)
+                # SB3's loop collects (our callbacks first: the refresh before SB3 tools, the episode budget) ...
+                super().learn(total_timesteps, prepend_callbacks(own, callback), log_interval, tb_log_name,
+                              reset_num_timesteps, progress_bar)
+                self._final_fit()  # ... then Algorithm 1 (or a flat fit) on the whole buffer: on_tree reports it ...
+            assert self._callback is not None
+            self._callback.end_training()  # ... and then the callbacks' on_training_end
         except KeyboardInterrupt:
             # The tree (and so predict/save) is the last one fitted, or else the last online estimate; the online
             # state may be half-updated by the interrupted solve, so a later learn() rebuilds it from the replay buffer.
@@ -483,17 +514,13 @@ class ApiAlgorithm(OffPolicyAlgorithm):
 
     def predict(self, observation: np.ndarray | dict[str, np.ndarray], state: tuple[np.ndarray, ...] | None = None,
                 episode_start: np.ndarray | None = None, deterministic: bool = False) -> tuple[np.ndarray, Any]:
-        """SB3's ``predict`` with the final tree, refitted first when ``learn()`` collected samples since the last fit."""
-        if getattr(self, "_callback", None) is not None:
-            self._refresh()
+        """SB3's ``predict`` with the current tree (during ``learn()``: the last one fitted, see :meth:`refresh_tree`)."""
         return super().predict(observation, state, episode_start, deterministic)
 
     def save(self, path: str | pathlib.Path | io.BufferedIOBase, exclude: Iterable[str] | None = None,
              include: Iterable[str] | None = None) -> None:
-        """Save atomically (a crash leaves any previous file intact); during ``learn()`` the tree is refitted first."""
-        if getattr(self, "_callback", None) is not None:
-            self._refresh()
-        callback, self._callback = getattr(self, "_callback", None), None  # callbacks are not saved
+        """Save atomically (a crash leaves any previous file intact), with the current tree."""
+        callback, self._callback = self._callback, None  # callbacks are not saved
         saved_by, self.saved_by = self.saved_by, {"sb3_hapi": __version__, "hyperparameters": self.hyperparameters}
         try:
             if isinstance(path, io.BufferedIOBase):

@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, EventCallback, ProgressBarCallback
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CallbackList,
+    CheckpointCallback,
+    ConvertCallback,
+    EvalCallback,
+    EventCallback,
+    ProgressBarCallback,
+)
 from stable_baselines3.common.type_aliases import MaybeCallback
 
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
 
-__all__ = ["FinalFitCallback", "FitProgressBar", "GoalEpisodeBudget", "HAPICallback", "TreeRecorder", "dispatch_tree_event",
-           "prepend_callbacks"]
+__all__ = ["FitProgressBar", "GoalEpisodeBudget", "HAPICallback", "RefreshForSB3Tools", "TrainingEndAfterFit",
+           "TreeRecorder", "dispatch_tree_event", "prepend_callbacks", "sb3_tool_acts", "walk_callbacks"]
 
 
 class HAPICallback(BaseCallback):
@@ -89,13 +97,13 @@ class GoalEpisodeBudget(BaseCallback):
                 "env's time limit")
 
 
-def _walk(callback: BaseCallback | None, seen: set[int] | None = None) -> list[HAPICallback]:
-    """Every HAPI callback inside ``callback``, once each, in order (lists, event callbacks, EvalCallback's hooks)."""
+def walk_callbacks(callback: BaseCallback | None, seen: set[int] | None = None) -> list[BaseCallback]:
+    """Every callback inside ``callback``, once each, in order (lists, event callbacks, EvalCallback's hooks)."""
     seen = set() if seen is None else seen
     if callback is None or id(callback) in seen:
         return []
     seen.add(id(callback))
-    found: list[HAPICallback] = [callback] if isinstance(callback, HAPICallback) else []
+    found = [callback]
     children: list[BaseCallback | None] = []
     if isinstance(callback, CallbackList):
         children += callback.callbacks
@@ -103,7 +111,7 @@ def _walk(callback: BaseCallback | None, seen: set[int] | None = None) -> list[H
         # EvalCallback keeps callback_after_eval in .callback and callback_on_new_best beside it.
         children += [callback.callback, getattr(callback, "callback_on_new_best", None)]
     for child in children:
-        found += _walk(child, seen)
+        found += walk_callbacks(child, seen)
     return found
 
 
@@ -111,21 +119,63 @@ def dispatch_tree_event(
     callback: BaseCallback | None, node: TreeNode | None = None, tree: DecompositionTree | None = None
 ) -> None:
     """Call ``on_decomposition(node)`` / ``on_tree(tree)`` on every HAPI callback inside ``callback``."""
-    for target in _walk(callback):
+    for target in walk_callbacks(callback):
+        if not isinstance(target, HAPICallback):
+            continue
         if node is not None:
             target.on_decomposition(node)
         if tree is not None:
             target.on_tree(tree)
 
 
-class FinalFitCallback(BaseCallback):
-    """Fits the final tree when training ends (``learn()`` puts it before the user's callbacks, which then see it)."""
+def sb3_tool_acts(callback: BaseCallback) -> bool:
+    """Whether ``callback`` is SB3's own ``EvalCallback`` or ``CheckpointCallback`` (not a subclass that changes when
+    it acts) and evaluates or saves at its next ``on_step``."""
+    if isinstance(callback, EvalCallback) and type(callback)._on_step is EvalCallback._on_step:
+        frequency = callback.eval_freq
+    elif isinstance(callback, CheckpointCallback) and type(callback)._on_step is CheckpointCallback._on_step:
+        frequency = callback.save_freq
+    else:
+        return False
+    return frequency > 0 and (callback.n_calls + 1) % frequency == 0
+
+
+class RefreshForSB3Tools(BaseCallback):
+    """Refits the tree on the samples so far (``model.refresh_tree()``) just before SB3's ``EvalCallback`` evaluates
+    or ``CheckpointCallback`` saves, so that they see the model ``learn()`` would return at that step.
+
+    ``learn()`` puts it before the user's callbacks. It finds the two in the callback tree (in lists, and in
+    ``EventCallback`` children) at the start of training; a callback that evaluates or saves on another schedule
+    calls ``model.refresh_tree()`` itself.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tools: list[BaseCallback] = []
+
+    def set_tools(self, root: BaseCallback) -> None:
+        """Watch the SB3 tools found in ``root``'s callback tree."""
+        self.tools = [c for c in walk_callbacks(root) if isinstance(c, (EvalCallback, CheckpointCallback))]
 
     def _on_step(self) -> bool:
+        if any(sb3_tool_acts(tool) for tool in self.tools):
+            self.model.refresh_tree()  # type: ignore[attr-defined]
         return True
 
-    def _on_training_end(self) -> None:
-        self.model._refresh(final=True)  # type: ignore[attr-defined]
+
+class TrainingEndAfterFit(CallbackList):
+    """``learn()``'s callbacks, whose ``on_training_end`` waits for the final fit.
+
+    SB3's ``learn()`` ends the training right after collection; HAPI's ``learn()`` then fits the final tree and calls
+    :meth:`end_training`, so that every callback's ``on_training_end`` (the progress bar's close included) sees it.
+    """
+
+    def on_training_end(self) -> None:
+        """SB3's call at the end of collection: deferred to :meth:`end_training`."""
+
+    def end_training(self) -> None:
+        """The callbacks' ``on_training_end``, after the final fit."""
+        super().on_training_end()
 
 
 def prepend_callbacks(own: list[BaseCallback], callback: MaybeCallback) -> CallbackList:

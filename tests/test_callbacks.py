@@ -82,6 +82,56 @@ def test_evaluations_do_not_change_the_final_tree() -> None:
         np.testing.assert_array_equal(a.q_function.weights, b.q_function.weights)
 
 
+class _Watcher(TreeRecorder):
+    """Predicts at step 500 of ``learn()`` and records the tree the model holds then and at ``on_training_end``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.at_500: tuple[object, int | None] | None = None
+        self.at_end: object = None
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps == 500:
+            self.model.predict(np.zeros(2, dtype=np.float32))
+            self.at_500 = (self.model.tree, self.model._fitted_at)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.at_end = self.model.tree
+
+
+def test_predict_during_learn_changes_nothing_and_training_ends_after_the_final_fit() -> None:
+    """predict acts with the tree it has (none before the first fit: no refit inside predict); the final fit comes
+    after collection, reported to on_tree, and before the callbacks' on_training_end; refresh_tree() is the refit."""
+    watcher = _Watcher()
+    model = HKLSPI(MC, seed=0, collection_episodes=3).learn(callback=watcher)
+    assert watcher.at_500 == (None, 0)
+    assert watcher.trees == [model.tree] and watcher.at_end is model.tree
+    before = model.tree
+    model.refresh_tree()  # no new sample since the final fit: nothing to do
+    assert model.tree is before
+
+
+def test_refresh_runs_only_before_sb3_tools_act(tmp_path: Path) -> None:
+    """The refits come just before EvalCallback evaluates and CheckpointCallback saves (the same steps: one refit)."""
+    from sb3_hapi.callbacks import sb3_tool_acts
+
+    evaluation = EvalCallback(Monitor(gym.make(MC)), eval_freq=300, n_eval_episodes=1, verbose=0)
+    checkpoints = CheckpointCallback(save_freq=300, save_path=str(tmp_path))
+    fitted: list[int] = []
+    model = HKLSPI(MC, seed=0, collection_episodes=2, goal_episodes=0)
+    fit = model._fit
+
+    def counting(*args: object, **kwargs: object) -> object:
+        fitted.append(model.num_timesteps)
+        return fit(*args, **kwargs)
+
+    model._fit = counting  # type: ignore[method-assign]
+    model.learn(callback=CallbackList([evaluation, checkpoints]))
+    assert fitted[:-1] == list(range(300, model.num_timesteps + 1, 300)) and fitted[-1] == model.num_timesteps
+    assert sb3_tool_acts(evaluation) == ((evaluation.n_calls + 1) % 300 == 0)
+
+
 # ------------------------------------------------------------------------------------------------------- logging
 def read_csv(path: Path) -> list[dict[str, str]]:
     with path.open() as handle:

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, inf
 from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root
 
-__all__ = ["FitProgress", "FitResult", "NoTerminalSamples", "diagnose", "fit_goal_task", "fit_tree", "grow_tree"]
+__all__ = ["FitProgress", "FitResult", "FitWarning", "NoTerminalSamples", "diagnose", "fit_goal_task", "fit_tree", "grow_tree"]
 
 
 class FitProgress(Protocol):
@@ -48,6 +48,16 @@ DIAGNOSTIC_ROWS = 65_536  # rows featurised at a time by the diagnostics (a mult
 ILL_CONDITIONED = 1e12  # condition number above which a fit's feature matrix is reported as near-singular
 
 
+class FitWarning(NamedTuple):
+    """A message for a :class:`~sb3_hapi.core.validation.HAPIWarning` and the condition it reports: ``no_terminal``
+    (no goal in the samples: one flat node), ``raised_ridge`` (values out of bounds, re-solved), ``missing_actions``,
+    ``terminal_failure`` (terminations look like failures), ``no_split_value`` (max V <= 0: no split) or
+    ``ill_conditioned`` (a near-singular basis)."""
+
+    kind: str
+    message: str
+
+
 class NoTerminalSamples(ValueError):
     """HAPI cannot decompose a batch without a terminal transition (eq. 16 needs a terminal reward)."""
 
@@ -61,8 +71,8 @@ class FitResult:
     selection_report: list[dict[str, Any]] | None = None
     #: Logger values (``hapi/...``).
     diagnostics: dict[str, float | str] = field(default_factory=dict)
-    #: Messages for a :class:`~sb3_hapi.core.validation.HAPIWarning`.
-    warnings: list[str] = field(default_factory=list)
+    #: Messages for a :class:`~sb3_hapi.core.validation.HAPIWarning`, each with the condition it reports.
+    warnings: list[FitWarning] = field(default_factory=list)
     #: Messages for the log only (not warnings).
     notes: list[str] = field(default_factory=list)
     #: Wall time of each stage in seconds: ``root_s`` (root fits: features, system, API), ``tree_s`` (one tree's growth
@@ -71,6 +81,10 @@ class FitResult:
     #: ``refit_s`` (the chosen candidate on the whole batch, when compared on a subsample), ``diagnostics_s``, ``total_s``.
     #: Stages run in threads sum their threads' times.
     timings: dict[str, float] = field(default_factory=dict)
+
+    def warn(self, kind: str, message: str) -> None:
+        """Add a warning message about the condition ``kind`` (one of :data:`FitWarning`'s kinds)."""
+        self.warnings.append(FitWarning(kind, message))
 
 
 def grow_tree(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator, config: HierarchyConfig, beta: float,
@@ -298,7 +312,7 @@ def fit_tree(
             "the flat algorithm (LSPI/KLSPI)"
         )
     if undecomposable:
-        result.warnings.append(
+        result.warn("no_terminal",
             f"none of the {len(batch)} collected transitions is terminal (the goal was never reached), so HAPI cannot "
             "decompose (eq. 16 needs a terminal reward): a single flat node was fitted instead. Collect more (raise "
             "max_collection_steps or total_timesteps, or sticky_steps for longer exploratory moves) or pass "
@@ -358,7 +372,7 @@ def fit_goal_task(batch: SampleBatch, solver: ApiSolver, hierarchy: HierarchyCon
     if raised:
         low, high = value_bounds(batch.rewards, batch.terminated, solver.gamma)
         nodes = ", ".join(f"node {i}: {factor:g} x" for i, factor in raised.items())
-        result.warnings.append(
+        result.warn("raised_ridge",
             f"the values of some nodes left the range the rewards allow, [{low:.4g}, {high:.4g}] (LSTDQ diverged on "
             f"their samples), so they were re-solved with a larger ridge than ridge={solver.ridge:g} ({nodes}). More "
             "samples, or a larger ridge= from the start, avoid the re-solve")
@@ -384,20 +398,20 @@ def diagnose(result: FitResult, batch: SampleBatch, ridge: float, *, hierarchica
             missing[position] = np.flatnonzero(counts == 0).tolist()
     if missing:
         nodes = ", ".join(f"node {i}: action(s) {acts}" for i, acts in missing.items())
-        result.warnings.append(
+        result.warn("missing_actions",
             f"some actions never occur in a node's samples ({nodes}); the ridge (ridge={ridge:g}) keeps the solve finite "
             "and sets their Q-values to 0 there. Collect more varied samples (raise exploration_rate or "
             "collection_episodes)" + (" or raise n_min" if hierarchical else ""))
     root = tree.nodes[0]
     failure = terminal_looks_like_failure(batch.rewards, batch.terminated) if hierarchical else None
     if failure is not None:
-        result.warnings.append(failure)
+        result.warn("terminal_failure", failure)
     if hierarchical and not fallback and len(tree) == 1 and root.max_value <= 0.0:
         fix = ("none of the samples is terminal (the goal was never reached): collect more (raise collection_episodes "
                "or total_timesteps)" if not batch.terminated.any() else "HAPI needs a positive terminal reward (a goal "
                "reward): check the env's rewards, wrap the env with sb3_hapi.wrappers.GoalReward (-1 per step, +100 at "
                "the goal) or pass a positive terminal_reward=")
-        result.warnings.append(
+        result.warn("no_split_value",
             f"the value function's maximum over the samples is {root.max_value:.4g} <= 0, so HAPI has no threshold "
             f"mu = beta * max V to split at (eq. 19) and the tree is a single flat node. {fix[0].upper()}{fix[1:]}")
     cycled = [i for i, node in enumerate(tree.nodes) if node.info.stop_reason == "cycled"]
@@ -412,7 +426,7 @@ def diagnose(result: FitResult, batch: SampleBatch, ridge: float, *, hierarchica
                        "ridge=0 leaves the solves unregularised: pass ridge > 0 (default 1e-3)")
         cause = "the ALD dictionary's kernel matrix" if kernel else "the feature Gram matrix"
         fix = "raise ald_threshold or the kernel widths" if kernel else "lower degree or set feature_scale"
-        result.warnings.append(f"{cause} is near-singular (condition number {condition:.2e}); {regularised}. For a "
+        result.warn("ill_conditioned", f"{cause} is near-singular (condition number {condition:.2e}); {regularised}. For a "
                                f"better-conditioned basis, {fix}")
     reasons: dict[str, int] = {}
     for node in tree.nodes:

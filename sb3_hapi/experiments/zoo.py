@@ -233,6 +233,8 @@ class _FinalPolicyEvaluation(EvalCallback):
     def _evaluate_now(self) -> bool:
         """EvalCallback's evaluation (log, ``evaluations.npz``, best model) at this step, whatever ``eval_freq``."""
         self._evaluated_at = self.num_timesteps
+        if isinstance(self.model, ApiAlgorithm):
+            self.model.refresh_tree()  # the tree on the samples so far (a no-op after the final fit)
         eval_freq, self.eval_freq = self.eval_freq, 1  # EvalCallback evaluates when n_calls % eval_freq == 0
         try:
             return EvalCallback._on_step(self)
