@@ -9,22 +9,16 @@ from __future__ import annotations
 
 import io
 import pathlib
-import time
 from collections.abc import Iterable
-from contextlib import AbstractContextManager, nullcontext
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
-from stable_baselines3.common.logger import Logger, configure
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, TrainFreq, TrainFrequencyUnit
-from stable_baselines3.common.utils import should_collect_more_steps
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv
-from threadpoolctl import threadpool_limits
 
 from sb3_hapi._version import __version__
 from sb3_hapi.arguments import (
@@ -36,19 +30,20 @@ from sb3_hapi.arguments import (
     saved_hyperparameters,
     validate,
 )
-from sb3_hapi.buffers import batch_from_buffer, check_batch, check_buffer_memory, newest_rows
+from sb3_hapi.buffers import batch_from_buffer, check_batch, check_buffer_memory
 from sb3_hapi.callbacks import (
     FitProgressBar,
     GoalEpisodeBudget,
     RefreshForSB3Tools,
     TrainingEndAfterFit,
     dispatch_tree_event,
+    fit_progress_reporter,
     prepend_callbacks,
     walk_callbacks,
 )
 from sb3_hapi.collection import DEFAULT_STICKY_STEPS, CollectionConfig, OnlineCollection, StickyEpsilonGreedy
 from sb3_hapi.core.config import HierarchyConfig, KernelConfig, SolverConfig, config_fields
-from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_goal_task, grow_tree
+from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_goal_task
 from sb3_hapi.core.solver import ApiSolver, FeatureSpec, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree
 from sb3_hapi.core.validation import check_integer, warn_at_caller
@@ -56,6 +51,7 @@ from sb3_hapi.env_util import (
     check_finite_step,
     check_spaces,
     check_vec_normalize,
+    far_observations_warning,
     make_env,
     observation_bounds,
     observation_dim,
@@ -65,16 +61,24 @@ from sb3_hapi.env_util import (
 )
 from sb3_hapi.logging_util import record_fit
 from sb3_hapi.policies import HAPIPolicy
-from sb3_hapi.save_util import atomic_write, check_same_spaces, model_path, read_model_bytes, saved_data
+from sb3_hapi.rollouts import DEFAULT_EPISODE_STEPS, CollectingAlgorithm
+from sb3_hapi.save_util import (
+    atomic_write,
+    check_same_spaces,
+    check_saved_values,
+    model_path,
+    read_model_bytes,
+    saved_data,
+    saved_version_note,
+)
 from sb3_hapi.vec_env import wrap_env
 
-__all__ = ["ApiAlgorithm"]
+__all__ = ["DEFAULT_EPISODE_STEPS", "ApiAlgorithm"]
 
 SelfApiAlgorithm = TypeVar("SelfApiAlgorithm", bound="ApiAlgorithm")
-DEFAULT_EPISODE_STEPS = 10_000  # step bound per collection episode when the env has no time limit
 
 
-class ApiAlgorithm(OffPolicyAlgorithm):
+class ApiAlgorithm(CollectingAlgorithm):
     """Approximate policy iteration (flat or hierarchical) as an SB3 off-policy algorithm.
 
     Subclasses name their feature config (``feature_config``) and whether the final fit decomposes (``hierarchical``).
@@ -212,131 +216,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy"], []
 
-    def _blas_limit(self) -> AbstractContextManager[Any]:
-        """Cap BLAS threads while fitting: the systems are small and extra threads only contend for cores."""
-        if self.blas_threads is None:
-            return nullcontext()
-        return threadpool_limits(limits=self.blas_threads, user_api="blas")
-
-    @property
-    def collection_time(self) -> float:
-        """Seconds spent stepping the env and choosing actions in ``learn()`` (``timings["collection_s"]``)."""
-        return self.timings.get("collection_s", 0.0)
-
-    @property
-    def fit_time(self) -> float:
-        """Seconds spent fitting: the online re-solves and the final fits (``online_s`` + ``fit_total_s``)."""
-        return self.timings.get("online_s", 0.0) + self.timings.get("fit_total_s", 0.0)
-
-    def _time(self, stage: str, seconds: float) -> None:
-        self.timings[stage] = self.timings.get(stage, 0.0) + seconds
-
-    # ------------------------------------------------------------------ collection (SB3 hooks)
-    def _greedy(self, obs: np.ndarray) -> np.ndarray:
-        assert self._collector is not None
-        tree = self._collector.acting_tree()
-        assert tree is not None
-        if len(tree) == 1:  # the online flat estimate: skip Algorithm 2's bookkeeping on this per-step path
-            return tree.nodes[0].q_function.greedy(obs)
-        return tree.predict(obs)
-
-    def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None,
-                       n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
-        """SB3's action hook: sticky epsilon-greedy on the online estimate (uniform before the first solve)."""
-        assert self._last_obs is not None
-        acting = self._collector is not None and self._collector.acting_tree() is not None
-        acting = acting and self.num_timesteps >= learning_starts
-        actions = self._explore(np.asarray(self._last_obs), self._greedy if acting else None)
-        return actions, actions
-
-    def collect_rollouts(self, env: VecEnv, callback: BaseCallback, train_freq: TrainFreq,  # type: ignore[override]
-                         replay_buffer: ReplayBuffer, action_noise: ActionNoise | None = None, learning_starts: int = 0,
-                         log_interval: int | None = None) -> RolloutReturn:
-        """SB3's collection loop (``OffPolicyAlgorithm.collect_rollouts`` of stable-baselines3 2.9.2, line by line), with
-        the callbacks at the end of each step instead of right after ``env.step``.
-
-        SB3 stores after ``callback.on_step()``, so a callback that stops training (the episode budget's
-        :class:`~sb3_hapi.callbacks.GoalEpisodeBudget`) would drop the last transition, the goal that ends the run,
-        and not count its episode.
-        Beside SB3's body: the step's observations and rewards are checked (:func:`~sb3_hapi.env_util.check_finite_step`),
-        an env's held exploratory action ends with its episode (SB3 resets that env's action noise), and the loop's
-        time is recorded (``timings["collection_s"]``). SDE and action noise do not apply (discrete actions).
-        """
-        start = time.perf_counter()
-        self.policy.set_training_mode(False)
-        num_collected_steps, num_collected_episodes = 0, 0
-        assert isinstance(env, VecEnv), "You must pass a VecEnv"
-        assert train_freq.frequency > 0, "Should at least collect one step or episode."
-        if env.num_envs > 1:
-            assert train_freq.unit == TrainFrequencyUnit.STEP, "You must use only one env when doing episodic training."
-        callback.on_rollout_start()
-        try:
-            while should_collect_more_steps(train_freq, num_collected_steps, num_collected_episodes):
-                actions, buffer_actions = self._sample_action(learning_starts, action_noise, env.num_envs)
-                new_obs, rewards, dones, infos = env.step(actions)
-                check_finite_step(new_obs, rewards, infos, f"step {self.num_timesteps // env.num_envs + 1}",
-                                  self._episode_num + 1, env)
-                self.num_timesteps += env.num_envs
-                num_collected_steps += 1
-                # (SB3 runs the callbacks here; they run at the end of the step instead.)
-                self._update_info_buffer(infos, dones)
-                self._store_transition(replay_buffer, buffer_actions, new_obs, rewards, dones, infos)  # type: ignore[arg-type]
-                self._rows_added += 1
-                self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-                self._on_step()
-                for idx, done in enumerate(dones):
-                    if done:
-                        num_collected_episodes += 1
-                        self._episode_num += 1
-                        self._explore.reset(idx)  # SB3: action_noise.reset(indices=[idx])
-                        if log_interval is not None and self._episode_num % log_interval == 0:
-                            self.dump_logs()
-                callback.update_locals(locals())
-                if not callback.on_step():
-                    return RolloutReturn(num_collected_steps * env.num_envs, num_collected_episodes,
-                                         continue_training=False)
-        finally:
-            self._time("collection_s", time.perf_counter() - start)
-        callback.on_rollout_end()
-        return RolloutReturn(num_collected_steps * env.num_envs, num_collected_episodes, continue_training=True)
-
-    def _new_samples(self) -> SampleBatch | None:
-        """Transitions stored since the last call; when the buffer wrapped, only those it still holds (no duplicates)."""
-        assert self.replay_buffer is not None
-        if self._rows_added > self.replay_buffer.buffer_size and not self._warned_wrap:
-            self._warned_wrap = True
-            # SB3 splits buffer_size over the envs: its buffer_size is the steps per env
-            per_env = f", {self.replay_buffer.buffer_size} steps of each of the {self.n_envs} envs" if self.n_envs > 1 else ""
-            self._warn(f"the replay buffer (buffer_size={self.buffer_size}{per_env}) is full and overwrites its oldest "
-                       f"samples: the final fit will see only the last {self.replay_buffer.buffer_size * self.n_envs} "
-                       "transitions of those collected. Raise buffer_size to keep every sample")
-        new, self._rows_seen = newest_rows(self.replay_buffer, self._rows_added - self._rows_seen), self._rows_added
-        return new
-
-    def train(self, gradient_steps: int, batch_size: int) -> None:
-        """Add the new samples to the online API estimate and re-solve it when due; it drives the next collection steps."""
-        start = time.perf_counter()
-        if self._collector is None:
-            refit = None
-            if self.collection_policy == "tree" and self.hierarchical:
-                def refit(batch: SampleBatch) -> DecompositionTree:
-                    return grow_tree(batch, self.solver, self._fit_rng, self.hierarchy, self.hierarchy.beta)
-            self._collector = OnlineCollection(self.solver, np.random.default_rng([self._rng_seed, 3]), self.resolve_growth,
-                                               refit, self.tree_refit_freq)
-        for key, value in self._collector.update(self._new_samples(), self.num_timesteps).items():
-            self.logger.record(key, value)
-        self._time("online_s", time.perf_counter() - start)
-
     # ------------------------------------------------------------------ fitting
-    def _horizon(self) -> int:
-        """Step bound of one episode: the env's time limit, else ``DEFAULT_EPISODE_STEPS``."""
-        try:
-            spec = self.env.get_attr("spec")[0] if self.env is not None else None
-            steps = spec.max_episode_steps if spec is not None else None
-        except (AttributeError, IndexError):
-            steps = None
-        return int(steps or DEFAULT_EPISODE_STEPS)
-
     def _fit(self, batch: SampleBatch, callback: BaseCallback | None, *, flat_fallback: bool,
              quiet: bool = False) -> DecompositionTree:
         """Fit the final tree on ``batch`` (the pipeline), warn and log what it reports, and act with it."""
@@ -345,7 +225,7 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         # A refit for an evaluation draws from its own generator, so the final tree is the same with or without them.
         rng = np.random.default_rng([self._rng_seed, 5, self.num_timesteps]) if quiet else self._fit_rng
         bar = self._progress_bar
-        progress = self._fit_progress if self.verbose >= 1 or bar is not None else None
+        progress = fit_progress_reporter(bar, self.verbose)
         if bar is not None and not quiet:
             bar.start_fit(len(batch))
         with self._blas_limit():
@@ -353,14 +233,10 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                                    seed=self._rng_seed, horizon=min(self._horizon(), SELECTION_HORIZON),
                                    on_node=lambda node: dispatch_tree_event(callback, node=node),
                                    flat_fallback=flat_fallback, progress=progress)
+        messages = [w.message for w in result.warnings]
         if far > 0.01:  # far-off observations make every feature ~0, which the value warnings would blame on rewards
-            messages = [f"{far:.0%} of the observations lie far outside the observation space {self.observation_space} "
-                        f"(up to {excess:.3g} ranges beyond its bounds): the features, built for that space, are ~0 "
-                        "there, so the fitted policy is nearly constant. Rescale the observations with a gymnasium "
-                        "wrapper, or give the env an observation space that covers them",
+            messages = [far_observations_warning(far, excess, self.observation_space),
                         *[w.message for w in result.warnings if w.kind != "no_split_value"]]
-        else:
-            messages = [w.message for w in result.warnings]
         for message in messages if not quiet else []:
             self._warn(message)
         for note in result.notes:
@@ -370,11 +246,8 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self._fitted_at, self._fit_was_quiet = self.num_timesteps, quiet
         for stage, seconds in result.timings.items():
             self._time(f"fit_{stage}", seconds)
-        if bar is not None and quiet:  # an evaluation's refit during collection: back to collecting
-            bar.describe("collecting")
-        elif bar is not None:
-            bar.describe(f"fitted: {len(result.tree)} nodes (stopped: {result.tree.stop_reason or 'flat'}) in "
-                         f"{result.timings.get('total_s', 0.0):.1f} s")
+        if bar is not None:
+            bar.end_fit(result, quiet)
         dispatch_tree_event(callback, tree=result.tree)
         record_fit(self._ensure_logger(), result, len(batch), self.timings)
         self._ensure_logger().dump(step=self.num_timesteps)
@@ -416,19 +289,6 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         self.fit_batch(batch_from_buffer(replay_buffer), callback)
         return self
 
-    def _fit_progress(self, message: str, *, passing: bool = False) -> None:
-        """A stage of a long fit: the progress bar's description (``progress_bar=True``) and, at ``verbose >= 1``, a
-        line per stage (the nodes grown, ``passing``, only on the bar)."""
-        if self._progress_bar is not None:
-            self._progress_bar.describe(f"fit: {message}")
-        if self.verbose >= 1 and not passing:
-            try:
-                from tqdm import tqdm
-            except ImportError:  # tqdm comes with SB3's progress-bar extra
-                print(f"[hapi fit] {message}", flush=True)
-            else:
-                tqdm.write(f"[hapi fit] {message}")
-
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         """SB3's callback set-up, with :class:`~sb3_hapi.callbacks.FitProgressBar` as the progress bar (it also covers
         the final fit) and every ``on_training_end`` after the final fit (:class:`~sb3_hapi.callbacks.TrainingEndAfterFit`)."""
@@ -443,16 +303,6 @@ class ApiAlgorithm(OffPolicyAlgorithm):
                 own.set_tools(callback)
         self._callback.init_callback(self)
         return self._callback
-
-    def _ensure_logger(self) -> Logger:
-        if getattr(self, "_logger", None) is None:  # SB3 creates its logger in learn()
-            self.set_logger(configure(None, ["stdout"] if self.verbose >= 1 else []))
-        return self.logger
-
-    def _warn(self, message: str) -> None:
-        """A :class:`HAPIWarning` and the same line in the SB3 logger."""
-        warn_at_caller(message)  # at the user's learn()/fit() line, not inside SB3's loop
-        self._ensure_logger().warn(message)
 
     # ------------------------------------------------------------------ learn, predict, save, load
     def learn(self: SelfApiAlgorithm, total_timesteps: int | None = None, callback: MaybeCallback = None,  # type: ignore
@@ -550,9 +400,9 @@ class ApiAlgorithm(OffPolicyAlgorithm):
         changed = cls.validate_hyperparameters(kwargs, data) if kwargs else {}
         device = check_sb3_argument("device", device)
         values, missing = saved_hyperparameters(cls, data)
-        cls._check_saved_values(path, {name: value for name, value in values.items() if name not in kwargs},
-                                data.get("hierarchy") if not set(kwargs) & set(HIERARCHY_ARGUMENTS) else None)
-        version_note = cls._version_note(path, data.get("saved_by"), [name for name in missing if name not in kwargs])
+        check_saved_values(cls, path, {name: value for name, value in values.items() if name not in kwargs},
+                           data.get("hierarchy") if not set(kwargs) & set(HIERARCHY_ARGUMENTS) else None)
+        version_note = saved_version_note(cls, path, data.get("saved_by"), [n for n in missing if n not in kwargs])
         if version_note is not None:
             warn_at_caller(version_note)
         if env is not None:
@@ -560,45 +410,3 @@ class ApiAlgorithm(OffPolicyAlgorithm):
             check_same_spaces(data, env, path)
         return super().load(io.BytesIO(raw), env=env, device=device, custom_objects=custom_objects,  # type: ignore
                             print_system_info=print_system_info, force_reset=force_reset, **changed)
-
-    @classmethod
-    def _check_saved_values(cls, path: Any, values: dict[str, Any], hierarchy: HierarchyConfig | None) -> None:
-        """Raise a ValueError when a value the file holds fails the constructor's check (the file was edited)."""
-        saved = {**values, **({name: vars(hierarchy)[name] for name in HIERARCHY_ARGUMENTS if name in vars(hierarchy)}
-                              if hierarchy is not None else {})}
-        for name, value in saved.items():
-            try:
-                if name in HIERARCHY_ARGUMENTS:
-                    assert hierarchy is not None
-                    hierarchy.replace(**{name: value})  # unpickling skipped the config's checks
-                else:
-                    cls.validate_hyperparameters({name: value}, {"hierarchy": None})
-            except (TypeError, ValueError) as error:
-                raise ValueError(f"the model in {path} holds {name}={value!r}, which fails its check: {error}. The file "
-                                 f"was edited or corrupted: pass a valid value when loading, {cls.__name__}.load(path, "
-                                 f"{name}=...)") from error
-
-    @classmethod
-    def _version_note(cls, path: Any, saved_by: Any, missing: list[str]) -> str | None:
-        """The warning for a model saved by another sb3-hapi version or lacking hyperparameters, or ``None``."""
-        version = saved_by.get("sb3_hapi") if isinstance(saved_by, dict) else None
-        if version == __version__ and not missing:
-            return None
-        recorded = saved_by.get("hyperparameters") if isinstance(saved_by, dict) else None
-        dropped = sorted(set(recorded or ()) - set(hyperparameter_names(cls)))
-        origin = (f"was saved by sb3-hapi {version}" if version is not None else
-                  "records no sb3-hapi version (saved before versions were recorded)")
-        defaults = validate(cls, {})
-        hierarchy = defaults["hierarchy"]
-        parts = [f"the model in {path} {origin}; this is sb3-hapi {__version__}"]
-        if missing:
-            listed = ", ".join(f"{name}={plain(getattr(hierarchy, name) if name in HIERARCHY_ARGUMENTS else defaults[name])!r}"
-                               for name in missing)
-            parts.append(f"it saved no value for {len(missing)} hyperparameter(s), which take today's defaults: {listed}. "
-                         f"Pass the values it was trained with to {cls.__name__}.load(path, ...) to keep them, and save "
-                         "it again to record them")
-        else:
-            parts.append("every hyperparameter it uses was saved and keeps its saved value")
-        if dropped:
-            parts.append(f"it records {', '.join(dropped)}, which this version no longer has (ignored)")
-        return "; ".join(parts)

@@ -13,10 +13,12 @@ from stable_baselines3.common.callbacks import (
 )
 from stable_baselines3.common.type_aliases import MaybeCallback
 
+from sb3_hapi.core.pipeline import FitProgress, FitResult
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
 
 __all__ = ["FitProgressBar", "GoalEpisodeBudget", "HAPICallback", "RefreshForSB3Tools", "TrainingEndAfterFit",
-           "TreeRecorder", "dispatch_tree_event", "prepend_callbacks", "sb3_tool_acts", "walk_callbacks"]
+           "TreeRecorder", "dispatch_tree_event", "fit_progress_reporter", "prepend_callbacks", "sb3_tool_acts",
+           "walk_callbacks"]
 
 
 class HAPICallback(BaseCallback):
@@ -213,7 +215,35 @@ class FitProgressBar(ProgressBarCallback):
                 rich_progress.update(self.pbar._task_id, total=self.pbar.n)  # type: ignore[attr-defined]
         self.describe(f"fitting on {n_samples:,} samples")
 
+    def end_fit(self, result: FitResult, quiet: bool) -> None:
+        """A fit ended: back to collecting after :meth:`~sb3_hapi.base.ApiAlgorithm.refresh_tree`'s, else the tree."""
+        if quiet:
+            self.describe("collecting")
+        else:
+            self.describe(f"fitted: {len(result.tree)} nodes (stopped: {result.tree.stop_reason or 'flat'}) in "
+                          f"{result.timings.get('total_s', 0.0):.1f} s")
+
     def describe(self, text: str) -> None:
         """Show ``text`` as the bar's description (the stage under way)."""
         self.stages.append(text)
         self.pbar.set_description(text + " ")
+
+
+def fit_progress_reporter(bar: FitProgressBar | None, verbose: int) -> FitProgress | None:
+    """Where a fit reports its stages: ``bar``'s description (``progress_bar=True``) and, at ``verbose >= 1``, a line
+    per stage (the nodes grown, ``passing``, only on the bar); ``None`` when neither is wanted."""
+    if bar is None and verbose < 1:
+        return None
+
+    def report(message: str, *, passing: bool = False) -> None:
+        if bar is not None:
+            bar.describe(f"fit: {message}")
+        if verbose >= 1 and not passing:
+            try:
+                from tqdm import tqdm
+            except ImportError:  # tqdm comes with SB3's progress-bar extra
+                print(f"[hapi fit] {message}", flush=True)
+            else:
+                tqdm.write(f"[hapi fit] {message}")
+
+    return report

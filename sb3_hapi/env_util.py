@@ -10,8 +10,8 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_wrapper
 
-__all__ = ["check_finite_step", "check_spaces", "check_vec_normalize", "make_env", "observation_bounds",
-           "observation_dim", "outside_fraction", "resolve_policy_and_env"]
+__all__ = ["check_finite_step", "check_spaces", "check_vec_normalize", "far_observations_warning", "make_env",
+           "observation_bounds", "observation_dim", "outside_fraction", "resolve_policy_and_env"]
 
 
 def make_env(env_id: str) -> gym.Env:
@@ -163,3 +163,11 @@ def check_finite_step(new_obs: Any, rewards: np.ndarray, infos: list[dict[str, A
                     f"the environment returned a non-finite {what} {np.asarray(value).tolist()} at {at} (episode "
                     f"{episode}{env_part}): fix the environment, or clip/transform its {what}s with a gymnasium wrapper "
                     f"(gymnasium.wrappers.Transform{what.capitalize()})")
+
+
+def far_observations_warning(far: float, excess: float, space: Any) -> str:
+    """The warning for a batch whose observations lie, for the share ``far``, up to ``excess`` ranges outside ``space``."""
+    return (f"{far:.0%} of the observations lie far outside the observation space {space} (up to {excess:.3g} ranges "
+            "beyond its bounds): the features, built for that space, are ~0 there, so the fitted policy is nearly "
+            "constant. Rescale the observations with a gymnasium wrapper, or give the env an observation space that "
+            "covers them")

@@ -19,6 +19,9 @@ from typing import Any
 import stable_baselines3
 from stable_baselines3.common.save_util import load_from_zip_file
 
+from sb3_hapi._version import __version__
+from sb3_hapi.arguments import HIERARCHY_ARGUMENTS, hyperparameter_names, plain, validate
+from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.tree import DecompositionTree
 from sb3_hapi.core.validation import warn_at_caller
 from sb3_hapi.policies import HAPIPolicy
@@ -28,8 +31,8 @@ try:  # POSIX advisory locks tell a write under way from a killed one's leftover
 except ImportError:  # pragma: no cover  (Windows)
     fcntl = None  # type: ignore[assignment]
 
-__all__ = ["atomic_write", "check_same_spaces", "check_writable", "model_path", "read_model_bytes", "remove_leftovers",
-           "save_figure_atomic", "saved_data", "write_text_atomic"]
+__all__ = ["atomic_write", "check_same_spaces", "check_saved_values", "check_writable", "model_path", "read_model_bytes",
+           "remove_leftovers", "save_figure_atomic", "saved_data", "saved_version_note", "write_text_atomic"]
 
 
 #: A version number as SB3 writes it (``2.4.1``, ``2.5.0a1``, ``2.6.1.dev0+local``).
@@ -253,3 +256,45 @@ def check_same_spaces(data: dict[str, Any], env: Any, path: Any) -> None:
         if saved != given:
             raise ValueError(f"env has {kind} space {given}, but the model in {path} was trained with {saved}: pass an env "
                              "with the same observation and action spaces, or load without env= to only predict")
+
+
+def check_saved_values(cls: Any, path: Any, values: dict[str, Any], hierarchy: HierarchyConfig | None) -> None:
+    """Raise a ValueError when a value the file holds fails ``cls``'s constructor check (the file was edited)."""
+    saved = {**values, **({name: vars(hierarchy)[name] for name in HIERARCHY_ARGUMENTS if name in vars(hierarchy)}
+                          if hierarchy is not None else {})}
+    for name, value in saved.items():
+        try:
+            if name in HIERARCHY_ARGUMENTS:
+                assert hierarchy is not None
+                hierarchy.replace(**{name: value})  # unpickling skipped the config's checks
+            else:
+                cls.validate_hyperparameters({name: value}, {"hierarchy": None})
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"the model in {path} holds {name}={value!r}, which fails its check: {error}. The file "
+                             f"was edited or corrupted: pass a valid value when loading, {cls.__name__}.load(path, "
+                             f"{name}=...)") from error
+
+
+def saved_version_note(cls: Any, path: Any, saved_by: Any, missing: list[str]) -> str | None:
+    """The warning for a ``cls`` model saved by another sb3-hapi version or lacking hyperparameters, or ``None``."""
+    version = saved_by.get("sb3_hapi") if isinstance(saved_by, dict) else None
+    if version == __version__ and not missing:
+        return None
+    recorded = saved_by.get("hyperparameters") if isinstance(saved_by, dict) else None
+    dropped = sorted(set(recorded or ()) - set(hyperparameter_names(cls)))
+    origin = (f"was saved by sb3-hapi {version}" if version is not None else
+              "records no sb3-hapi version (saved before versions were recorded)")
+    defaults = validate(cls, {})
+    hierarchy = defaults["hierarchy"]
+    parts = [f"the model in {path} {origin}; this is sb3-hapi {__version__}"]
+    if missing:
+        listed = ", ".join(f"{name}={plain(getattr(hierarchy, name) if name in HIERARCHY_ARGUMENTS else defaults[name])!r}"
+                           for name in missing)
+        parts.append(f"it saved no value for {len(missing)} hyperparameter(s), which take today's defaults: {listed}. "
+                     f"Pass the values it was trained with to {cls.__name__}.load(path, ...) to keep them, and save "
+                     "it again to record them")
+    else:
+        parts.append("every hyperparameter it uses was saved and keeps its saved value")
+    if dropped:
+        parts.append(f"it records {', '.join(dropped)}, which this version no longer has (ignored)")
+    return "; ".join(parts)

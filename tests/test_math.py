@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from sb3_hapi.core import linalg
 from sb3_hapi.core import lstdq as lstdq_module
+from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import (
     KernelFeatures,
     PolynomialFeatures,
@@ -18,7 +19,7 @@ from sb3_hapi.core.features import (
 )
 from sb3_hapi.core.lstdq import LSTDQSystem, low_rank_solve, lstdq, policy_iteration
 from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
-from sb3_hapi.core.tree import combine_policies, decompose, split_samples
+from sb3_hapi.core.tree import DecompositionTree, combine_policies, decompose, split_samples
 
 
 class OneHot:
@@ -29,6 +30,13 @@ class OneHot:
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
         return np.eye(self.n_features)[np.asarray(states, dtype=np.int64).reshape(-1)]
+
+def grow(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator, beta: float | None = None,
+         root: object = None, **settings: object) -> DecompositionTree:
+    """``decompose`` with the paper's rules by default (one dictionary per node, no split tolerance)."""
+    config = HierarchyConfig(**{"shared_features": False, "split_tolerance": 0.0, **settings})  # type: ignore[arg-type]
+    return decompose(batch, solver, rng, config, beta, root=root)  # type: ignore[arg-type]
+
 
 
 def random_absorbing_mdp(rng: np.random.Generator, n_states: int = 6, n_actions: int = 2):
@@ -341,7 +349,7 @@ def test_decompose_stops_when_no_value_is_positive() -> None:
     states = np.arange(1, 50, dtype=float)
     batch = SampleBatch.from_arrays(states, np.zeros(49), -np.ones(49), states + 1, states == 49)
     solver = ApiSolver(FixedFeatureSpec(PolynomialFeatures(2, 0.02)), 2, 0.9)
-    tree = decompose(batch, solver, np.random.default_rng(0), terminal_reward=-1.0)
+    tree = grow(batch, solver, np.random.default_rng(0), terminal_reward=-1.0)
     assert len(tree) == 1 and tree.nodes[0].is_last
 
 
@@ -350,7 +358,7 @@ def test_decompose_without_terminal_samples_is_a_clear_error() -> None:
     batch = SampleBatch.from_arrays(states, np.zeros(19), -np.ones(19), states + 1, np.zeros(19, bool))
     solver = ApiSolver(FixedFeatureSpec(PolynomialFeatures(2, 0.02)), 2, 0.9)
     with pytest.raises(ValueError, match="needs terminal transitions"):
-        decompose(batch, solver, np.random.default_rng(0))
+        grow(batch, solver, np.random.default_rng(0))
 
 
 def test_non_finite_samples_are_rejected_with_the_row() -> None:
@@ -488,15 +496,15 @@ def test_trees_grown_from_one_root_equal_separate_decompositions() -> None:
     # matrix() brings a system's cross blocks up to its policy, which changes later sums' rounding: take it from a twin
     before = fit_root(batch, solver, np.random.default_rng(1)).system.matrix()
     for beta in (0.3, 0.5):
-        grown = decompose(batch, solver, np.random.default_rng(2), beta=beta, shared_features=True, root=root)
-        alone = decompose(batch, solver, np.random.default_rng(1), beta=beta, shared_features=True)
+        grown = grow(batch, solver, np.random.default_rng(2), beta=beta, shared_features=True, root=root)
+        alone = grow(batch, solver, np.random.default_rng(1), beta=beta, shared_features=True)
         assert len(grown) == len(alone) > 1
         for a, b in zip(grown.nodes, alone.nodes, strict=True):
             np.testing.assert_allclose(a.q_function.weights, b.q_function.weights, rtol=1e-9, atol=1e-9)
             assert a.threshold == b.threshold or (np.isneginf(a.threshold) and np.isneginf(b.threshold))
     np.testing.assert_array_equal(root.system.matrix(), before)
     with pytest.raises(ValueError, match="shared_features"):
-        decompose(batch, solver, np.random.default_rng(2), root=root, shared_features=False)
+        grow(batch, solver, np.random.default_rng(2), root=root, shared_features=False)
 
 
 @pytest.mark.parametrize("shared", [True, False])
@@ -507,7 +515,7 @@ def test_a_split_that_changes_too_few_actions_ends_the_tree(shared: bool) -> Non
 
     batch = goal_batch(np.random.default_rng(9))
     solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
-    paper = decompose(batch, solver, np.random.default_rng(1), shared_features=shared)
+    paper = grow(batch, solver, np.random.default_rng(1), shared_features=shared)
     assert len(paper) > 2 and paper.stop_reason in ("n_min", "empty_split", "no_positive_value")
     assert paper.nodes[0].changed_actions is None
     changes = np.array([node.changed_actions for node in paper.nodes[1:]])
@@ -520,12 +528,12 @@ def test_a_split_that_changes_too_few_actions_ends_the_tree(shared: bool) -> Non
         assert paper.nodes[i].changed_actions == pytest.approx(np.mean(policies[i][own] != policies[i - 1][own]))
     # Tolerance just above the first split's change: the tree ends at that node, with its own (root-side) weights.
     tolerance = float(changes[0]) + 1e-9
-    stopped = decompose(batch, solver, np.random.default_rng(1), shared_features=shared, split_tolerance=tolerance)
+    stopped = grow(batch, solver, np.random.default_rng(1), shared_features=shared, split_tolerance=tolerance)
     assert len(stopped) == 2 and stopped.stop_reason == "split_tolerance" and stopped.nodes[-1].is_last
     np.testing.assert_array_equal(stopped.nodes[1].q_function.weights, paper.nodes[1].q_function.weights)
     assert "stopped: split_tolerance" in str(stopped) and "changed=" in str(stopped)
     # Below every change, nothing stops early.
-    kept = decompose(batch, solver, np.random.default_rng(1), shared_features=shared,
+    kept = grow(batch, solver, np.random.default_rng(1), shared_features=shared,
                      split_tolerance=float(changes[:-1].min()) - 1e-9)
     assert len(kept) == len(paper) and kept.stop_reason == paper.stop_reason
 
@@ -538,7 +546,7 @@ def test_stacked_node_features_give_the_node_by_node_q_values() -> None:
 
     rng = np.random.default_rng(11)
     batch = goal_batch(rng)
-    tree = decompose(batch, ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9), np.random.default_rng(1),
+    tree = grow(batch, ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9), np.random.default_rng(1),
                      shared_features=False)
     assert len(tree) > 2 and len({id(n.q_function.features) for n in tree.nodes}) == len(tree)
     states = np.column_stack([rng.uniform(-1.5, 0.5, 300), rng.uniform(-0.07, 0.07, 300)])
@@ -593,7 +601,7 @@ def test_decompose_records_each_nodes_action_counts(shared: bool) -> None:
 
     batch = goal_batch(np.random.default_rng(9))
     solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
-    tree = decompose(batch, solver, np.random.default_rng(1), shared_features=shared)
+    tree = grow(batch, solver, np.random.default_rng(1), shared_features=shared)
     assert len(tree) > 1
     region = tree.region(batch.obs)
     for position, node in enumerate(tree.nodes):

@@ -27,6 +27,7 @@ from sb3_hapi.core.selection import (
     predicted_steps,
 )
 from sb3_hapi.core.solver import FixedFeatureSpec, SampleBatch
+from sb3_hapi.core.tree import decompose
 from sb3_hapi.evaluation import goal_rollout
 
 MC = "MountainCar-HAPI-v0"
@@ -241,8 +242,8 @@ def test_large_batches_compare_candidates_on_a_subsample(monkeypatch: pytest.Mon
     compared = {tuple(state) for state in batch.obs[rows]}
     assert all(tuple(centre) in compared for centre in dictionary.centres)
     rng = np.random.default_rng(0) if chosen == 0 else np.random.default_rng([1, 4, chosen])
-    alone = pipeline.grow_tree(batch, dataclasses.replace(solver, feature_spec=FixedFeatureSpec(dictionary)), rng,
-                               model.hierarchy, beta)
+    alone = decompose(batch, dataclasses.replace(solver, feature_spec=FixedFeatureSpec(dictionary)), rng,
+                      model.hierarchy, beta)
     assert result.tree.nodes[0].n_samples == len(batch) and len(result.tree) == len(alone)
     for a, b in zip(result.tree.nodes, alone.nodes, strict=True):
         np.testing.assert_array_equal(a.q_function.weights, b.q_function.weights)

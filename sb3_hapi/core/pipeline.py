@@ -27,7 +27,7 @@ from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, inf
 from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root
 
-__all__ = ["FitProgress", "FitResult", "FitWarning", "NoTerminalSamples", "diagnose", "fit_goal_task", "fit_tree", "grow_tree"]
+__all__ = ["FitProgress", "FitResult", "FitWarning", "NoTerminalSamples", "diagnose", "fit_goal_task", "fit_tree"]
 
 
 class FitProgress(Protocol):
@@ -85,14 +85,6 @@ class FitResult:
     def warn(self, kind: str, message: str) -> None:
         """Add a warning message about the condition ``kind`` (one of :data:`FitWarning`'s kinds)."""
         self.warnings.append(FitWarning(kind, message))
-
-
-def grow_tree(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator, config: HierarchyConfig, beta: float,
-              on_node: Callable[[TreeNode], None] | None = None, root: RootFit | None = None) -> DecompositionTree:
-    """Algorithm 1 on ``batch`` with the settings of ``config`` and threshold factor ``beta``."""
-    return decompose(batch, solver, rng, beta=beta, n_min=config.n_min, max_depth=config.max_depth,
-                     terminal_reward=config.terminal_reward, shared_features=config.shared_features,
-                     node_init=config.node_init, on_node=on_node, root=root, split_tolerance=config.split_tolerance)
 
 
 #: Batches up to this many samples fit their width groups' roots side by side; larger ones one group at a time, so
@@ -167,8 +159,8 @@ def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], conf
         beta, scale, gamma = candidates[i]
         on_node = None if progress is None else \
             lambda node: progress(f"candidate {i + 1}/{len(candidates)}: node {node.index + 1}", passing=True)
-        tree = _timed(timings, f"candidate_{i}_s", lambda: grow_tree(batch, solvers[scale, gamma], rngs[i], config,
-                                                                     beta, on_node, root))
+        tree = _timed(timings, f"candidate_{i}_s", lambda: decompose(batch, solvers[scale, gamma], rngs[i], config,
+                                                                     beta, on_node=on_node, root=root))
         if progress is not None:
             progress(f"candidate {i + 1}/{len(candidates)} ({candidate_label(candidates[i])}): {len(tree)} nodes, "
                      f"{tree.nodes[0].q_function.features.n_features} features, {timings[f'candidate_{i}_s']:.1f} s")
@@ -268,7 +260,7 @@ def choose_tree(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config:
     result.notes.append(f"the {len(config.candidates)} candidate trees were compared on {len(compared)} of the "
                         f"{len(batch)} samples (a random subsample); the chosen one "
                         f"({candidate_label(config.candidates[chosen])}) was refitted on all of them")
-    return _timed(result.timings, "refit_s", lambda: grow_tree(batch, reusing(solvers[scale, gamma]), rngs[chosen], config,
+    return _timed(result.timings, "refit_s", lambda: decompose(batch, reusing(solvers[scale, gamma]), rngs[chosen], config,
                                                                beta))
 
 
@@ -341,8 +333,8 @@ def fit_tree(
         root = _timed(result.timings, "root_s", lambda: fit_root(batch, solver, rng)) if hierarchy.shared_features \
             else None
         grown = None if progress is None else lambda node: progress(f"tree: node {node.index + 1}", passing=True)
-        tree = _timed(result.timings, "tree_s", lambda: grow_tree(batch, solver, rng, hierarchy, hierarchy.beta, grown,
-                                                                  root))
+        tree = _timed(result.timings, "tree_s", lambda: decompose(batch, solver, rng, hierarchy, on_node=grown,
+                                                                  root=root))
         say(f"tree on {len(batch)} samples: {len(tree)} nodes (stopped: {tree.stop_reason or 'flat'}), "
             f"{tree.nodes[0].q_function.features.n_features} features")
     if on_node is not None:

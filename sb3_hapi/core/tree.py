@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, as_states
 from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, q_values
 from sb3_hapi.core.solver import ApiSolver, QFunction, SampleBatch
@@ -206,22 +207,33 @@ def resolve_terminal_reward(batch: SampleBatch, terminal_reward: float | str) ->
     return float(batch.rewards[batch.terminated].max())
 
 
+def split_rule(values: np.ndarray, beta: float) -> tuple[float, np.ndarray]:
+    """Eqs. (19)-(21): the threshold ``mu_i = beta * max V_i`` and the mask of ``D_{i+1}``, the samples with ``V < mu_i``."""
+    mu = beta * float(values.max())
+    return mu, values < mu
+
+
+def boundary_rule(next_values: np.ndarray, mu: float, live: np.ndarray) -> np.ndarray:
+    """Eq. (22): the samples of ``D_{i+1}`` whose successor reaches ``mu_i`` (``V(x') >= mu_i``), among the ``live``
+    (non-terminal) ones; they become terminal with the reward ``r_T`` (eq. 16)."""
+    return (next_values >= mu) & live
+
+
 def split_samples(
     batch: SampleBatch, q_function: QFunction, beta: float, terminal_reward: float
 ) -> tuple[float, float, np.ndarray, np.ndarray]:
-    """Eqs. (19)-(23): threshold ``mu_i``, ``max V_i``, the mask of ``D_{i+1}`` and its boundary mask.
+    """Eqs. (19)-(23) on ``batch`` with ``q_function``: :func:`split_rule` and :func:`boundary_rule`, as
+    :func:`decompose` applies them.
 
     :return: ``(mu, max_value, below, boundary)`` where ``below`` selects ``D_{i+1}`` in ``batch`` and
         ``boundary`` (over ``D_{i+1}``) marks the samples whose successor reaches ``mu`` (eq. 22).
     """
     values = q_function.value(batch.obs)
-    max_value = float(values.max())
-    mu = beta * max_value
-    below = values < mu
+    mu, below = split_rule(values, beta)
     if not below.any():
-        return mu, max_value, below, np.zeros(0, dtype=bool)
-    boundary = (q_function.value(batch.next_obs[below]) >= mu) & ~batch.terminated[below]
-    return mu, max_value, below, boundary
+        return mu, float(values.max()), below, np.zeros(0, dtype=bool)
+    boundary = boundary_rule(q_function.value(batch.next_obs[below]), mu, ~batch.terminated[below])
+    return mu, float(values.max()), below, boundary
 
 
 @dataclass(frozen=True)
@@ -255,103 +267,107 @@ def decompose(
     batch: SampleBatch,
     solver: ApiSolver,
     rng: np.random.Generator,
-    beta: float = 0.3,
-    n_min: int = 100,
-    max_depth: int = 50,
-    terminal_reward: float | str = "auto",
-    shared_features: bool = False,
-    node_init: str = "parent",
+    config: HierarchyConfig,
+    beta: float | None = None,
+    *,
     on_node: Callable[[TreeNode], None] | None = None,
     root: RootFit | None = None,
-    split_tolerance: float = 0.0,
 ) -> DecompositionTree:
-    """Algorithm 1: fit API on ``D_i``, split at ``mu_i = beta * max V_i``, relabel boundaries, recurse on ``D_{i+1}``.
+    """Algorithm 1 with the settings of ``config`` (``beta``: the threshold factor, else ``config.beta``): fit API on
+    ``D_i``, split at ``mu_i = beta * max V_i``, relabel boundaries, recurse on ``D_{i+1}``.
 
-    ``batch`` is never modified: every relabel is made on a copy.
+    ``batch`` is never modified: every relabel is made on a copy. With ``config.shared_features`` every node uses the
+    root's feature map, and each node's normal equations are derived from its parent's by removing the rows that left
+    and relabelling the boundary rows (:meth:`LSTDQSystem.restrict`), so the whole tree costs about one full system
+    build. Otherwise each node builds its own features (e.g. its own ALD dictionary) from its samples.
 
-    With ``shared_features`` every node uses the root's feature map, and each node's normal equations are
-    derived from its parent's by removing the rows that left and relabelling the boundary rows
-    (:meth:`LSTDQSystem.restrict`), so the whole tree costs about one full system build. Otherwise each
-    node builds its own features (e.g. its own ALD dictionary) from its samples.
-
-    :param node_init: initial policy of each node's policy iteration: ``"parent"`` (the parent's final
-        policy, a warm start) or ``"random"`` (a fresh random policy, as the paper's root).
     :param on_node: called with each node as soon as it is fitted (callbacks' ``on_decomposition``).
-    :param root: the root already fitted on ``batch`` by :func:`fit_root` (needs ``shared_features``); it is
-        not modified, so several trees may grow from one root. ``fit_root(batch, solver, rng)`` followed by
-        ``decompose(..., rng, root=...)`` gives the same tree as ``decompose(..., rng)``.
-    :param split_tolerance: a node whose greedy action differs from its parent's on fewer than this fraction of its
-        samples (:attr:`TreeNode.changed_actions`) becomes the last node (0: never, the paper's rule).
+    :param root: the root already fitted on ``batch`` by :func:`fit_root` (needs ``shared_features``); it is not
+        modified, so several trees may grow from one root. ``fit_root(batch, solver, rng)`` followed by
+        ``decompose(..., rng, config, root=...)`` gives the same tree as ``decompose(..., rng, config)``.
     """
-    if node_init not in ("parent", "random"):
-        raise ValueError(f"node_init must be 'parent' or 'random', got {node_init!r}")
-    if root is not None and not shared_features:
+    beta = config.beta if beta is None else beta
+    if root is not None and not config.shared_features:
         raise ValueError("a precomputed root needs shared_features=True (its features are every node's)")
-    r_t = resolve_terminal_reward(batch, terminal_reward)
+    r_t = resolve_terminal_reward(batch, config.terminal_reward)
     tree = DecompositionTree()
-    shared_map: FeatureMap | None
-    system: LSTDQSystem | None
     if root is not None:
-        shared_map, system = root.feature_map, root.system
+        grower = _NodeGrower(solver, rng, config, batch, root.feature_map, root.system)
     else:
-        shared_map = solver.feature_spec.build(batch) if shared_features else None
-        system = solver.build_system(batch, shared_map) if shared_map is not None else None
-    data, n_boundary, depth = batch, 0, 0
-    weights: np.ndarray | None = None
-    inherited: np.ndarray | None = None  # the parent's greedy actions on this node's samples (None: the root)
+        shared_map = solver.feature_spec.build(batch) if config.shared_features else None
+        grower = _NodeGrower(solver, rng, config, batch, shared_map,
+                             solver.build_system(batch, shared_map) if shared_map is not None else None)
 
     def add(node: TreeNode) -> None:
         tree.nodes.append(node)
         if on_node is not None:
             on_node(node)
 
+    fit: tuple[QFunction, PolicyIterationInfo] | None = (root.q_function, root.info) if root is not None else None
     while True:
-        init = weights if node_init == "parent" else None
-        if depth == 0 and root is not None:
-            q_function, info = root.q_function, root.info
-        elif system is not None and shared_map is not None:
-            q_function, info = solver.solve_system(system, shared_map, rng, init)
-        else:
-            fmap = solver.feature_spec.build(data)
-            q_function, info = solver.solve(data, rng, feature_map=fmap, initial_weights=None)
-        values, greedy = _values_and_greedy(q_function, system, data)
-        weights = q_function.weights
-        counts = system.action_counts if system is not None else np.bincount(data.actions, minlength=solver.n_actions)
-        changed = None if inherited is None else float(np.mean(greedy != inherited))
-        node = TreeNode(len(tree.nodes), depth, -np.inf, len(values), n_boundary, float(values.max()), q_function, info,
-                        counts, changed)
-        mu = beta * node.max_value
-        below = values < mu
-        stops = {"max_depth": depth + 1 >= max_depth, "no_positive_value": node.max_value <= 0.0,
+        node, values = grower.node(len(tree.nodes), fit)
+        mu, below = split_rule(values, beta)
+        stops = {"max_depth": node.depth + 1 >= config.max_depth, "no_positive_value": node.max_value <= 0.0,
                  "empty_split": not below.any(),
-                 "split_tolerance": changed is not None and changed < split_tolerance}
-        stop = next((reason for reason, applies in stops.items() if applies), "")
-        if not stop:
+                 "split_tolerance": node.changed_actions is not None and node.changed_actions < config.split_tolerance}
+        tree.stop_reason = next((reason for reason, applies in stops.items() if applies), "")
+        if not tree.stop_reason:
             node.threshold = mu
         add(node)
-        if stop:
-            tree.stop_reason = stop
+        if tree.stop_reason:
             break
-        # Eq. (22): samples of D_{i+1} whose successor reaches mu_i become terminal with reward r_T (eq. 16).
-        if system is not None:
-            live = ~system.absorbing[below]
-            boundary = (system.values(weights, next_states=True, rows=np.flatnonzero(below)) >= mu) & live
-            system = system.restrict(below, boundary, r_t)
-        else:
-            boundary = (q_function.value(data.next_obs[below]) >= mu) & ~data.terminated[below]
-            data = data.subset(below).relabel_terminal(boundary, r_t)
-        n_boundary, depth, inherited = int(boundary.sum()), depth + 1, greedy[below]
-        if int(below.sum()) <= n_min:
+        grower.split(below, mu, r_t)
+        fit = None
+        if int(below.sum()) <= config.n_min:
             # The last sub-MDP M_2n (at most n_min samples) gets its own API fit and acts wherever no node does.
-            if system is not None and shared_map is not None:
-                q_function, info = solver.solve_system(system, shared_map, rng, weights if node_init == "parent" else None)
-                counts = system.action_counts
-            else:
-                q_function, info = solver.solve(data, rng)
-                counts = np.bincount(data.actions, minlength=solver.n_actions)
-            last_values, greedy = _values_and_greedy(q_function, system, data)
-            add(TreeNode(len(tree.nodes), depth, -np.inf, len(last_values), n_boundary, float(last_values.max()),
-                         q_function, info, counts, float(np.mean(greedy != inherited))))
+            add(grower.node(len(tree.nodes), None)[0])
             tree.stop_reason = "n_min"
             break
     return tree
+
+
+class _NodeGrower:
+    """The state of Algorithm 1 between nodes: the current sub-MDP ``D_i`` (as a restricted LSTDQ system with shared
+    features, else as relabelled samples), its depth and boundary count, and the parent's policy."""
+
+    def __init__(self, solver: ApiSolver, rng: np.random.Generator, config: HierarchyConfig, data: SampleBatch,
+                 shared_map: FeatureMap | None, system: LSTDQSystem | None):
+        self.solver, self.rng, self.config = solver, rng, config
+        self.data, self.shared_map, self.system = data, shared_map, system
+        self.depth = self.n_boundary = 0
+        self.q_function: QFunction | None = None  # the last node's fit
+        self.weights: np.ndarray | None = None  # the parent's final weights
+        self.greedy: np.ndarray | None = None  # this node's greedy actions on its samples
+        self.inherited: np.ndarray | None = None  # the parent's greedy actions on this node's samples (None: root)
+
+    def node(self, index: int, fit: tuple[QFunction, PolicyIterationInfo] | None) -> tuple[TreeNode, np.ndarray]:
+        """API on ``D_i`` (or the given ``fit``: a precomputed root) as node ``index``, and ``V_i`` at its samples."""
+        solver, system = self.solver, self.system
+        init = self.weights if self.config.node_init == "parent" else None
+        if fit is not None:
+            q_function, info = fit
+        elif system is not None and self.shared_map is not None:
+            q_function, info = solver.solve_system(system, self.shared_map, self.rng, init)
+        else:
+            q_function, info = solver.solve(self.data, self.rng, feature_map=solver.feature_spec.build(self.data),
+                                            initial_weights=None)
+        values, self.greedy = _values_and_greedy(q_function, system, self.data)
+        self.q_function, self.weights = q_function, q_function.weights
+        counts = system.action_counts if system is not None else np.bincount(self.data.actions, minlength=solver.n_actions)
+        changed = None if self.inherited is None else float(np.mean(self.greedy != self.inherited))
+        return TreeNode(index, self.depth, -np.inf, len(values), self.n_boundary, float(values.max()), q_function, info,
+                        counts, changed), values
+
+    def split(self, below: np.ndarray, mu: float, r_t: float) -> None:
+        """Move on to ``D_{i+1}`` (the samples ``below``), whose boundary samples (eq. 22) become terminal with ``r_t``."""
+        assert self.q_function is not None and self.weights is not None and self.greedy is not None
+        if self.system is not None:
+            rows = np.flatnonzero(below)
+            next_values = self.system.values(self.weights, next_states=True, rows=rows)
+            boundary = boundary_rule(next_values, mu, ~self.system.absorbing[below])
+            self.system = self.system.restrict(below, boundary, r_t)
+        else:
+            next_values = self.q_function.value(self.data.next_obs[below])
+            boundary = boundary_rule(next_values, mu, ~self.data.terminated[below])
+            self.data = self.data.subset(below).relabel_terminal(boundary, r_t)
+        self.n_boundary, self.depth, self.inherited = int(boundary.sum()), self.depth + 1, self.greedy[below]
