@@ -4,7 +4,7 @@ Every variant is ``HKLSPI(env, seed=s, **variant).learn()`` at the default budge
 episodes from (-0.5, 0)), rolled out once greedily from the start; seeds 0..R-1, the same seeds for every
 variant (so the collection of the defaults and a fit-only variant is identical). "flat KLSPI" fits KLSPI on
 each default run's own replay buffer (same samples: the hierarchy alone). Runs are resumable records
-(``sb3_hapi.sweep``).
+(``sb3_hapi.experiments.sweep``).
 
     python benchmarks/ablation.py --runs 50                 # Model 1
     python benchmarks/ablation.py --runs 50 --env MountainCarActionGaussian-HAPI-v0

@@ -3,7 +3,7 @@
 Each run collects ``N`` episodes adaptively with HKLSPI's ``learn()`` (with the flat online KLSPI
 estimate, or with the combined policy under ``collection_policy="tree"``: the samples never depend on the
 final fit), then fits KLSPI on the very same replay buffer; both greedy policies are rolled out once
-from (-0.5, 0). Runs are resumable records (``sb3_hapi.sweep``): a killed sweep resumes where it stopped.
+from (-0.5, 0). Runs are resumable records (``sb3_hapi.experiments.sweep``): a killed sweep resumes where it stopped.
 
     python benchmarks/mountain_car_tables.py --config paper --runs 100          # Tables I/II, paper settings
     python benchmarks/mountain_car_tables.py --config default --runs 100 --episodes 10

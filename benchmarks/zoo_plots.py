@@ -8,7 +8,7 @@ Run from the repository root::
 Trains ``--seeds`` rl-zoo3 runs of HKLSPI on ``MountainCar-HAPI-v0`` with its zoo entry
 (``zoo_configs/hklspi.yml``: the library defaults, 10 collection episodes) and rl-zoo3's default evaluation (5 episodes), which
 evaluates a HAPI run after 1, 2, 4 and 8 collection episodes and on its final policy. It then runs rl-zoo3's
-``all_plots`` and ``plot_train`` (through ``python -m sb3_hapi.zoo``) and saves the figures they draw:
+``all_plots`` and ``plot_train`` (through ``python -m sb3_hapi.experiments.zoo``) and saves the figures they draw:
 ``zoo_plots_all_plots.png`` (mean evaluation reward against steps) and ``zoo_plots_plot_train.png`` (training
 episode rewards). ``zoo_plots.md`` gives the evaluation points and the wall time of each run with the default
 evaluation and with ``--eval-freq -1`` (no evaluation), the cost of the evaluations.
@@ -40,9 +40,9 @@ ENV = "MountainCar-HAPI-v0"
 
 
 def train(logs: Path, seed: int, *extra: str) -> float:
-    """One ``python -m sb3_hapi.zoo train`` run (a fresh process, as a user runs it); its wall time in seconds."""
+    """One ``python -m sb3_hapi.experiments.zoo train`` run (a fresh process, as a user runs it); its wall time in seconds."""
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "sb3_hapi.zoo", "train", "--algo", "hklspi", "--env", ENV, "--conf-file",
+    subprocess.run([sys.executable, "-m", "sb3_hapi.experiments.zoo", "train", "--algo", "hklspi", "--env", ENV, "--conf-file",
                     str(config_file("hklspi")), "-f", str(logs), "--seed", str(seed), *extra],
                    check=True, capture_output=True, text=True)
     return time.perf_counter() - start
@@ -96,7 +96,8 @@ def main(argv: list[str] | None = None) -> None:
         "|---|---|---|---|---|",
         *rows,
         "",
-        "Wall times are whole `python -m sb3_hapi.zoo train` processes (start-up included), on one machine in one run.",
+        "Wall times are whole `python -m sb3_hapi.experiments.zoo train` processes (start-up included), on one machine in one "
+        "run.",
         "",
         "![all_plots](zoo_plots_all_plots.png)",
         "",

@@ -1,4 +1,4 @@
-"""The figures of sb3_hapi.plotting: the guide's plotting section is drawn by this script.
+"""The figures of sb3_hapi.experiments.plotting: the guide's plotting section is drawn by this script.
 
     python examples/plotting.py --out docs/guide/figures     # the guide's PNGs (about 10 s)
     python examples/plotting.py --episodes 3 --out /tmp/figs # quicker
@@ -27,7 +27,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from hapi_envs.chain import chain_optimal_actions, chain_states, chain_transitions  # noqa: E402
 from sb3_hapi import HKLSPI, replay_buffer_from_arrays  # noqa: E402
 from sb3_hapi.evaluation import goal_rollout  # noqa: E402
-from sb3_hapi.experiments.plotting import (  # noqa: E402  (also sb3_hapi.plotting)
+from sb3_hapi.experiments.plotting import (  # noqa: E402
     plot_local_policies_1d,
     plot_node_values_1d,
     plot_policy,

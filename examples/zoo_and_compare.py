@@ -27,13 +27,13 @@ def main(argv: list[str] | None = None) -> None:
     out = args.out or Path(tempfile.mkdtemp())
     quick = ["-n", "1000"] if args.quick else []
 
-    # 1. python -m sb3_hapi.zoo train --algo hklspi --env Chain-HAPI-v0 -f logs (zoo_configs/hklspi.yml's entry)
+    # 1. python -m sb3_hapi.experiments.zoo train --algo hklspi --env Chain-HAPI-v0 -f logs (zoo_configs/hklspi.yml's entry)
     zoo(["train", "--algo", "hklspi", "--env", args.env, "-f", str(out / "logs"), "--seed", "0", *quick])
     path = next((out / "logs" / "hklspi").glob(f"{args.env}_*/{args.env}.zip"))
     model = HKLSPI.load(path)
     print(f"zoo run saved {path}: {len(model.tree or [])} nodes on {model.num_timesteps} samples")
 
-    # 2. python -m sb3_hapi.compare --env Chain-HAPI-v0 --algos hklspi dqn: a table and two plots in results/
+    # 2. python -m sb3_hapi.experiments.compare --env Chain-HAPI-v0 --algos hklspi dqn: a table and two plots in results/
     scales = ["--seeds", "1", "--budget-scale", "0.02", "--hapi-scales", "0.1", "--curve-points", "2"] if args.quick \
         else ["--seeds", "2"]
     compare(["--env", args.env, "--algos", "hklspi", "dqn", *scales, "--out", str(out / "results"),

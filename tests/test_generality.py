@@ -1,4 +1,5 @@
-"""The start-distribution evaluation of sb3_hapi.compare (``--starts``) and benchmarks/generality.py's pieces (seconds)."""
+"""The start-distribution evaluation of sb3_hapi.experiments.compare (``--starts``) and benchmarks/generality.py's pieces
+(seconds)."""
 
 from __future__ import annotations
 

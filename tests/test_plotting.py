@@ -1,4 +1,4 @@
-"""Smoke tests of sb3_hapi.plotting on small fitted trees (the chain, and a 2-D mountain car fit), Agg backend."""
+"""Smoke tests of sb3_hapi.experiments.plotting on small fitted trees (the chain, and a 2-D mountain car fit), Agg backend."""
 
 from __future__ import annotations
 

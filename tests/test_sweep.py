@@ -1,4 +1,4 @@
-"""Tests of sb3_hapi.sweep: process vs inline vs Ray, resuming after kill -9, partial lines, failures, summaries,
+"""Tests of sb3_hapi.experiments.sweep: process vs inline vs Ray, resuming after kill -9, partial lines, failures, summaries,
 tasks passed as deep copies, and pool workers that end with their killed parent."""
 
 from __future__ import annotations

@@ -51,7 +51,7 @@ def test_a_goal_episode_budget_scales_with_the_comparisons_budget() -> None:
 
 @pytest.mark.parametrize("env_id", ["MountainCar3D-HAPI-v0", "Acrobot-v1"])
 def test_zoo_train_finds_the_hyperparameters_of_the_new_entries(env_id: str, tmp_path: Path) -> None:
-    """``python -m sb3_hapi.zoo train --algo hklspi --env ...`` with the packaged config (tiny budget: -n)."""
+    """``python -m sb3_hapi.experiments.zoo train --algo hklspi --env ...`` with the packaged config (tiny budget: -n)."""
     pytest.importorskip("rl_zoo3")
     from sb3_hapi.experiments.zoo import main
 
@@ -104,7 +104,7 @@ def test_plot_local_policies_1d_takes_a_model() -> None:
 
     from hapi_envs.chain import chain_states, chain_transitions
     from sb3_hapi import replay_buffer_from_arrays
-    from sb3_hapi.plotting import plot_local_policies_1d
+    from sb3_hapi.experiments.plotting import plot_local_policies_1d
 
     env = gym.make("Chain-HAPI-v0")
     data = chain_transitions()

@@ -1,4 +1,5 @@
-"""rl-zoo3 integration (sb3_hapi.zoo) and the DQN/PPO comparison (sb3_hapi.compare), on small budgets."""
+"""rl-zoo3 integration (sb3_hapi.experiments.zoo) and the DQN/PPO comparison (sb3_hapi.experiments.compare), on small
+budgets."""
 
 from __future__ import annotations
 
@@ -40,10 +41,10 @@ def _python(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
 
 @pytest.fixture(scope="module")
 def zoo_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One ``python -m sb3_hapi.zoo train`` run of HKLSPI with the paper's settings (10 collection episodes)."""
+    """One ``python -m sb3_hapi.experiments.zoo train`` run of HKLSPI with the paper's settings (10 collection episodes)."""
     logs = tmp_path_factory.mktemp("zoo") / "logs"
-    _python("-m", "sb3_hapi.zoo", "train", "--algo", "hklspi", "--env", ENV, "--conf-file", str(CONFIGS / "hklspi_paper.yml"),
-            "-f", str(logs), "--seed", "0", cwd=ROOT)
+    _python("-m", "sb3_hapi.experiments.zoo", "train", "--algo", "hklspi", "--env", ENV, "--conf-file",
+            str(CONFIGS / "hklspi_paper.yml"), "-f", str(logs), "--seed", "0", cwd=ROOT)
     return logs
 
 
@@ -71,9 +72,9 @@ def test_zoo_monitor_files_record_success_for_plot_train(zoo_run: Path, tmp_path
     monitor = (zoo_run / "hklspi" / f"{ENV}_1" / "0.monitor.csv").read_text().splitlines()
     assert "is_success" in monitor[1].split(",")
     pytest.importorskip("seaborn")
-    result = subprocess.run([sys.executable, "-m", "sb3_hapi.zoo", "plot_train", "--algo", "hklspi", "--env", ENV, "-f",
-                             str(zoo_run), "-y", "success", "-w", "1"], cwd=tmp_path, capture_output=True, text=True,
-                            timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+    result = subprocess.run([sys.executable, "-m", "sb3_hapi.experiments.zoo", "plot_train", "--algo", "hklspi", "--env",
+                             ENV, "-f", str(zoo_run), "-y", "success", "-w", "1"], cwd=tmp_path, capture_output=True,
+                            text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
     assert result.returncode == 0, result.stderr[-3000:]
 
 
@@ -105,8 +106,8 @@ def test_rl_zoo_plots_draw_a_hapi_runs_learning_curve(zoo_run: Path, tmp_path: P
     assert evaluations["results"].shape == (5, 5)  # 5 evaluations of rl-zoo3's 5 episodes
     logs = tmp_path / "logs"
     shutil.copytree(zoo_run, logs)
-    _python("-m", "sb3_hapi.zoo", "train", "--algo", "hklspi", "--env", ENV, "--conf-file", str(CONFIGS / "hklspi_paper.yml"),
-            "-f", str(logs), "--seed", "1", cwd=ROOT)
+    _python("-m", "sb3_hapi.experiments.zoo", "train", "--algo", "hklspi", "--env", ENV, "--conf-file",
+            str(CONFIGS / "hklspi_paper.yml"), "-f", str(logs), "--seed", "1", cwd=ROOT)
     plt.close("all")
     main(["plot_train", "--algo", "hklspi", "--env", ENV, "-f", str(logs)])  # no -w: a window that fits 10 episodes
     assert max(_curve_points(), default=0) >= 2
@@ -141,7 +142,7 @@ def test_zoo_enjoy_replays_the_trained_model(zoo_run: Path, capsys: pytest.Captu
 
 
 def test_zoo_optimize_samples_our_hyperparameters(tmp_path: Path) -> None:
-    _python("-m", "sb3_hapi.zoo", "train", "--algo", "hklspi", "--env", "Chain-HAPI-v0", "--conf-file",
+    _python("-m", "sb3_hapi.experiments.zoo", "train", "--algo", "hklspi", "--env", "Chain-HAPI-v0", "--conf-file",
             str(CONFIGS / "hklspi.yml"), "-f", str(tmp_path), "-n", "500", "--seed", "0", "-optimize", "--n-trials", "2",
             "--pruner", "none", "--no-optim-plots", cwd=ROOT)
     (report,) = (tmp_path / "hklspi").glob("report_*.csv")
@@ -197,7 +198,7 @@ def test_the_zoo_objective_prunes_numerical_errors_but_not_bugs(monkeypatch: pyt
 
 def test_comparison_writes_a_table_and_plots(tmp_path: Path) -> None:
     out = tmp_path / "out"
-    _python("-m", "sb3_hapi.compare", "--env", "Chain-HAPI-v0", "--algos", "hklspi", "dqn", "--seeds", "2",
+    _python("-m", "sb3_hapi.experiments.compare", "--env", "Chain-HAPI-v0", "--algos", "hklspi", "dqn", "--seeds", "2",
             "--budget-scale", "0.02", "--hapi-scales", "0.1", "--curve-points", "4", "--out", str(out),
             "--log-folder", str(tmp_path / "logs"), "--workers", "1", cwd=ROOT)  # inline: no process start-up cost
     for name in ("results.md", "success_vs_env_steps.png", "steps_to_goal_vs_env_steps.png", "records.jsonl"):

@@ -1,8 +1,8 @@
-# rl-zoo3 hyperparameters for SB3's DQN on the HAPI tasks (the baselines of sb3_hapi.compare).
-#   python -m sb3_hapi.zoo train --algo dqn --env MountainCar-HAPI-v0 --conf-file zoo_configs/dqn.yml -f logs
+# rl-zoo3 hyperparameters for SB3's DQN on the HAPI tasks (the baselines of sb3_hapi.experiments.compare).
+#   python -m sb3_hapi.experiments.zoo train --algo dqn --env MountainCar-HAPI-v0 --conf-file zoo_configs/dqn.yml -f logs
 # MountainCar: rl-zoo3 2.9.2's tuned MountainCar-v0 entry (rl_zoo3/hyperparams/dqn.yml), unchanged. Our task
 # differs from Gymnasium's (2 actions, goal 0.45, reward -1 / +100, 1000-step limit, paper eq. 48), so these are
-# a starting point, not tuned for it. sb3_hapi.zoo runs torch with --num-threads 1 by default.
+# a starting point, not tuned for it. sb3_hapi.experiments.zoo runs torch with --num-threads 1 by default.
 
 MountainCar-HAPI-v0: &mountain_car
   n_timesteps: !!float 1.2e5

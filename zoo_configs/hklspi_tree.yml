@@ -3,7 +3,7 @@
 # refitted on the online batch after each (geometric) re-solve, at most every tree_refit_freq steps, instead of the
 # flat online estimate: fewer environment steps per collection episode (timed-out episodes are rarer), at about
 # twice the learn() time (docs/results/compare_mountaincar/results.md, docs/results/ablation_mountaincar.md).
-#   python -m sb3_hapi.zoo train --algo hklspi --env MountainCar-HAPI-v0 --conf-file zoo_configs/hklspi_tree.yml -f logs
+#   python -m sb3_hapi.experiments.zoo train --algo hklspi --env MountainCar-HAPI-v0 --conf-file zoo_configs/hklspi_tree.yml -f logs
 # Budget: as zoo_configs/hklspi.yml (n_timesteps is an upper bound, the episode callback ends the collection).
 
 MountainCar-HAPI-v0: &mountain_car

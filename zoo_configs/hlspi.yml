@@ -1,6 +1,6 @@
 # rl-zoo3 hyperparameters for HLSPI (sb3_hapi.HLSPI: HAPI over LSPI, polynomial basis of eq. (46)).
 # Every key but n_timesteps and callback is a constructor keyword argument.
-#   python -m sb3_hapi.zoo train --algo hlspi --env Chain-HAPI-v0 --conf-file zoo_configs/hlspi.yml -f logs
+#   python -m sb3_hapi.experiments.zoo train --algo hlspi --env Chain-HAPI-v0 --conf-file zoo_configs/hlspi.yml -f logs
 #
 # Budget. rl-zoo3 calls model.learn(total_timesteps=n_timesteps), but the paper's budget is a number of
 # collection *episodes*. So n_timesteps is an upper bound (episodes x the env's time limit, as if every episode

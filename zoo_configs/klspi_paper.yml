@@ -1,6 +1,6 @@
 # rl-zoo3 hyperparameters for KLSPI with the paper's settings (the flat baseline of Tables I-III).
 # Every key but n_timesteps and callback is a constructor keyword argument.
-#   python -m sb3_hapi.zoo train --algo klspi --env MountainCar-HAPI-v0 --conf-file zoo_configs/klspi_paper.yml -f logs
+#   python -m sb3_hapi.experiments.zoo train --algo klspi --env MountainCar-HAPI-v0 --conf-file zoo_configs/klspi_paper.yml -f logs
 #
 # Budget. rl-zoo3 calls model.learn(total_timesteps=n_timesteps), but the paper's budget is a number of
 # collection *episodes*. So n_timesteps is an upper bound (episodes x the env's time limit, as if every episode

@@ -1,5 +1,5 @@
-# rl-zoo3 hyperparameters for SB3's PPO on the HAPI tasks (the baselines of sb3_hapi.compare).
-#   python -m sb3_hapi.zoo train --algo ppo --env MountainCar-HAPI-v0 --conf-file zoo_configs/ppo.yml -f logs
+# rl-zoo3 hyperparameters for SB3's PPO on the HAPI tasks (the baselines of sb3_hapi.experiments.compare).
+#   python -m sb3_hapi.experiments.zoo train --algo ppo --env MountainCar-HAPI-v0 --conf-file zoo_configs/ppo.yml -f logs
 # MountainCar: rl-zoo3 2.9.2's tuned MountainCar-v0 entry (rl_zoo3/hyperparams/ppo.yml), unchanged: 16 envs,
 # VecNormalize, 1e6 steps. Our task differs from Gymnasium's (see dqn.yml); a starting point, not tuned for it.
 

@@ -1,10 +1,10 @@
 """Compare the HAPI algorithms with SB3's DQN and PPO on one task: success and steps to goal against environment steps.
 
-    python -m sb3_hapi.compare --env MountainCar-HAPI-v0 --algos hklspi klspi dqn ppo --seeds 10 \\
+    python -m sb3_hapi.experiments.compare --env MountainCar-HAPI-v0 --algos hklspi klspi dqn ppo --seeds 10 \\
         --out docs/results/compare_mountaincar
-    python -m sb3_hapi.compare --env MountainCar-HAPI-v0 --algos hklspi dqn --seeds 4 --budget-scale 0.1  # quicker
+    python -m sb3_hapi.experiments.compare --env MountainCar-HAPI-v0 --algos hklspi dqn --seeds 4 --budget-scale 0.1  # quicker
 
-Every run is an rl-zoo3 run (:class:`~sb3_hapi.zoo.HapiExperimentManager`) with the algorithm's entry in
+Every run is an rl-zoo3 run (:class:`~sb3_hapi.experiments.zoo.HapiExperimentManager`) with the algorithm's entry in
 ``zoo_configs/<algo>.yml``, logged in rl-zoo3's layout under ``--log-folder``. The protocol:
 
 - **HAPI algorithms** (lspi, klspi, hlspi, hklspi) run at their configured budget (mountain car: the paper's
@@ -34,7 +34,7 @@ Every run is an rl-zoo3 run (:class:`~sb3_hapi.zoo.HapiExperimentManager`) with 
   runs; HAPI: the first scale that reaches it).
 
 Writes ``<out>/results.md``, ``<out>/success_vs_env_steps.png``, ``<out>/steps_to_goal_vs_env_steps.png`` and
-``<out>/records.jsonl`` (one line per run, :func:`sb3_hapi.sweep.run_sweep`: an interrupted comparison resumes
+``<out>/records.jsonl`` (one line per run, :func:`sb3_hapi.experiments.sweep.run_sweep`: an interrupted comparison resumes
 where it stopped when rerun with the same arguments). :func:`run_one` is the per-run work, a pure function of
 its arguments.
 """
@@ -297,7 +297,7 @@ def parse_baseline_seeds(entries: Sequence[str] | None, default: int) -> dict[st
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sb3_hapi.compare", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m sb3_hapi.experiments.compare", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="MountainCar-HAPI-v0", help="task id (default MountainCar-HAPI-v0)")
     parser.add_argument("--algos", nargs="+", default=["hklspi", "klspi", "dqn", "ppo"],
@@ -379,7 +379,7 @@ def reuse_line(records_path: Path, tasks: Sequence[Mapping[str, Any]], what: str
 
 def main(argv: list[str] | None = None) -> None:
     args = _parser().parse_args(argv)
-    command = "python -m sb3_hapi.compare " + shlex.join(sys.argv[1:] if argv is None else argv)
+    command = "python -m sb3_hapi.experiments.compare " + shlex.join(sys.argv[1:] if argv is None else argv)
     baselines = [a for a in args.algos if parse_algo(a)[0] not in HAPI_ALGOS]
     args.matched_to = matched_entry(args.matched_to, args.algos)
     baseline_seeds = parse_baseline_seeds(args.baseline_seeds, args.seeds)

@@ -40,7 +40,8 @@ def _pyplot() -> ModuleType:
         import matplotlib.pyplot as plt
     except ImportError as error:  # matplotlib is the optional "plot" extra
         raise ImportError(
-            "sb3_hapi.plotting needs matplotlib, which is not installed; install the plot extra: pip install 'sb3-hapi[plot]'"
+            "sb3_hapi.experiments.plotting needs matplotlib, which is not installed; install the plot extra: "
+            "pip install 'sb3-hapi[plot]'"
         ) from error
     return plt
 

@@ -312,7 +312,7 @@ def write_report(records: Sequence[Mapping[str, Any]], env_id: str, algos: Seque
         f"{run_s / 60:.0f} min of run time on {workers} worker process(es) (this invocation: {elapsed_s / 60:.1f} min; "
         "a rerun resumes from `records.jsonl`).",
         "",
-        "Protocol (`python -m sb3_hapi.compare --help`): each run trains with the algorithm's rl-zoo3 entry in "
+        "Protocol (`python -m sb3_hapi.experiments.compare --help`): each run trains with the algorithm's rl-zoo3 entry in "
         f"`zoo_configs/<algo>.yml` for its env (`ALGO [conf]`: `zoo_configs/<conf>.yml`), then {evaluation}. "
         "*env steps* are the environment steps used for training; the wall "
         "time covers training only, on one thread per run. A failed run (an exception, listed at the end) counts "

@@ -1,9 +1,10 @@
 """rl-baselines3-zoo (rl-zoo3) with LSPI, KLSPI, HLSPI and HKLSPI registered, so the zoo trains, tunes and replays them.
 
-    python -m sb3_hapi.zoo train --algo hklspi --env MountainCar-HAPI-v0 --conf-file zoo_configs/hklspi.yml -f logs
-    python -m sb3_hapi.zoo train --algo hklspi --env MountainCar-HAPI-v0 --conf-file zoo_configs/hklspi.yml -f logs \\
-        -optimize --n-trials 50 --pruner none
-    python -m sb3_hapi.zoo enjoy --algo hklspi --env MountainCar-HAPI-v0 -f logs --no-render --deterministic -n 1000
+    python -m sb3_hapi.experiments.zoo train --algo hklspi --env MountainCar-HAPI-v0 --conf-file zoo_configs/hklspi.yml -f logs
+    python -m sb3_hapi.experiments.zoo train --algo hklspi --env MountainCar-HAPI-v0 --conf-file zoo_configs/hklspi.yml \\
+        -f logs -optimize --n-trials 50 --pruner none
+    python -m sb3_hapi.experiments.zoo enjoy --algo hklspi --env MountainCar-HAPI-v0 -f logs --no-render --deterministic \\
+        -n 1000
 
 Every rl-zoo3 flag passes through; ``--num-threads`` defaults to 1 (torch on a small CPU machine: the
 DQN/PPO baselines run about 40 times faster than with the default threading). Runs land in rl-zoo3's
@@ -420,10 +421,10 @@ def episode_window(args: list[str]) -> int:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m sb3_hapi.zoo SCRIPT [rl-zoo3 flags]``: register, then run rl-zoo3's own SCRIPT."""
+    """``python -m sb3_hapi.experiments.zoo SCRIPT [rl-zoo3 flags]``: register, then run rl-zoo3's own SCRIPT."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in SCRIPTS:
-        raise SystemExit(f"usage: python -m sb3_hapi.zoo {{{','.join(SCRIPTS)}}} [rl-zoo3 flags]\n\n{__doc__}")
+        raise SystemExit(f"usage: python -m sb3_hapi.experiments.zoo {{{','.join(SCRIPTS)}}} [rl-zoo3 flags]\n\n{__doc__}")
     script, rest = argv[0], argv[1:]
     if script == "train":
         rest = _with_config(rest)
@@ -433,7 +434,7 @@ def main(argv: list[str] | None = None) -> None:
         rest = ["--num-threads", "1", *rest]
     register()
     saved_argv = sys.argv
-    sys.argv = [f"python -m sb3_hapi.zoo {script}", *rest]
+    sys.argv = [f"python -m sb3_hapi.experiments.zoo {script}", *rest]
     module, function = SCRIPTS[script]
     try:
         getattr(importlib.import_module(module), function)()
