@@ -17,7 +17,14 @@ for path in (ROOT, ROOT / "envs"):
     if str(path) not in sys.path:
         sys.path.insert(0, str(path))
 
+import importlib  # noqa: E402
+
+from docutils import nodes  # noqa: E402
+from docutils.statemachine import StringList  # noqa: E402
+from sphinx.util.docutils import SphinxDirective  # noqa: E402
+
 import sb3_hapi  # noqa: E402
+from sb3_hapi._docs import guide_entries  # noqa: E402
 
 project = "sb3-hapi"
 author = "sb3-hapi contributors"
@@ -69,26 +76,9 @@ autodoc_inherit_docstrings = False
 # objects each one touches are listed beside it. When those docstrings are rewritten in reST, the rule has
 # nothing to do and can go.
 # --------------------------------------------------------------------------------------------------------------
-import inspect  # noqa: E402
 import re  # noqa: E402
 
 _LITERAL = re.compile(r"(``.*?``)")
-
-
-def _split_concatenated(doc: str) -> list[str]:
-    """A class docstring assembled from several docstrings (``__doc__ = a + b``), each part dedented by itself.
-
-    Touches HLSPI and HKLSPI (their ``__doc__`` appends the hierarchy section and the base class's docstring).
-    """
-    lines = doc.expandtabs().splitlines()
-    starts = [0] + [i for i in range(1, len(lines)) if lines[i].strip() and not lines[i][0].isspace()]
-    out: list[str] = []
-    for begin, end in zip(starts, [*starts[1:], len(lines)], strict=True):
-        part = inspect.cleandoc("\n".join(lines[begin:end])).splitlines()
-        if len(part) > 1 and part[1].strip():
-            part.insert(1, "")  # the part's summary line is its own paragraph
-        out += [*part, ""]
-    return out
 
 
 def _escape_pipes(line: str) -> str:
@@ -161,10 +151,6 @@ def _close_field_lists(lines: list[str]) -> list[str]:
 
 
 def _normalise_docstring(app, what, name, obj, options, lines) -> None:  # noqa: ANN001
-    if what == "class" and name.startswith("sb3_hapi.") and obj.__doc__:
-        raw = obj.__doc__.expandtabs().splitlines()
-        if any(line.strip() and not line[0].isspace() for line in raw[1:]):
-            lines[:] = _split_concatenated(obj.__doc__)
     if what == "class" and getattr(obj, "__module__", "").startswith("hapi_envs"):
         lines[:] = _markdown_sections(lines)
     if what == "module" and name.startswith("sb3_hapi."):
@@ -173,6 +159,24 @@ def _normalise_docstring(app, what, name, obj, options, lines) -> None:  # noqa:
         lines[:] = _close_field_lists(lines)
 
 
+class Hyperparameters(SphinxDirective):
+    """``.. hyperparameters:: sb3_hapi.core.config.SolverConfig``: the config's fields, each with its default and text.
+
+    The texts are the fields' ``metadata["doc"]``, the same that the algorithms' ``:param:`` lines show.
+    """
+
+    required_arguments = 1
+
+    def run(self) -> list[nodes.Node]:
+        module, _, name = self.arguments[0].rpartition(".")
+        config = getattr(importlib.import_module(module), name)
+        container = nodes.container()
+        self.state.nested_parse(StringList(guide_entries(config), source=self.arguments[0]), self.content_offset,
+                                container)
+        return list(container.children)
+
+
 def setup(app):  # noqa: ANN001, ANN201
     app.connect("autodoc-process-docstring", _normalise_docstring)
+    app.add_directive("hyperparameters", Hyperparameters)
     return {"parallel_read_safe": True}

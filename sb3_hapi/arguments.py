@@ -1,5 +1,8 @@
 """The keyword arguments of the algorithms, for type checkers and IDEs (``**kwargs: Unpack[HKLSPIArguments]``) and
-for ``help()`` (:func:`explicit_signature` lists them with their defaults, taken from the config dataclasses)."""
+for ``help()`` (:func:`explicit_signature` lists them with their defaults, taken from the config dataclasses).
+
+The config dataclasses declare each hyperparameter (default and text); the TypedDicts here must be written out for
+static type checkers, and ``tests/test_hyperparameters.py`` checks that they list the same names."""
 
 from __future__ import annotations
 

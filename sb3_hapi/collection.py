@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_hapi.core.config import hyperparameter
 from sb3_hapi.core.goal import goal_reward_from, with_goal_reward
 from sb3_hapi.core.online import OnlineApi
 from sb3_hapi.core.solver import ApiSolver, SampleBatch
@@ -27,31 +28,45 @@ def _set(config: object, name: str, value: object) -> None:
 class CollectionConfig:
     """How ``learn()`` collects: exploration, budget, the online re-solve schedule, buffer and BLAS threads."""
 
-    exploration_rate: float = 0.1
-    #: Hold of a random exploratory action (a geometric number of steps of this mean before the first goal);
-    #: ``None``: the default, 10.
-    sticky_steps: int | None = DEFAULT_STICKY_STEPS
-    #: ``learn()`` without ``total_timesteps`` collects this many episodes (per env) ...
-    collection_episodes: int = 25
-    #: ... and more until this many of them (per env) reached the goal (``None``: ``collection_episodes``; 0: exactly
-    #: ``collection_episodes`` episodes, the paper's protocol) ...
-    goal_episodes: int | None = None
-    #: ... within this many environment steps (all envs together).
-    max_collection_steps: int = 30_000
-    collection_policy: str = "online"
-    tree_refit_freq: int = 250
-    train_freq: int | tuple[int, str] = 100
-    resolve_growth: float = 0.2
-    learning_starts: int = 0
-    buffer_size: int = 1_000_000
-    blas_threads: int | None = 1
+    exploration_rate: float = hyperparameter(0.1, "Eta, the probability of a random action (the paper: 0.1).")
+    sticky_steps: int | None = hyperparameter(DEFAULT_STICKY_STEPS, """A random exploratory action is held for this
+        many steps (``None``: :data:`~sb3_hapi.collection.DEFAULT_STICKY_STEPS`). Until the samples can rank
+        policies, every action is a held random one, held for a geometric number of steps with this mean: short and
+        long holds mix, which finds far goals in few steps on tasks of very different structure. ``1`` gives the
+        paper's plain epsilon-greedy.""")
+    collection_episodes: int = hyperparameter(25, """Episodes that ``learn()`` collects (per environment of a VecEnv)
+        when no ``total_timesteps`` is given (the paper's N).""")
+    goal_episodes: int | None = hyperparameter(None, """``learn()`` without ``total_timesteps`` goes on collecting
+        until this many episodes (per environment) reached the goal, so that a task whose first episodes miss the goal
+        still gets samples that can rank policies. ``None``: as many as ``collection_episodes``; ``0`` collects exactly
+        ``collection_episodes`` episodes (the paper's protocol).""")
+    max_collection_steps: int = hyperparameter(30_000, """The most environment steps (all environments together)
+        ``learn()`` collects while it waits for ``goal_episodes``. When it runs out, a warning says how many episodes
+        reached the goal and what to raise.""")
+    collection_policy: str = hyperparameter("online", """``"online"`` collects with the flat online estimate, as the
+        paper does. ``"tree"`` (hierarchical algorithms only) collects with the combined policy once a goal has been
+        reached.""")
+    tree_refit_freq: int = hyperparameter(250, """With ``collection_policy="tree"``, the collecting tree is refitted at
+        most every this many steps, and only after a re-solve has grown the online batch.""")
+    train_freq: int | tuple[int, str] = hyperparameter(100, """The online API estimate is re-solved on the buffer at
+        most every ``train_freq`` steps. It also accepts SB3's ``(n, "step")`` or ``(n, "episode")``.""")
+    resolve_growth: float = hyperparameter(0.2, """The online estimate is re-solved only once the buffer has grown by
+        this fraction since the last solve (and at most every ``train_freq`` steps). This geometric schedule keeps the
+        total cost of the re-solves linear in the number of samples. ``0`` re-solves every ``train_freq`` steps.""")
+    learning_starts: int = hyperparameter(0, """Steps before the online estimate may act. Until then every action is a
+        held random one.""")
+    buffer_size: int = hyperparameter(1_000_000, """Replay buffer capacity. It should hold every collected sample,
+        because the final fit uses the whole buffer.""")
+    blas_threads: int | None = hyperparameter(1, """BLAS threads while fitting. These systems are small, and on a
+        shared machine extra threads only contend for cores. ``None`` leaves the BLAS default, which is better for fits
+        on 10^6 samples on many cores.""")
 
     def __post_init__(self) -> None:
         _set(self, "exploration_rate", check_real("exploration_rate", self.exploration_rate, 0.0, 1.0, closed_low=True,
                                                   hint="pass eta such as exploration_rate=0.1 (the paper's)"))
         if self.sticky_steps is not None:
             _set(self, "sticky_steps", check_integer("sticky_steps", self.sticky_steps, hint="pass e.g. sticky_steps=10, "
-                                                     "1 for the paper's plain epsilon-greedy, or None (the default 10)"))
+                                                     "1 for the paper's plain epsilon-greedy, or None (the same as 10)"))
         _set(self, "collection_episodes", check_integer("collection_episodes", self.collection_episodes,
                                                         hint="pass a number of episodes, e.g. the paper's 10"))
         if self.goal_episodes is not None:

@@ -6,7 +6,7 @@ from typing import Any
 
 from typing_extensions import Unpack
 
-from sb3_hapi._docs import COMMON_DOC, HIERARCHY_DOC
+from sb3_hapi._docs import algorithm_doc
 from sb3_hapi.arguments import HLSPIArguments, LSPIArguments
 from sb3_hapi.base import ApiAlgorithm
 from sb3_hapi.core.config import LINEAR_CANDIDATES, PolynomialConfig
@@ -15,16 +15,9 @@ __all__ = ["HLSPI", "LSPI"]
 
 
 class LSPI(ApiAlgorithm):
-    """Least-squares policy iteration (Lagoudakis and Parr) with the polynomial basis of eq. (46).
+    """Least-squares policy iteration (Lagoudakis and Parr) with the polynomial basis of eq. (46)."""
 
-    :param policy: ``"HAPIPolicy"``, or an environment id when it is the only positional argument.
-    :param env: the environment (an instance or a registered id).
-    :param degree: polynomial degree per state dimension (paper: 4).
-    :param feature_scale: state scale ``s`` of eq. (46) (paper, chain: 10/201); ``None``: ``1 / max|bound|``
-        per dimension, so the scaled state lies in [-1, 1].
-    """
-
-    __doc__ = (__doc__ or "") + COMMON_DOC
+    __doc__ = algorithm_doc(__doc__, PolynomialConfig, hierarchical=False)
     feature_config = PolynomialConfig
     _saved_attributes = (*ApiAlgorithm._saved_attributes, "degree", "feature_scale")
 
@@ -35,7 +28,7 @@ class LSPI(ApiAlgorithm):
 class HLSPI(LSPI):
     """Hierarchical LSPI: HAPI's binary-tree decomposition over LSPI with polynomial features."""
 
-    __doc__ = (__doc__ or "") + HIERARCHY_DOC + (LSPI.__doc__ or "")
+    __doc__ = algorithm_doc(__doc__, PolynomialConfig, hierarchical=True)
     hierarchical = True
     default_candidates = LINEAR_CANDIDATES
 

@@ -6,7 +6,9 @@ Every error is a ValueError or TypeError that names the argument and the fix, ra
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
+import re
 import warnings
 from pathlib import Path
 
@@ -15,7 +17,9 @@ import numpy as np
 import pytest
 from helpers import MC
 
-from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, HAPIPolicy, HAPIWarning
+from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, ApiAlgorithm, HAPIPolicy, HAPIWarning, arguments
+from sb3_hapi.collection import CollectionConfig
+from sb3_hapi.core.config import HierarchyConfig, KernelConfig, PolynomialConfig, SolverConfig
 
 ALGORITHMS = (LSPI, KLSPI, HLSPI, HKLSPI)
 
@@ -155,3 +159,82 @@ def test_load_kwargs_reach_the_hierarchy(saved: Path) -> None:
     assert model.hierarchy.beta == 0.4 and model.hierarchy.n_min == 50 and model.exploration_rate == 0.2
     assert model.hierarchy.candidates[0] == (0.4, 1.0, None)
     assert not hasattr(model, "beta")
+
+
+# ------------------------------------------------------------------------- one declaration per hyperparameter
+# The config dataclasses declare each hyperparameter once: its default and its text (``metadata["doc"]``). The
+# signature (help()), the :param: lines and the guide's parameter lists are generated from them; what cannot be
+# generated (the TypedDicts that type checkers read, the class-attribute mirror in base.py, _saved_attributes, the
+# guide's table of defaults that differ from the paper) is checked against them here.
+ROOT = Path(__file__).resolve().parents[1]
+SB3_KEYWORDS = {"policy_kwargs", "tensorboard_log", "verbose", "seed", "device", "_init_setup_model"}
+
+
+def _fields(algo: type) -> dict[str, dataclasses.Field]:
+    groups = [algo.feature_config, SolverConfig, CollectionConfig, *([HierarchyConfig] if algo.hierarchical else [])]
+    return {field.name: field for group in groups for field in dataclasses.fields(group)}
+
+
+def test_every_config_field_has_a_text() -> None:
+    for group in (SolverConfig, CollectionConfig, HierarchyConfig, PolynomialConfig, KernelConfig):
+        for field in dataclasses.fields(group):
+            assert len(field.metadata.get("doc", "")) > 10, f"{group.__name__}.{field.name} has no doc text"
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_the_signature_lists_every_hyperparameter_with_its_config_default(algo) -> None:
+    parameters = inspect.signature(algo).parameters
+    fields = _fields(algo)
+    assert set(parameters) - {"self", "policy", "env"} == set(fields) | SB3_KEYWORDS - {"_init_setup_model"}
+    for name, field in fields.items():
+        expected = algo.default_candidates if name == "candidates" else field.default
+        assert parameters[name].default is expected, name
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_the_typeddict_lists_the_same_names_as_the_configs(algo) -> None:
+    typed = getattr(arguments, f"{algo.__name__}Arguments")
+    assert set(typed.__optional_keys__) | set(typed.__required_keys__) == set(_fields(algo)) | SB3_KEYWORDS
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_the_docstring_has_one_param_line_per_argument_with_the_config_text(algo) -> None:
+    doc = inspect.getdoc(algo) or ""
+    names = re.findall(r"^:param (\w+):", doc, flags=re.M)
+    assert sorted(names) == sorted({"policy", "env", *_fields(algo), *SB3_KEYWORDS} - {"_init_setup_model"})
+    flat = " ".join(doc.split())
+    for name, field in _fields(algo).items():
+        assert f":param {name}: {field.metadata['doc']}" in flat, name
+
+
+def test_the_guide_lists_every_config_through_the_directive() -> None:
+    guide = (ROOT / "docs" / "guide" / "algorithms.rst").read_text()
+    listed = re.findall(r"^\.\. hyperparameters:: (\S+)$", guide, flags=re.M)
+    assert sorted(listed) == sorted(f"{c.__module__}.{c.__name__}" for c in (
+        SolverConfig, CollectionConfig, HierarchyConfig, PolynomialConfig, KernelConfig))
+    assert not re.search(r"^``\w+`` \(default", guide, flags=re.M), "a hand-written parameter entry in the guide"
+
+
+def test_the_class_attribute_mirror_and_saved_attributes_name_real_hyperparameters() -> None:
+    fields = _fields(HKLSPI)
+    mirrored = [name for name in vars(ApiAlgorithm) if name in fields]
+    assert mirrored and set(mirrored) <= set(vars(ApiAlgorithm).get("__annotations__", {}))
+    for name in mirrored:
+        assert getattr(ApiAlgorithm, name) == fields[name].default, name
+    for algo in ALGORITHMS:
+        assert set(algo._saved_attributes) <= set(_fields(algo)), algo.__name__
+
+
+def test_the_guides_table_of_defaults_that_differ_from_the_paper_states_the_defaults() -> None:
+    """docs/guide/choices.rst: each row whose default cell opens with a value shows the config's default."""
+    table = (ROOT / "docs" / "guide" / "choices.rst").read_text().split("Defaults that differ from the paper")[1]
+    rows = re.findall(r"^   \* - (.+)\n     - (.+)$", table, flags=re.M)
+    fields = _fields(HKLSPI)
+    checked = 0
+    for names, default in rows:
+        values = [value.strip() for value in re.split(r"[,:]", default)]
+        for name, value in zip(re.findall(r"``(\w+)``", names), values, strict=False):
+            if name in fields and fields[name].default is not None and not isinstance(fields[name].default, tuple):
+                assert value.strip("`") in (repr(fields[name].default), f'"{fields[name].default}"'), (name, value)
+                checked += 1
+    assert checked >= 5

@@ -17,7 +17,8 @@ from sb3_hapi.core.features import KernelFeatures, PolynomialFeatures
 from sb3_hapi.core.solver import AldKernelSpec, ApiSolver, FeatureSpec, FixedFeatureSpec
 from sb3_hapi.core.validation import check_choice, check_integer, check_real
 
-__all__ = ["Candidate", "HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig", "config_fields"]
+__all__ = ["Candidate", "HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig", "config_fields",
+           "hyperparameter"]
 
 #: Default Gaussian width per state dimension as a fraction of the observation range in up to 2 dimensions:
 #: (0.2, 0.014) on mountain car. See :func:`default_width_fraction` for more dimensions.
@@ -52,6 +53,17 @@ def _floats(name: str, value: Any, hint: str) -> np.ndarray:
         raise TypeError(f"{name} must hold numbers, got {value!r}; {hint}") from error
 
 
+def hyperparameter(default: Any, doc: str, *, shown_default: str | None = None, compare: bool = True) -> Any:
+    """A config field with its text: the one place a hyperparameter's default and documentation are written.
+
+    ``metadata["doc"]`` is the text of the algorithms' ``:param:`` lines (:mod:`sb3_hapi._docs`) and of the guide's
+    parameter lists (the ``hyperparameters`` directive in ``docs/conf.py``); ``shown_default``, where set, is what the
+    guide shows instead of the default's value (a default that differs by algorithm).
+    """
+    metadata = {"doc": " ".join(doc.split()), **({"shown_default": shown_default} if shown_default else {})}
+    return field(default=default, metadata=metadata, compare=compare)
+
+
 def config_fields(config_class: type) -> tuple[str, ...]:
     """The hyperparameter names a config class owns (its constructor keywords)."""
     return tuple(f.name for f in dataclasses.fields(config_class) if f.init and not f.name.startswith("_"))
@@ -61,12 +73,20 @@ def config_fields(config_class: type) -> tuple[str, ...]:
 class SolverConfig:
     """Policy iteration over LSTDQ (eq. 8): discount, relative ridge, iteration cap and weight tolerance."""
 
-    gamma: float = 0.9
-    ridge: float = 1e-3
-    max_iterations: int = 30
-    tol: float = 1e-6
-    #: Redo a solve whose values leave what its rewards allow with a 10 x, then 100 x ridge (False: the paper's LSPI).
-    bound_values: bool = True
+    gamma: float = hyperparameter(0.9, "Discount factor (the paper: 0.9).")
+    ridge: float = hyperparameter(1e-3, """Relative ridge of every LSTDQ solve: ``ridge * mean(diag(Phi^T Phi))`` is
+        added to the diagonal. A solve that still gives non-finite weights raises
+        :class:`~sb3_hapi.core.lstdq.NumericalError`.""")
+    max_iterations: int = hyperparameter(30, """Cap on policy iterations per API solve. Policy iteration also stops on
+        convergence and on a repeated greedy policy (cycling); each node's ``info.stop_reason`` says which of these
+        happened.""")
+    tol: float = hyperparameter(1e-6, "Relative change of the weights below which policy iteration has converged.")
+    bound_values: bool = hyperparameter(True, """An API solve (a tree node, the flat fit, the online estimate) whose
+        values leave the range its rewards allow (a return lies between the worst reward forever and the best terminal
+        reward, or the best step reward forever; 25% of that range is tolerated) is redone with a 10 x, then 100 x
+        ridge: LSTDQ can diverge on sparse samples. The node's ``info.ridge_factor`` and the logger's
+        ``hapi/raised_ridge_nodes`` record it, and a warning names the nodes. ``False`` solves once, as the paper
+        does.""")
 
     def __post_init__(self) -> None:
         _set(self, "gamma", check_real("gamma", self.gamma, 0.0, 1.0, hint="pass a discount factor such as gamma=0.9 "
@@ -91,8 +111,10 @@ class SolverConfig:
 class PolynomialConfig:
     """The polynomial basis of eq. (46): degree per state dimension and state scale ``s`` (``None``: 1 / max|bound|)."""
 
-    degree: int = 4
-    feature_scale: float | tuple[float, ...] | None = None
+    degree: int = hyperparameter(4, "Polynomial degree per state dimension (the paper: 4).")
+    feature_scale: float | tuple[float, ...] | None = hyperparameter(None, """The scale ``s`` of eq. (46), one number or
+        one per dimension (the paper's chain: ``10/201``). ``None`` uses ``1 / max(|low|, |high|)`` per dimension of the
+        observation space, so that the scaled state lies in [-1, 1].""")
 
     def __post_init__(self) -> None:
         _set(self, "degree", check_integer("degree", self.degree,
@@ -123,10 +145,22 @@ class PolynomialConfig:
 class KernelConfig:
     """Gaussian kernel features (eqs. 47, 50) over an ALD-sparsified dictionary (or a fixed one)."""
 
-    kernel_widths: float | tuple[float, ...] | None = None
-    dictionary: np.ndarray | None = field(default=None, compare=False)
-    ald_threshold: float = 0.05
-    max_dictionary_size: int = 500
+    kernel_widths: float | tuple[float, ...] | None = hyperparameter(None, """One width ``sigma_j`` per state dimension
+        (eq. 50), or one number for all. ``None`` uses a tenth of each dimension's observation range in up to 2
+        dimensions: (0.2, 0.014) on mountain car, where the paper uses (0.5, 0.05). In d > 2 dimensions it uses
+        ``100 ** (-1/d)`` of each range: 0.32 in 4-D (the 3-D mountain car), 0.46 in 6-D. A kernel of width ``f`` times
+        the range covers about ``1/f`` cells per dimension, so the ALD dictionary grows like ``f ** -d``, and this
+        fraction keeps it about as large as in 2-D (:func:`sb3_hapi.core.config.default_width_fraction`). A dimension
+        whose observation space has an infinite bound has no range to take this fraction of: its width is the fraction
+        of the range the samples span there (their 1%-99% quantiles), taken from the batch each dictionary is built
+        from (:func:`sb3_hapi.core.solver.data_widths`).""")
+    dictionary: np.ndarray | None = hyperparameter(None, """A fixed array of centres ``(n, d)`` (eq. 47; the paper's
+        chain: ``{10 i | i = -9..9}``). ``None`` builds an approximately-linearly-dependent (ALD) dictionary from the
+        samples' states.""", compare=False)
+    ald_threshold: float = hyperparameter(0.05, """The ALD threshold delta. A state joins the dictionary when its kernel
+        residual against the current centres exceeds delta, so a smaller delta gives a larger dictionary. The paper
+        states 0.01 (for the robot), and its configuration files use 0.01.""")
+    max_dictionary_size: int = hyperparameter(500, "Cap on the number of ALD centres.")
 
     def __post_init__(self) -> None:
         _set(self, "ald_threshold", check_real("ald_threshold", self.ald_threshold, 0.0, 1.0,
@@ -222,21 +256,40 @@ def candidate_settings(candidates: Sequence[Mapping[str, float]] | Sequence[tupl
 class HierarchyConfig:
     """Algorithm 1 (decomposition, eqs. 19-23) and the model-based choice of the final tree (beyond the paper)."""
 
-    beta: float = 0.3
-    n_min: int = 100
-    max_depth: int = 50
-    terminal_reward: float | str = "auto"
-    shared_features: bool = True
-    node_init: str = "parent"
-    #: A node whose greedy policy differs from its parent's on fewer than this fraction of its samples ends the tree.
-    split_tolerance: float = 0.01
-    #: ``"model"``: fit one tree per candidate and keep the one with the fewest steps to the goal predicted in a
-    #: model of the samples (:mod:`sb3_hapi.core.selection`); ``None``: one tree with the settings above.
-    selection: str | None = "model"
-    #: Candidates as dicts (``{}``: the settings above) or :data:`Candidate` tuples; stored as tuples.
-    candidates: Any = KERNEL_CANDIDATES
-    model_neighbours: int = 8
-    selection_threads: int | None = None
+    beta: float = hyperparameter(0.3, """Threshold factor of eq. (19): ``mu_i = beta * max V_i`` over node ``i``'s
+        samples (the paper: 0.3).""")
+    n_min: int = hyperparameter(100, """The decomposition stops when at most ``n_min`` samples remain (the paper: 100,
+        and 20 on the chain).""")
+    max_depth: int = hyperparameter(50, "Cap on the number of nodes.")
+    terminal_reward: float | str = hyperparameter("auto", """The reward ``r_T`` given to boundary samples (eq. 16).
+        ``"auto"`` uses the largest reward seen on a terminated sample (100 on the paper's tasks), and any float may be
+        given.""")
+    shared_features: bool = hyperparameter(True, """Every node uses the root's features (its ALD dictionary). Each
+        node's normal equations are then derived from its parent's by removing and relabelling rows, so a whole tree
+        costs about one system build. ``False`` builds an ALD dictionary per node from its own samples, as KLSPI run on
+        each sub-MDP would.""")
+    node_init: str = hyperparameter("parent", """The initial policy of a node's policy iteration: ``"parent"`` (the
+        parent's final policy, a warm start) or ``"random"`` (a fresh seeded random policy, as the root's).""")
+    split_tolerance: float = hyperparameter(0.01, """Beyond the paper: a node whose greedy action differs from its
+        parent's on fewer than this fraction of its samples ends the tree, since its split changed (almost) nothing;
+        each node's fraction is ``TreeNode.changed_actions``. ``0`` is the paper's rule (stop at ``n_min`` samples
+        only).""")
+    selection: str | None = hyperparameter("model", """How the final tree is chosen (beyond the paper). ``"model"``:
+        fit one tree per candidate on the same samples, roll each tree's policy out in a k-nearest-neighbour
+        local-linear model of the samples from the collected episodes' start states, and keep the tree with the fewest
+        predicted steps to the goal, with no environment interaction (:mod:`sb3_hapi.core.selection`). Without
+        terminal samples or identifiable start states the model's own settings are fitted alone. ``None`` fits one
+        tree, as the paper does.""")
+    candidates: Any = hyperparameter(KERNEL_CANDIDATES, """The candidate trees, as a list of dicts of ``beta``,
+        ``gamma`` and (HKLSPI) ``width_scale``, a factor on the kernel widths. A ``gamma`` entry fits that candidate
+        with another discount, e.g. ``{"gamma": 0.97}`` for a longer horizon where goals lie 50 or more steps away.
+        ``{}`` stands for the model's own settings, which are always the first candidate. The flat fit is always
+        considered too, after the listed candidates.""",
+        shown_default=f"HLSPI ``{LINEAR_CANDIDATES}``, HKLSPI ``{KERNEL_CANDIDATES}``")
+    model_neighbours: int = hyperparameter(8, "Neighbours of each local-linear fit in the selection's model of the "
+                                              "dynamics.")
+    selection_threads: int | None = hyperparameter(None, """Threads that fit the candidates: ``None`` uses one per core
+        (at most one per candidate), ``1`` fits them inline. The choice does not depend on it.""")
 
     def __post_init__(self) -> None:
         _set(self, "beta", check_real("beta", self.beta, 0.0, 1.0,
