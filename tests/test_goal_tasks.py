@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -146,6 +149,18 @@ def test_the_mountain_car_grid_optima_are_the_searched_ones() -> None:
 
     p0, optimum = MOUNTAIN_CAR_GRID[-1]
     assert mountain_car_optima("MountainCar-HAPI-v0", np.array([p0]), RESOLUTIONS[0]) == [optimum]
+
+
+def test_the_mountain_car_optima_are_those_of_the_committed_search_results() -> None:
+    """starts.py's constants equal docs/results/mountain_car_optima.md, which names OPTIMA_COMMAND as its command."""
+    from sb3_hapi.experiments.starts import MOUNTAIN_CAR_GRID, OPTIMA_COMMAND, REFERENCE_MEAN_OPTIMUM
+
+    results = (Path(__file__).resolve().parents[1] / "docs" / "results" / "mountain_car_optima.md").read_text()
+    assert f"Command: `{OPTIMA_COMMAND}`" in results
+    grid = [(float(p0), int(steps)) for p0, steps in re.findall(r"^\| (-0\.\d\d) \| (\d+) \|$", results, flags=re.M)]
+    assert grid == list(MOUNTAIN_CAR_GRID)
+    v0_mean = re.search(r"^\| 1800 x 1400 \| ([\d.]+) \|", results, flags=re.M)
+    assert v0_mean is not None and float(v0_mean.group(1)) == REFERENCE_MEAN_OPTIMUM["MountainCar-v0"]
 
 
 @pytest.mark.slow

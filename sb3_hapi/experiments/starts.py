@@ -13,20 +13,25 @@ import numpy as np
 from sb3_hapi.evaluation import goal_rollout
 from sb3_hapi.experiments.zoo import register
 
-__all__ = ["MOUNTAIN_CAR_GRID", "REFERENCE_MEAN_OPTIMUM", "Start", "evaluate_starts", "evaluation_starts",
+__all__ = ["MOUNTAIN_CAR_GRID", "OPTIMA_COMMAND", "REFERENCE_MEAN_OPTIMUM", "Start", "evaluate_starts", "evaluation_starts",
            "is_near_optimal", "make_eval_env", "near_optimal_reference", "rollout_summary"]
 
 #: Tasks whose evaluation start lives in another registered env.
 EVAL_ENVS: dict[str, str] = {"P3ATTracker-HAPI-v0": "P3ATTrackerEval-HAPI-v0"}
 #: Keyword arguments that give an evaluation env the task's start distribution (``--starts``).
 RANDOM_START_KWARGS: dict[str, dict[str, Any]] = {"P3ATTrackerEval-HAPI-v0": {"start": "random"}}
-#: MountainCar-HAPI-v0's 21 grid starts (p0, fewest steps to the goal from (p0, 0)):
-#: ``docs/results/mountain_car_optima.md``, by ``python -m benchmarks.suite.optima`` (a search over the dynamics).
+#: The command whose output, ``docs/results/mountain_car_optima.md``, holds the optima below: a breadth-first search
+#: over the environments' own dynamics (``hapi_envs.mountain_car_transition``; Gymnasium's equations for
+#: MountainCar-v0), merging the states of one level that share a cell of a 1800 x 1400 grid. Each number is the length
+#: of a plan the search found, so an upper bound on the optimum. ``tests/test_goal_tasks.py`` checks the constants
+#: against that file and reruns the search from one start.
+OPTIMA_COMMAND = "python -m benchmarks.suite.optima --resolutions 1800x1400 --v0-starts 51"
+#: MountainCar-HAPI-v0's 21 grid starts: (p0, fewest steps to the goal from (p0, 0)), by :data:`OPTIMA_COMMAND`.
 MOUNTAIN_CAR_GRID: tuple[tuple[float, int], ...] = tuple(zip(
     [round(-0.6 + 0.01 * i, 2) for i in range(21)],
     (98, 98, 97, 97, 97, 96, 96, 95, 92, 88, 86, 84, 82, 81, 80, 79, 78, 77, 77, 76, 75), strict=True))
-#: Fewest steps averaged over a task's own start distribution, where only the mean is known
-#: (``docs/results/mountain_car_optima.md``).
+#: Fewest steps averaged over a task's own start distribution, where only the mean is known: MountainCar-v0's
+#: ``p0 ~ U[-0.6, -0.4]``, over 51 evenly spaced starts, by :data:`OPTIMA_COMMAND`.
 REFERENCE_MEAN_OPTIMUM: dict[str, float] = {"MountainCar-v0": 97.55}
 MOUNTAIN_CAR_ENTRY = "hapi_envs.mountain_car:MountainCarEnv"
 START_SEED = 10_000
