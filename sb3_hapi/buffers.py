@@ -123,10 +123,10 @@ def replay_buffer_from_arrays(
             row = int(np.flatnonzero(~np.isfinite(array.astype(np.float64)).reshape(m, -1).all(axis=1))[0])
             raise ValueError(f"non-finite {name} in the samples (first at sample {row}): pass finite transitions, or "
                              "drop that row")
-    flags = arrays["terminated"].reshape(m, -1).astype(np.float64)  # NaN and 0.7 used to count as terminal
+    flags = arrays["terminated"].reshape(m, -1).astype(np.float64)  # NaN or 0.7 is no flag: refused below
     _check_rows("terminated", flags, (flags == 0) | (flags == 1), "one boolean per transition (True where next_obs is "
                 "absorbing)", "pass terminated as booleans or 0/1 (terminated = done and not truncated)")
-    if isinstance(action_space, spaces.Discrete):  # SB3 casts actions to int64: 0.5 used to become action 0
+    if isinstance(action_space, spaces.Discrete):  # SB3 casts actions to int64: 0.5 would become action 0
         indices = arrays["actions"].reshape(m, -1).astype(np.float64)
         _check_rows("actions", indices, (indices == np.round(indices)) & (indices >= 0) & (indices < action_space.n),
                     f"one integer per transition in 0..{action_space.n - 1} (the indices of {action_space})",

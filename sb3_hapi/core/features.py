@@ -32,7 +32,7 @@ __all__ = [
 
 FloatArray = np.ndarray
 _KERNEL_CUTOFF = 50.0  # squared scaled distance beyond which the Gaussian kernel is exactly zero
-_KERNEL_ROWS = 512  # rows of x per block of gaussian_kernel: ~1 MiB temporaries stay in cache (2.8x faster than 4096)
+_KERNEL_ROWS = 512  # rows of x per block of gaussian_kernel: its ~1 MiB temporaries stay in cache
 
 
 def as_states(states: FloatArray) -> FloatArray:
@@ -115,7 +115,7 @@ def gaussian_kernel(x: FloatArray, y: FloatArray, widths: FloatArray, dtype: typ
         np.negative(sq, out=block)
         np.exp(block, out=block)
         # Values below e^-50 are zeroed: left in, their products are subnormal numbers, which make every
-        # later matrix product of the features two orders of magnitude slower (measured: 0.2 s vs 1 ms).
+        # later matrix product of the features about two orders of magnitude slower.
         # A multiply by the mask is a third of the cost of a masked assignment.
         np.multiply(block, sq <= _KERNEL_CUTOFF, out=block)
         if scratch is not None:

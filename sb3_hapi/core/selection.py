@@ -1,8 +1,8 @@
 """Choosing the final tree among candidates by a model of the samples (beyond the paper; **model-based**).
 
 HAPI's trees fitted from the same samples with different thresholds ``beta`` (eq. 19) or kernel widths
-differ mostly in how they leave the start: one swing back or two on mountain car (86-100 vs 125-150
-steps). At gamma = 0.9 the start-state value cannot rank them, but a model can: each candidate's greedy
+differ mostly in how they leave the start: one swing back or two on mountain car, which differ by
+tens of steps to the goal. At gamma = 0.9 the start-state value cannot rank them, but a model can: each candidate's greedy
 policy is rolled out in a k-nearest-neighbour *local-linear* model of the collected transitions, from
 the collected episodes' start states, and the candidate with the fewest predicted steps to a terminal
 (goal) transition is kept. No environment interaction is used beyond the collection. Each start is also
@@ -129,7 +129,7 @@ def row_ids(rows: np.ndarray) -> np.ndarray:
     """An integer per row of ``rows`` ``(n, d)``, equal for equal rows: their rank among the distinct rows.
 
     The ids of ``np.unique(rows, axis=0, return_inverse=True)``, from one numeric ``lexsort`` of the columns instead
-    of a sort of the rows as structured records (4x faster on 2 x 10^6 rows).
+    of the slower sort of the rows as structured records.
     """
     if len(rows) == 0:
         return np.zeros(0, dtype=np.int64)

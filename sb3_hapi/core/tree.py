@@ -9,7 +9,8 @@ Decisions on the paper's open points (documented in the README too):
   own API fit on ``D_{n+1}``, as in the paper; it has no threshold (``-inf``).
 * **Dictionaries**: with ``shared_features`` (the algorithms' default) every node uses the root's
   features (ALD dictionary); otherwise each node builds its own from its samples, as KLSPI run on the
-  sub-MDP would. Measured on mountain car: no loss in success from sharing, and far less work.
+  sub-MDP would. Sharing derives each node's system from its parent's (``docs/guide/choices.rst`` gives the
+  measured effect).
 * **Initial policy of a node**: the parent's final policy (a warm start); ``node_init="random"``
   draws a fresh random policy per node.
 * **Terminal reward r_T** of the boundary relabel (eq. 16): by default the largest reward seen on a
@@ -95,7 +96,7 @@ class _FeaturePlan:
 
     Nodes sharing one map (``shared_features``) featurise once; kernel maps of different nodes with the
     same widths (a dictionary per node) are stacked into one map over all their centres, so a state is
-    featurised by one kernel evaluation instead of one per node (2.6x faster per step on an 11-node tree).
+    featurised by one kernel evaluation instead of one per node.
     The features, and so the Q-values, are the same numbers as node by node.
     """
 

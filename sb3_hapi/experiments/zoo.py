@@ -6,8 +6,8 @@
     python -m sb3_hapi.experiments.zoo enjoy --algo hklspi --env MountainCar-HAPI-v0 -f logs --no-render --deterministic \\
         -n 1000
 
-Every rl-zoo3 flag passes through; ``--num-threads`` defaults to 1 (torch on a small CPU machine: the
-DQN/PPO baselines run about 40 times faster than with the default threading). Runs land in rl-zoo3's
+Every rl-zoo3 flag passes through; ``--num-threads`` defaults to 1 (on a small CPU machine torch's default
+threading slows the small DQN/PPO networks down many times). Runs land in rl-zoo3's
 layout, ``logs/<algo>/<env>_<n>/<env>.zip`` beside ``<env>/config.yml``. What this module adds to rl-zoo3:
 
 - the four algorithms in ``rl_zoo3.utils.ALGOS`` and Optuna samplers for them in
