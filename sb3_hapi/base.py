@@ -42,6 +42,7 @@ from sb3_hapi.callbacks import (
     walk_callbacks,
 )
 from sb3_hapi.collection import DEFAULT_STICKY_STEPS, CollectionConfig, OnlineCollection, StickyEpsilonGreedy
+from sb3_hapi.core import streams
 from sb3_hapi.core.config import HierarchyConfig, KernelConfig, SolverConfig, config_fields
 from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_goal_task
 from sb3_hapi.core.solver import ApiSolver, FeatureSpec, SampleBatch
@@ -201,10 +202,10 @@ class ApiAlgorithm(CollectingAlgorithm):
         # seed=None means a fresh run, as in SB3: exploration and the initial policies draw new entropy.
         fresh = int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> 1)
         self._rng_seed = int(self.seed) if self.seed is not None else fresh
-        self._fit_rng = np.random.default_rng([self._rng_seed, 1])
+        self._fit_rng = streams.final_fit(self._rng_seed)
         sticky = self.sticky_steps if self.sticky_steps is not None else DEFAULT_STICKY_STEPS
         self._explore = StickyEpsilonGreedy(self.n_envs, int(self.action_space.n), self.exploration_rate,  # type: ignore
-                                            sticky, np.random.default_rng([self._rng_seed, 2]))
+                                            sticky, streams.exploration(self._rng_seed))
         self._collector: OnlineCollection | None = None
         self._rows_seen = self._rows_added = 0
         self._fitted_at = self.num_timesteps
@@ -223,7 +224,7 @@ class ApiAlgorithm(CollectingAlgorithm):
         check_batch(batch, self.observation_space, int(self.action_space.n))  # type: ignore[attr-defined]
         far, excess = outside_fraction(batch.obs, self.observation_space)
         # A refit for an evaluation draws from its own generator, so the final tree is the same with or without them.
-        rng = np.random.default_rng([self._rng_seed, 5, self.num_timesteps]) if quiet else self._fit_rng
+        rng = streams.refresh(self._rng_seed, self.num_timesteps) if quiet else self._fit_rng
         bar = self._progress_bar
         progress = fit_progress_reporter(bar, self.verbose)
         if bar is not None and not quiet:

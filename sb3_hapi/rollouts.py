@@ -24,6 +24,7 @@ from threadpoolctl import threadpool_limits
 
 from sb3_hapi.buffers import newest_rows
 from sb3_hapi.collection import OnlineCollection, StickyEpsilonGreedy
+from sb3_hapi.core import streams
 from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.solver import ApiSolver, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, decompose
@@ -183,7 +184,7 @@ class CollectingAlgorithm(OffPolicyAlgorithm):
                 def refit(batch: SampleBatch) -> DecompositionTree:
                     assert self.hierarchy is not None
                     return decompose(batch, self.solver, self._fit_rng, self.hierarchy)
-            self._collector = OnlineCollection(self.solver, np.random.default_rng([self._rng_seed, 3]), self.resolve_growth,
+            self._collector = OnlineCollection(self.solver, streams.online(self._rng_seed), self.resolve_growth,
                                                refit, self.tree_refit_freq)
         for key, value in self._collector.update(self._new_samples(), self.num_timesteps).items():
             self.logger.record(key, value)

@@ -18,6 +18,7 @@ from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
+from sb3_hapi.core import streams
 from sb3_hapi.core.bounds import value_bounds
 from sb3_hapi.core.config import Candidate, HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
@@ -225,13 +226,13 @@ def choose_tree(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config:
     bounded amount beside one whole-batch tree. Fills ``result``'s report and timings.
     """
     n_actions = next(iter(solvers.values())).n_actions
-    rngs = [rng] + [np.random.default_rng([seed, 4, i]) for i in range(1, len(config.candidates))]
+    rngs = [rng] + [streams.candidate(seed, i) for i in range(1, len(config.candidates))]
     compared, compare_rngs = batch, rngs
     if len(batch) > SELECTION_MAX_SAMPLES:
-        rows = np.sort(np.random.default_rng([seed, 6]).choice(len(batch), SELECTION_MAX_SAMPLES, replace=False))
+        rows = np.sort(streams.subsample(seed).choice(len(batch), SELECTION_MAX_SAMPLES, replace=False))
         if batch.terminated[rows].any():
             compared = batch.subset(rows)
-            compare_rngs = [np.random.default_rng([seed, 6, i]) for i in range(len(config.candidates))]
+            compare_rngs = [streams.compared_candidate(seed, i) for i in range(len(config.candidates))]
     flat: list[DecompositionTree] = []
     trees = _timed(result.timings, "candidates_s", lambda: fit_candidates(compared, solvers, config, compare_rngs,
                                                                            result.timings, flat, progress))
