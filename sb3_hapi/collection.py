@@ -11,7 +11,7 @@ from sb3_hapi.core.config import hyperparameter
 from sb3_hapi.core.goal import goal_reward_from, with_goal_reward
 from sb3_hapi.core.online import OnlineApi
 from sb3_hapi.core.solver import ApiSolver, SampleBatch
-from sb3_hapi.core.tree import DecompositionTree, TreeNode
+from sb3_hapi.core.tree import DecompositionTree, flat_tree
 from sb3_hapi.core.validation import check_choice, check_integer, check_real
 
 __all__ = ["DEFAULT_STICKY_STEPS", "CollectionConfig", "OnlineCollection", "StickyEpsilonGreedy"]
@@ -208,8 +208,8 @@ class OnlineCollection:
         elif due and self._informative and (q_function := self.online.solve()) is not None:
             info = self.online.info
             assert info is not None
-            node = TreeNode(0, 0, -np.inf, len(self.online.batch or []), 0, float("nan"), q_function, info)
-            self.estimate = DecompositionTree([node])
+            self.estimate = flat_tree(q_function, info, len(self.online.batch or []))
+            node = self.estimate.nodes[0]
             records = {"train/online_iterations": info.iterations, "train/online_samples": node.n_samples,
                        "train/online_features": q_function.features.n_features}
         batch = self.online.batch

@@ -26,7 +26,7 @@ from sb3_hapi.core.goal import COST_FORM_GOAL_STEPS, cost_form_goal_reward, term
 from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, informative, jittered, predicted_steps
 from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
-from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root
+from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root, flat_tree
 
 __all__ = ["FitProgress", "FitResult", "FitWarning", "NoTerminalSamples", "diagnose", "fit_goal_task", "fit_tree"]
 
@@ -124,11 +124,11 @@ def candidate_solver(solver: ApiSolver, width_scale: float, gamma: float | None,
     return scaled if gamma is None or gamma == scaled.gamma else replace(scaled, gamma=gamma)
 
 
-def flat_tree(q_function: QFunction, info: PolicyIterationInfo, values: np.ndarray, batch: SampleBatch) -> DecompositionTree:
-    """A one-node tree acting with ``q_function`` everywhere: the flat API fit as a tree."""
-    n_actions = int(q_function.weights.shape[0])
-    return DecompositionTree([TreeNode(0, 0, -np.inf, len(batch), 0, float(values.max()), q_function, info,
-                                       np.bincount(batch.actions, minlength=n_actions))])
+def flat_fit_tree(q_function: QFunction, info: PolicyIterationInfo, values: np.ndarray,
+                  batch: SampleBatch) -> DecompositionTree:
+    """:func:`~sb3_hapi.core.tree.flat_tree` of a flat API fit on ``batch`` with values ``values`` at its states."""
+    return flat_tree(q_function, info, len(batch), float(values.max()),
+                     np.bincount(batch.actions, minlength=int(q_function.weights.shape[0])))
 
 
 def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config: HierarchyConfig,
@@ -175,7 +175,7 @@ def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], conf
             roots = dict(zip(scales, run(root_of, scales), strict=True))
             first = roots.get(candidates[0][1:])
             if flat is not None and first is not None:  # the root of the model's own widths is the flat fit
-                flat.append(flat_tree(first.q_function, first.info, first.values, batch))
+                flat.append(flat_fit_tree(first.q_function, first.info, first.values, batch))
             members = [i for scale in scales for i in groups[scale]]
             grown = run(lambda i, roots=roots: grow(i, roots[candidates[i][1:]]), members)
             for i, tree in zip(members, grown, strict=True):
@@ -256,7 +256,7 @@ def choose_tree(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config:
         q_function, info = _timed(result.timings, "refit_s", lambda: reusing(solvers[1.0, None]).solve(batch, rngs[0]))
         result.notes.append(f"the candidates were compared on {len(compared)} of the {len(batch)} samples; the chosen "
                             "flat fit was refitted on all of them")
-        return flat_tree(q_function, info, q_function.value(batch.obs), batch)
+        return flat_fit_tree(q_function, info, q_function.value(batch.obs), batch)
     beta, scale, gamma = config.candidates[chosen]
     result.notes.append(f"the {len(config.candidates)} candidate trees were compared on {len(compared)} of the "
                         f"{len(batch)} samples (a random subsample); the chosen one "
@@ -310,12 +310,10 @@ def fit_tree(
             "decompose (eq. 16 needs a terminal reward): a single flat node was fitted instead. Collect more (raise "
             "max_collection_steps or total_timesteps, or sticky_steps for longer exploratory moves) or pass "
             "terminal_reward= explicitly")
-    n_actions = solver.n_actions
     if hierarchy is None or undecomposable:
         say(f"flat fit on {len(batch)} samples", passing=True)
         q_function, info = _timed(result.timings, "root_s", lambda: solver.solve(batch, rng))
-        tree = DecompositionTree([TreeNode(0, 0, -np.inf, len(batch), 0, float(q_function.value(batch.obs).max()),
-                                           q_function, info, np.bincount(batch.actions, minlength=n_actions))])
+        tree = flat_fit_tree(q_function, info, q_function.value(batch.obs), batch)
         say(f"flat fit on {len(batch)} samples: {q_function.features.n_features} features, {info.iterations} "
             f"iterations ({info.stop_reason})")
     elif hierarchy.selection == "model" and len(hierarchy.candidates) > 1 and batch.terminated.sum() >= MIN_MODEL_GOALS \

@@ -39,6 +39,9 @@ __all__ = [
     "combine_policies",
     "decompose",
     "fit_root",
+    "boundary_rule",
+    "flat_tree",
+    "split_rule",
     "split_samples",
     "resolve_terminal_reward",
 ]
@@ -206,6 +209,13 @@ def resolve_terminal_reward(batch: SampleBatch, terminal_reward: float | str) ->
             "(increase total_timesteps) so that the goal is reached at least once, or pass terminal_reward explicitly"
         )
     return float(batch.rewards[batch.terminated].max())
+
+
+def flat_tree(q_function: QFunction, info: PolicyIterationInfo, n_samples: int, max_value: float = float("nan"),
+              action_counts: np.ndarray | None = None) -> DecompositionTree:
+    """A one-node tree acting with ``q_function`` everywhere: a flat API fit (or the online estimate) as a tree, over
+    ``n_samples`` samples with ``max V`` and the per-action counts where they are known."""
+    return DecompositionTree([TreeNode(0, 0, -np.inf, n_samples, 0, max_value, q_function, info, action_counts)])
 
 
 def split_rule(values: np.ndarray, beta: float) -> tuple[float, np.ndarray]:
