@@ -86,8 +86,9 @@ def test_torch_matches_numpy_on_mountain_car_kernel_features() -> None:
 def test_api_solver_torch_backend_matches_numpy() -> None:
     batch = mountain_car_batch(3000, seed=2)
     spec = AldKernelSpec((0.2, 0.014), threshold=0.05, max_size=50)
-    q_np, info_np = ApiSolver(spec, 2).solve(batch, np.random.default_rng(7))
-    q_t, info_t = ApiSolver(spec, 2, backend="torch", device="cpu").solve(batch, np.random.default_rng(7))
+    # the torch backend solves once: compare with the numpy solve that is not re-solved on out-of-bounds values
+    q_np, info_np = ApiSolver(spec, 2, bound_values=False).solve(batch, np.random.default_rng(7))
+    q_t, info_t = ApiSolver(spec, 2, backend="torch", device="cpu", bound_values=False).solve(batch, np.random.default_rng(7))
     assert relative_error(q_t.weights, q_np.weights) < RTOL
     assert info_t.stop_reason == info_np.stop_reason and info_t.iterations == info_np.iterations
     np.testing.assert_array_equal(q_t.greedy(batch.obs), q_np.greedy(batch.obs))

@@ -133,7 +133,7 @@ def test_lstdq_equals_exact_q_on_tabular_absorbing_mdp(seed: int) -> None:
     feats = OneHot(len(nxt))
     f, f2 = feats(batch.obs), feats(batch.next_obs)
     f2[batch.terminated] = 0.0
-    w = lstdq(f, batch.actions, batch.rewards, f2, policy[batch.next_obs[:, 0].astype(int)], 2, 0.9)
+    w = lstdq(f, batch.actions, batch.rewards, f2, policy[batch.next_obs[:, 0].astype(int)], 2, 0.9, ridge=0.0)
     q = exact_q(nxt, reward, policy, 0.9)
     np.testing.assert_allclose(w.T[1:], q[1:], rtol=1e-9, atol=1e-9)
 
@@ -149,7 +149,7 @@ def test_lstdq_ignores_next_features_of_terminal_samples() -> None:
     f2_bug = f2.copy()
     f2[batch.terminated] = 0.0
     policy = np.zeros(len(batch), dtype=int)
-    right = lstdq(f, batch.actions, batch.rewards, f2, policy, 2, 0.9)
+    right = lstdq(f, batch.actions, batch.rewards, f2, policy, 2, 0.9, ridge=0.0)
     wrong = lstdq(f, batch.actions, batch.rewards, f2_bug, policy, 2, 0.9, ridge=1e-9)
     assert batch.terminated.any()
     assert not np.allclose(right, wrong)
@@ -453,7 +453,7 @@ def test_property_lstdq_equals_exact_q(seed: int, n_states: int, n_actions: int,
     feats = OneHot(n_states)
     f, f2 = feats(batch.obs), feats(batch.next_obs)
     f2[batch.terminated] = 0.0
-    w = lstdq(f, batch.actions, batch.rewards, f2, policy[batch.next_obs[:, 0].astype(int)], n_actions, gamma)
+    w = lstdq(f, batch.actions, batch.rewards, f2, policy[batch.next_obs[:, 0].astype(int)], n_actions, gamma, ridge=0.0)
     q = exact_q(nxt, reward, policy, gamma)
     np.testing.assert_allclose(w.T[1:], q[1:], rtol=1e-7, atol=1e-7)
 

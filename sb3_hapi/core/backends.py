@@ -17,6 +17,7 @@ import warnings
 import numpy as np
 import torch
 
+from sb3_hapi.core.config import SolverConfig
 from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo, policy_iteration
 
 __all__ = ["resolve_device", "torch_policy_iteration"]
@@ -97,7 +98,7 @@ class _TorchSystem:
         self._next_actions.copy_(new)
         return int(changed.numel())
 
-    def solve(self, ridge: float = 1e-3) -> np.ndarray:
+    def solve(self, ridge: float = SolverConfig.ridge) -> np.ndarray:
         """Weights ``(n_actions, k)`` solving ``(A + lambda I) W = b``, ``lambda = ridge * mean(diag(G_a))``."""
         n_a, k = self.n_actions, self.n_features
         a_mat = -self.gamma * self.cross.permute(0, 2, 1, 3).reshape(n_a * k, n_a * k)
@@ -132,9 +133,9 @@ def torch_policy_iteration(
     n_actions: int,
     gamma: float,
     initial_weights: np.ndarray,
-    max_iterations: int = 30,
-    tol: float = 1e-6,
-    ridge: float = 1e-3,
+    max_iterations: int = SolverConfig.max_iterations,
+    tol: float = SolverConfig.tol,
+    ridge: float = SolverConfig.ridge,
     device: str | torch.device = "cpu",
 ) -> tuple[np.ndarray, PolicyIterationInfo]:
     """Final weights ``(n_actions, k)`` of LSTDQ policy iteration (eq. 8) run in torch on ``device``, and its info.

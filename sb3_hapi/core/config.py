@@ -9,13 +9,15 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sb3_hapi.core.features import KernelFeatures, PolynomialFeatures
-from sb3_hapi.core.solver import AldKernelSpec, ApiSolver, FeatureSpec, FixedFeatureSpec
 from sb3_hapi.core.validation import check_choice, check_integer, check_real
+
+if TYPE_CHECKING:  # the solver module takes its defaults from these configs
+    from sb3_hapi.core.solver import ApiSolver, FeatureSpec
 
 __all__ = ["Candidate", "HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig", "config_fields",
            "hyperparameter"]
@@ -103,6 +105,7 @@ class SolverConfig:
 
     def solver(self, feature_spec: FeatureSpec, n_actions: int) -> ApiSolver:
         """The API solver with these settings over ``feature_spec``."""
+        from sb3_hapi.core.solver import ApiSolver
         return ApiSolver(feature_spec, n_actions, self.gamma, self.ridge, self.max_iterations, self.tol,
                          bound_values=self.bound_values)
 
@@ -128,6 +131,7 @@ class PolynomialConfig:
 
     def feature_spec(self, low: np.ndarray, high: np.ndarray, width_scale: float = 1.0) -> FeatureSpec:
         """Fixed polynomial features for observations bounded by ``low``/``high``."""
+        from sb3_hapi.core.solver import FixedFeatureSpec
         obs_dim = len(low)
         if self.feature_scale is None:
             scale: Any = tuple(1.0 / np.maximum(np.maximum(np.abs(low), np.abs(high)), 1e-12))
@@ -207,6 +211,7 @@ class KernelConfig:
             ``kernel_widths`` such a dimension's width is :func:`default_width_fraction` of the observed range
             (of the batch each dictionary is built from), not of the placeholder bounds ``low``/``high``.
         """
+        from sb3_hapi.core.solver import AldKernelSpec, FixedFeatureSpec
         self.check_dimension(len(low))
         widths = tuple(w * width_scale for w in self.widths(low, high))
         if self.dictionary is not None:

@@ -28,6 +28,7 @@ from typing import Protocol
 
 import numpy as np
 
+from sb3_hapi.core.config import SolverConfig
 from sb3_hapi.core.linalg import (
     LOW_RANK_FRACTION,
     Factor,
@@ -478,7 +479,7 @@ class LSTDQSystem:
         a_mat[np.diag_indices_from(a_mat)] += lam
         return a_mat
 
-    def solve(self, ridge: float = 1e-3) -> np.ndarray:
+    def solve(self, ridge: float = SolverConfig.ridge) -> np.ndarray:
         """Weights ``(n_actions, k)`` solving ``(A + lambda I) W = b`` with ``lambda = ridge * mean(diag(Phi^T Phi))``."""
         n_a, k = self.n_actions, self.n_features
         scale = float(np.mean(np.einsum("aii->ai", self.gram))) if k else 1.0
@@ -511,7 +512,7 @@ def lstdq(
     next_actions: np.ndarray,
     n_actions: int,
     gamma: float,
-    ridge: float = 0.0,
+    ridge: float,
 ) -> np.ndarray:
     """One policy evaluation, eq. (8): weights ``(n_actions, k)`` of ``Q^pi`` for the next actions ``pi(x')``."""
     system = LSTDQSystem(features, actions, rewards, next_features, n_actions, gamma)
@@ -555,9 +556,9 @@ class PolicyEvaluator(Protocol):
 def policy_iteration(
     system: PolicyEvaluator,
     initial_weights: np.ndarray,
-    max_iterations: int = 30,
-    tol: float = 1e-6,
-    ridge: float = 1e-3,
+    max_iterations: int = SolverConfig.max_iterations,
+    tol: float = SolverConfig.tol,
+    ridge: float = SolverConfig.ridge,
 ) -> tuple[np.ndarray, PolicyIterationInfo]:
     """Least-squares policy iteration, eq. (8), from ``initial_weights`` ``(n_actions, k)``.
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from sb3_hapi.core.bounds import bounded_policy_iteration
+from sb3_hapi.core.config import KernelConfig, SolverConfig
 from sb3_hapi.core.features import FeatureMap, ald_dictionary, as_states, feature_dtype, featurise
 from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, q_values
 
@@ -132,8 +133,8 @@ class AldKernelSpec(FeatureSpec):
     """
 
     widths: tuple[float, ...]
-    threshold: float = 0.1
-    max_size: int | None = 500
+    threshold: float = KernelConfig.ald_threshold
+    max_size: int | None = KernelConfig.max_dictionary_size
     data_fractions: tuple[float | None, ...] | None = None
 
     def resolved_widths(self, obs: np.ndarray) -> np.ndarray:
@@ -178,18 +179,22 @@ class ApiSolver:
     :param backend: ``"numpy"`` (default) or ``"torch"`` (:mod:`sb3_hapi.core.backends`, on ``device``) for batch fits.
     :param device: torch device of the torch backend (``"cuda"`` or ``"cpu"``).
     :param bound_values: redo a solve whose values leave what its rewards allow with a larger ridge
-        (:func:`~sb3_hapi.core.bounds.bounded_policy_iteration`); ``False`` solves once (the paper's LSPI).
+        (:func:`~sb3_hapi.core.bounds.bounded_policy_iteration`); ``False`` solves once (the paper's LSPI), as the
+        torch backend always does.
+
+    The defaults are the configs' (:class:`~sb3_hapi.core.config.SolverConfig`,
+    :class:`~sb3_hapi.core.config.KernelConfig`).
     """
 
     feature_spec: FeatureSpec
     n_actions: int
-    gamma: float = 0.9
-    ridge: float = 1e-3
-    max_iterations: int = 30
-    tol: float = 1e-6
+    gamma: float = SolverConfig.gamma
+    ridge: float = SolverConfig.ridge
+    max_iterations: int = SolverConfig.max_iterations
+    tol: float = SolverConfig.tol
     backend: str = "numpy"
     device: str = "cpu"
-    bound_values: bool = False
+    bound_values: bool = SolverConfig.bound_values
 
     def solve(
         self,
