@@ -28,7 +28,8 @@ from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, inf
 from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root, flat_tree
 
-__all__ = ["FitProgress", "FitResult", "FitWarning", "NoTerminalSamples", "diagnose", "fit_goal_task", "fit_tree"]
+__all__ = ["SELECTION_HORIZON", "Comparison", "FitProgress", "FitResult", "FitWarning", "NoTerminalSamples", "diagnose",
+           "fit_goal_task", "fit_tree"]
 
 
 class FitProgress(Protocol):
@@ -41,7 +42,8 @@ class FitProgress(Protocol):
 #: 16 nearest successors) cannot predict a goal, every candidate fails in the model and the tie keeps the first one,
 #: the tree a single fit gives, so that tree is fitted alone (without the rollouts' cost).
 MIN_MODEL_GOALS = 2
-SELECTION_HORIZON = 1_000  # longest model rollout of a candidate tree (or the env's time limit, if shorter)
+#: The longest model rollout of a candidate tree (``learn`` passes the env's time limit, if shorter).
+SELECTION_HORIZON = 1_000
 #: Batches above this many samples compare the candidates on a random subsample of this size (the trees and the k-NN
 #: model), then refit the chosen candidate on the whole batch: the choice's cost stops growing with the batch.
 SELECTION_MAX_SAMPLES = 50_000
@@ -63,6 +65,19 @@ class NoTerminalSamples(ValueError):
     """HAPI cannot decompose a batch without a terminal transition (eq. 16 needs a terminal reward)."""
 
 
+@dataclass(frozen=True)
+class Comparison:
+    """What the model-based choice compared: for benchmarks that score every candidate, not only the kept one."""
+
+    #: The samples the candidates were ranked on: the fit's batch (in goal form), or its random subsample above
+    #: ``SELECTION_MAX_SAMPLES`` (50,000) samples.
+    batch: SampleBatch
+    #: The candidate trees, then the flat fit, in the order of :attr:`FitResult.selection_report`.
+    trees: list[DecompositionTree]
+    #: The longest model rollout.
+    horizon: int
+
+
 @dataclass
 class FitResult:
     """A fitted tree with what the fit measured and reported."""
@@ -70,6 +85,8 @@ class FitResult:
     tree: DecompositionTree
     #: One dict per candidate of the model-based choice (``None`` when one tree was fitted).
     selection_report: list[dict[str, Any]] | None = None
+    #: The trees and samples of the model-based choice (``None`` when one tree was fitted).
+    comparison: Comparison | None = None
     #: Logger values (``hapi/...``).
     diagnostics: dict[str, float | str] = field(default_factory=dict)
     #: Messages for a :class:`~sb3_hapi.core.validation.HAPIWarning`, each with the condition it reports.
@@ -223,7 +240,7 @@ def choose_tree(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config:
     their own generators) and the chosen one is refitted on ``batch`` from the generator a whole-batch fit uses, with
     the features (ALD dictionary) of its compared fit: a dictionary over a random subsample of that size covers the
     visited states as one over every sample does, without an ALD pass over the whole batch. The choice then costs a
-    bounded amount beside one whole-batch tree. Fills ``result``'s report and timings.
+    bounded amount beside one whole-batch tree. Fills ``result``'s report, comparison and timings.
     """
     n_actions = next(iter(solvers.values())).n_actions
     rngs = [rng] + [streams.candidate(seed, i) for i in range(1, len(config.candidates))]
@@ -242,6 +259,7 @@ def choose_tree(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config:
         progress(f"choosing among {len(trees)} fits: model rollouts", passing=True)
     chosen, result.selection_report = _timed(result.timings, "selection_s", lambda: select_tree(
         compared, trees, config, n_actions, horizon, result.timings, starts))
+    result.comparison = Comparison(compared, trees, horizon)
     if not result.selection_report[0]["informative_model"]:
         result.notes.append("every candidate fails from most starts in the model of the samples, so the model cannot "
                             "rank them: the first candidate (the tree selection=None fits) was kept")

@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 from sb3_hapi.core.solver import SampleBatch
 
 __all__ = [
+    "START_JITTER",
     "TransitionModel",
     "choose",
     "episode_starts",

@@ -84,8 +84,9 @@ from sb3_hapi.experiments.sweep import load_records, run_sweep, task_key
 from sb3_hapi.experiments.zoo import HAPI_ALGOS, HapiExperimentManager, register
 
 __all__ = ["EVAL_ENVS", "MOUNTAIN_CAR_GRID", "NEAR_OPTIMAL_FACTOR", "REFERENCE_MEAN_OPTIMUM", "SUCCESS_TARGET",
-           "GoalCurveCallback", "Start", "evaluate_starts", "evaluation_starts", "is_near_optimal", "main", "make_eval_env",
-           "near_optimal_reference", "parse_algo", "rollout_summary", "run_one", "run_task", "scale_budget", "write_report"]
+           "GoalCurveCallback", "Start", "evaluate_starts", "evaluation_starts", "is_near_optimal", "load_config", "main",
+           "make_eval_env", "near_optimal_reference", "parse_algo", "rollout_summary", "run_one", "run_task",
+           "scale_budget", "write_report"]
 
 #: The callbacks of a config entry that end a run after a number of episodes, each with its episode-count arguments
 #: (the first one the budget's label and ``collection_episodes``).
