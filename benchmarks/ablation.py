@@ -6,9 +6,9 @@ variant (so the collection of the defaults and a fit-only variant is identical).
 each default run's own replay buffer (same samples: the hierarchy alone). Runs are resumable records
 (``sb3_hapi.experiments.sweep``).
 
-    python benchmarks/ablation.py --runs 50                 # Model 1
-    python benchmarks/ablation.py --runs 50 --env MountainCarActionGaussian-HAPI-v0
-    python benchmarks/ablation.py --runs 50 --base paper    # the paper's settings, one unstated choice changed
+    python -m benchmarks.ablation --runs 50                 # Model 1
+    python -m benchmarks.ablation --runs 50 --env MountainCarActionGaussian-HAPI-v0
+    python -m benchmarks.ablation --runs 50 --base paper    # the paper's settings, one unstated choice changed
 
 ``--base paper`` starts from the paper's settings instead and changes one choice the paper leaves open (eta, the
 ridge, the ALD threshold, the re-solve frequency, the dictionary per node), recording how often each run's
@@ -23,15 +23,14 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from mountain_car_tables import CONFIGS, FEW_GOALS, goals_collected  # a sibling script: benchmarks/ is on sys.path
+from benchmarks import harness
+from sb3_hapi.evaluation import goal_rollout
+from sb3_hapi.experiments.sweep import format_interval, markdown_table, run_sweep, summarise
 
-# The base of the paper ablations: `benchmarks/mountain_car_tables.py --config paper`. Variant names identify the
+# The base of the paper ablations: `python -m benchmarks.mountain_car_tables --config paper`. Variant names identify the
 # records: keep them fixed (the records of the ridge-1e-6 base, measured on the literal left wall, were retired when
 # MountainCar-HAPI-v0 moved to the inelastic wall).
-PAPER_SETTINGS: dict[str, Any] = CONFIGS["paper"]
-ROOT = Path(__file__).resolve().parents[1]
-RECORDS = ROOT / "benchmarks" / "records"
-OUT = ROOT / "docs" / "results"
+PAPER_SETTINGS = harness.MOUNTAIN_CAR_PAPER
 OPTIMUM = 86  # fewest steps from (-0.5, 0): docs/results/mountain_car_optima.md (python -m benchmarks.suite.optima)
 
 #: name -> (what it changes, keyword arguments on top of the defaults). "flat" is KLSPI on the defaults' samples.
@@ -54,7 +53,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "narrow_widths": ("kernel widths (0.15, 0.015)", {"kernel_widths": (0.15, 0.015)}),
     "tree_collection": ("collect with the combined policy once a goal was reached (collection_policy='tree')",
                         {"collection_policy": "tree"}),
-    "paper_all": ("all of the paper's settings (mountain_car_tables.py --config paper)", PAPER_SETTINGS),
+    "paper_all": ("all of the paper's settings (benchmarks.mountain_car_tables --config paper)", PAPER_SETTINGS),
 }
 
 
@@ -67,7 +66,7 @@ PAPER_VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "paper_eta_0.3": ("eta 0.3", {**PAPER_SETTINGS, "exploration_rate": 0.3}),
     "paper_ridge_1e-6": ("ridge 1e-6", {**PAPER_SETTINGS, "ridge": 1e-6}),
     "paper_ridge_1e-4": ("ridge 1e-4", {**PAPER_SETTINGS, "ridge": 1e-4}),
-    "paper_ald_0.05": ("ALD threshold 0.05, the library's (mountain_car_tables.py --config paper_ald_0.05)",
+    "paper_ald_0.05": ("ALD threshold 0.05, the library's (benchmarks.mountain_car_tables --config paper_ald_0.05)",
                        {**PAPER_SETTINGS, "ald_threshold": 0.05}),
     "paper_every_10": ("online re-solve every 10 steps", {**PAPER_SETTINGS, "train_freq": 10}),
     "paper_every_step": ("online re-solve every step, as the paper words it", {**PAPER_SETTINGS, "train_freq": 1}),
@@ -81,35 +80,24 @@ ALL_VARIANTS = {**VARIANTS, **PAPER_VARIANTS}
 
 def run_one(task: dict[str, Any]) -> dict[str, Any]:
     """One run of one variant: learn, roll out from the start, record success, steps, samples and time."""
-    import torch
-
-    from sb3_hapi import HKLSPI, KLSPI
-    from sb3_hapi.arguments import HIERARCHY_ARGUMENTS
-    from sb3_hapi.evaluation import goal_rollout
-
-    torch.set_num_threads(1)
+    harness.one_thread()
     warnings.filterwarnings("ignore")
     kwargs = dict(ALL_VARIANTS[task["variant"]][1])
-    start = time.perf_counter()
-    model: Any = HKLSPI(task["env_id"], seed=task["seed"], **kwargs).learn()
-    seconds = time.perf_counter() - start
+    model: Any
+    model, seconds = harness.learn_hklspi(task["env_id"], task["seed"], **kwargs)
     nodes, samples = len(model.tree or []), int(model.num_timesteps)
-    goals = goals_collected(model)
+    goals = harness.goals_collected(model)
     if task["variant"] == "flat":
-        flat_kwargs = {k: v for k, v in kwargs.items() if k not in HIERARCHY_ARGUMENTS}
-        start = time.perf_counter()
-        model = KLSPI(task["env_id"], seed=task["seed"], **flat_kwargs).fit(model.replay_buffer)
-        seconds, nodes = time.perf_counter() - start, 1
+        model, seconds = harness.paired_klspi(model, task["env_id"], task["seed"], **harness.flat_kwargs(kwargs))
+        nodes = 1
     result = goal_rollout(model, task["env_id"], seed=task["seed"])
     return {"success": bool(result.success), "steps": int(result.steps) if result.success else None,
             "optimal_within_10pct": bool(result.success and result.steps <= 1.1 * OPTIMUM),
-            "samples": samples, "seconds": seconds, "nodes": nodes, "goals": goals, "few_goals": goals <= FEW_GOALS}
+            "samples": samples, "seconds": seconds, "nodes": nodes, "goals": goals, "few_goals": goals <= harness.FEW_GOALS}
 
 
-def write_report(records: list[dict[str, Any]], env_id: str, runs: int, path: Path, wall: float, command: str,
-                 workers: int, base_name: str = "defaults") -> None:
-    from sb3_hapi.experiments.sweep import format_interval, markdown_table, summarise
-
+def report(records: list[dict[str, Any]], env_id: str, runs: int, path: Path, wall: float, command: str,
+           workers: int, base_name: str = "defaults") -> None:
     rows = summarise(records, by=["variant"], metrics=["success", "steps", "optimal_within_10pct", "samples", "seconds",
                                                        "nodes", "few_goals"])
     order = {name: i for i, name in enumerate(ALL_VARIANTS)}
@@ -134,7 +122,8 @@ def write_report(records: list[dict[str, Any]], env_id: str, runs: int, path: Pa
         "nodes": lambda r: f"{r['nodes_mean']:.1f}",
     }
     if any(r["few_goals_n"] for r in rows):  # recorded since the paper-base ablation
-        columns[f"collections with <= {FEW_GOALS} goals"] = lambda r: f"{r['few_goals_mean']:.2f}" if r["few_goals_n"] else ""
+        columns[f"collections with <= {harness.FEW_GOALS} goals"] = \
+            lambda r: f"{r['few_goals_mean']:.2f}" if r["few_goals_n"] else ""
     table = markdown_table(rows, columns)
     lines = [
         f"# Ablation: HKLSPI on {env_id}, one setting changed at a time"
@@ -150,13 +139,11 @@ def write_report(records: list[dict[str, Any]], env_id: str, runs: int, path: Pa
            "`ridge_1e-6`, `beta_*`) see exactly the defaults' samples, since the collection uses the flat online estimate. "
            "With the default `selection='model'` a changed `beta` or kernel width is the first of the candidate trees. "
            if base_name == "defaults" else "")
-        + (f"*collections with <= {FEW_GOALS} goals*: share of the runs whose collection reached the goal at most "
-           f"{FEW_GOALS} times." if f"collections with <= {FEW_GOALS} goals" in columns else ""), "",
+        + (f"*collections with <= {harness.FEW_GOALS} goals*: share of the runs whose collection reached the goal at most "
+           f"{harness.FEW_GOALS} times." if f"collections with <= {harness.FEW_GOALS} goals" in columns else ""), "",
         table, "",
     ]
-    from sb3_hapi.save_util import write_text_atomic
-
-    write_text_atomic(path, "\n".join(lines))
+    harness.write_report(path, "\n".join(lines))
 
 
 def main() -> None:
@@ -169,22 +156,20 @@ def main() -> None:
                         help="a subset of the base's variants (default: all of them)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    from sb3_hapi.experiments.sweep import run_sweep
-
     variants = args.variants or list(VARIANTS if args.base == "defaults" else PAPER_VARIANTS)
     tasks = [{"variant": v, "env_id": args.env, "seed": s} for s in range(args.runs) for v in variants]
-    RECORDS.mkdir(parents=True, exist_ok=True)
-    OUT.mkdir(parents=True, exist_ok=True)
+    harness.RECORDS.mkdir(parents=True, exist_ok=True)
+    harness.RESULTS.mkdir(parents=True, exist_ok=True)
     name = args.env.split("-")[0].lower() + ("" if args.base == "defaults" else f"_{args.base}")
     start = time.perf_counter()
-    records = run_sweep(tasks, run_one, RECORDS / f"ablation_{name}.jsonl", workers=args.workers)
+    records = run_sweep(tasks, run_one, harness.RECORDS / f"ablation_{name}.jsonl", workers=args.workers)
     wall = time.perf_counter() - start
-    command = "python benchmarks/ablation.py " + " ".join(
+    command = "python -m benchmarks.ablation " + " ".join(
         [f"--runs {args.runs}"] + ([f"--env {args.env}"] if args.env != "MountainCar-HAPI-v0" else [])
         + ([f"--base {args.base}"] if args.base != "defaults" else []))
-    write_report(records, args.env, args.runs, OUT / f"ablation_{name}.md", wall, command, args.workers,
+    report(records, args.env, args.runs, harness.RESULTS / f"ablation_{name}.md", wall, command, args.workers,
                  base_name=args.base if args.base == "defaults" else "paper")
-    print(f"wrote {OUT / f'ablation_{name}.md'} ({len(records)} runs, {wall:.0f} s)")
+    print(f"wrote {harness.RESULTS / f'ablation_{name}.md'} ({len(records)} runs, {wall:.0f} s)")
 
 
 if __name__ == "__main__":

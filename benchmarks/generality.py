@@ -1,9 +1,9 @@
 """Generality: HKLSPI, KLSPI (same samples), DQN and PPO on four goal tasks, each policy evaluated from many starts.
 
-    python benchmarks/generality.py --quick                      # a few minutes: the pipeline end to end
-    python benchmarks/generality.py                              # the full run (resumes), writes docs/results/
-    python benchmarks/generality.py --algos hklspi klspi --rerun # refit the HAPI rows only, reuse DQN/PPO records
-    python benchmarks/generality.py --report-only                # render docs/results/generality.md from records
+    python -m benchmarks.generality --quick                      # a few minutes: the pipeline end to end
+    python -m benchmarks.generality                              # the full run (resumes), writes docs/results/
+    python -m benchmarks.generality --algos hklspi klspi --rerun # refit the HAPI rows only, reuse DQN/PPO records
+    python -m benchmarks.generality --report-only                # render docs/results/generality.md from records
 
 Tasks: ``MountainCar-HAPI-v0`` (the paper's 2-D car), ``MountainCar3D-HAPI-v0`` (4-D, 5 actions),
 Gymnasium's ``MountainCar-v0`` through :class:`sb3_hapi.wrappers.GoalReward` (-1 per step, +100 at the flag) and
@@ -29,19 +29,13 @@ written by :func:`sb3_hapi.experiments.sweep.run_sweep`: an interrupted run resu
 from __future__ import annotations
 
 import argparse
-import math
-import shlex
-import sys
-import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
-from hapi_envs import register_envs
+from benchmarks import harness
 from sb3_hapi.experiments.compare import (
     NEAR_OPTIMAL_FACTOR,
     REFERENCE_MEAN_OPTIMUM,
@@ -50,109 +44,38 @@ from sb3_hapi.experiments.compare import (
     evaluation_starts,
     is_near_optimal,
     load_config,
-    make_eval_env,
     near_optimal_reference,
     rollout_summary,
     run_one,
 )
 from sb3_hapi.experiments.configs import config_dir
-from sb3_hapi.experiments.sweep import load_records, markdown_table, run_sweep, t_interval, wilson_interval
+from sb3_hapi.experiments.sweep import load_records, markdown_table, run_sweep
 from sb3_hapi.save_util import save_figure_atomic, write_text_atomic
 
-ROOT = Path(__file__).resolve().parents[1]
-RECORDS = ROOT / "benchmarks" / "records"
-OUT = ROOT / "docs" / "results"
 HAPI = ("hklspi", "klspi")
 BASELINES = ("dqn", "ppo")
-#: Keys of a zoo_configs entry that are rl-zoo3's, not constructor keyword arguments.
-ZOO_KEYS = {"n_timesteps", "policy", "callback", "collection_episodes", "env_wrapper", "normalize", "n_envs"}
-
-
-@dataclass(frozen=True)
-class Task:
-    """A task of the benchmark: its rl-zoo3 id, HAPI budgets (episodes), baseline budgets (steps) and starts."""
-
-    env_id: str
-    label: str
-    episodes: tuple[int, ...]
-    budgets: Mapping[str, int]
-    starts: int = 20
-    hapi_seeds: int | None = None
-    """At most this many HKLSPI/KLSPI seeds (None: ``--seeds``)."""
-    slow_from: int | None = None
-    """HAPI budgets of at least this many episodes run after the baselines (minutes each on a shared CPU)."""
-
-
-TASKS: dict[str, Task] = {
-    "MountainCar-HAPI-v0": Task("MountainCar-HAPI-v0", "MountainCar-HAPI-v0 (2-D, paper)", (3, 10, 30),
-                                {"dqn": 120_000, "ppo": 200_000}, starts=21),
-    # 100 episodes: about 20,000 steps (the 200-step time limit), the budget of issue 14's target
-    "MountainCar-v0": Task("MountainCar-v0", "MountainCar-v0 + GoalReward", (5, 10, 30, 100),
-                           {"dqn": 120_000, "ppo": 200_000}),
-    # Collection explores with held random actions until the first goal; the fits cost one to a few minutes here
-    "MountainCar3D-HAPI-v0": Task("MountainCar3D-HAPI-v0", "MountainCar3D-HAPI-v0 (4-D)", (3, 10, 20),
-                                  {"dqn": 100_000, "ppo": 200_000}, slow_from=10),
-    "P3ATTracker-HAPI-v0": Task("P3ATTracker-HAPI-v0", "P3-AT tracker", (100, 300, 1000),
-                                {"dqn": 30_000, "ppo": 100_000}),
-}
-QUICK_EPISODES = {"MountainCar-HAPI-v0": 3, "MountainCar-v0": 10, "MountainCar3D-HAPI-v0": 3, "P3ATTracker-HAPI-v0": 100}
-QUICK_BUDGET, QUICK_STARTS = 2_000, 5
+QUICK_BUDGET = 2_000
 CHECKPOINTS = 4
-RUN_COMMAND = "python benchmarks/generality.py --seeds 3 --baseline-seeds 1"
+RUN_COMMAND = "python -m benchmarks.generality --seeds 3 --baseline-seeds 1"
 
 
 # ------------------------------------------------------------------------------------ runs
-def constructor_kwargs(env_id: str, algo: str) -> dict[str, Any]:
-    """The keyword arguments ``zoo_configs/<algo>.yml`` fixes for ``env_id`` ({} without an entry)."""
-    try:
-        entry = load_config(config_dir(), algo, env_id)
-    except KeyError:
-        return {}
-    return {key: value for key, value in entry.items() if key not in ZOO_KEYS}
-
-
-def make_train_env(env_id: str) -> gym.Env:
-    """The training (collection) env: MountainCar-v0 through GoalReward, the others as registered."""
-    register_envs()
-    env = gym.make(env_id)
-    return env if env_id != "MountainCar-v0" else _goal_reward(env)
-
-
-def make_task_eval_env(env_id: str) -> gym.Env:
-    """The env a task's policies are evaluated on, drawing from its start distribution (MountainCar-v0: GoalReward)."""
-    config = {"env_wrapper": "sb3_hapi.wrappers.GoalReward"} if env_id == "MountainCar-v0" else None
-    return make_eval_env(env_id, config, random_start=True)
-
-
-def _goal_reward(env: gym.Env) -> gym.Env:
-    from sb3_hapi import GoalReward
-
-    return GoalReward(env)
-
-
 def run_hapi(task: Mapping[str, Any]) -> dict[str, Any]:
     """HKLSPI with N collection episodes, then KLSPI on its replay buffer; both evaluated from the task's starts."""
-    import torch
-
-    from sb3_hapi import HKLSPI, KLSPI
-
-    torch.set_num_threads(1)
+    harness.one_thread()
     env_id, seed = task["env_id"], task["seed"]
     starts = evaluation_starts(env_id, task["starts"])
-    eval_env = make_task_eval_env(env_id)
-    begin = time.perf_counter()
-    model = HKLSPI(make_train_env(env_id), seed=seed, collection_episodes=task["episodes"],
-                   **constructor_kwargs(env_id, "hklspi")).learn()
-    learn_s = time.perf_counter() - begin
+    eval_env = harness.make_task_eval_env(env_id)
+    model, learn_s = harness.learn_hklspi(lambda: harness.make_train_env(env_id), seed, collection_episodes=task["episodes"],
+                                          **harness.constructor_kwargs(env_id, "hklspi"))
     collection_s = model.timings.get("collection_s", 0.0) + model.timings.get("online_s", 0.0)
     record: dict[str, Any] = {"hklspi": {"env_steps": int(model.num_timesteps), "train_s": learn_s,
                                          "tree_nodes": len(model.tree or []), "timings": dict(model.timings),
                                          "rollouts": evaluate_starts(model, eval_env, starts)}}
     if "klspi" in task["algos"]:
-        assert model.replay_buffer is not None
-        begin = time.perf_counter()
-        flat = KLSPI(make_train_env(env_id), seed=seed, **constructor_kwargs(env_id, "klspi")).fit(model.replay_buffer)
-        record["klspi"] = {"env_steps": int(model.num_timesteps), "train_s": collection_s + time.perf_counter() - begin,
+        flat, fit_s = harness.paired_klspi(model, lambda: harness.make_train_env(env_id), seed,
+                                           **harness.constructor_kwargs(env_id, "klspi"))
+        record["klspi"] = {"env_steps": int(model.num_timesteps), "train_s": collection_s + fit_s,
                            "rollouts": evaluate_starts(flat, eval_env, starts)}
     eval_env.close()
     return record
@@ -174,14 +97,14 @@ def run_any(task: Mapping[str, Any]) -> dict[str, Any]:
 def make_tasks(names: Sequence[str], algos: Sequence[str], seeds: int, baseline_seeds: int,
                quick: bool) -> list[dict[str, Any]]:
     """The sweep's tasks: HAPI first (seconds), then the baselines seed by seed (so every cell fills early), then
-    the slow HAPI budgets (:attr:`Task.slow_from`)."""
+    the slow HAPI budgets (:attr:`benchmarks.harness.Task.slow_from`)."""
     tasks: list[dict[str, Any]] = []
     slow: list[dict[str, Any]] = []
     hapi_algos = [a for a in HAPI if a in algos]
     for name in names:
-        spec = TASKS[name]
-        starts = QUICK_STARTS if quick else spec.starts
-        episodes = (QUICK_EPISODES[name],) if quick else spec.episodes
+        spec = harness.TASKS[name]
+        starts = harness.QUICK_STARTS if quick else spec.starts
+        episodes = (harness.QUICK_EPISODES[name],) if quick else spec.episodes
         n_seeds = 1 if quick else min(seeds, spec.hapi_seeds or seeds)
         for n in episodes if hapi_algos else ():
             late = not quick and spec.slow_from is not None and n >= spec.slow_from
@@ -189,11 +112,11 @@ def make_tasks(names: Sequence[str], algos: Sequence[str], seeds: int, baseline_
                                               "starts": starts, "algos": hapi_algos} for seed in range(n_seeds))
     for seed in range(1 if quick else baseline_seeds):
         for name in names:
-            spec = TASKS[name]
+            spec = harness.TASKS[name]
             for algo in (a for a in BASELINES if a in algos):
                 budget = QUICK_BUDGET if quick else spec.budgets[algo]
                 tasks.append({"kind": "baseline", "algo": algo, "env_id": spec.env_id, "budget": budget, "seed": seed,
-                              "starts": QUICK_STARTS if quick else spec.starts})
+                              "starts": harness.QUICK_STARTS if quick else spec.starts})
     return tasks + slow
 
 
@@ -249,7 +172,7 @@ def cells(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
                 add(record["env_id"], record["algo"], steps, f"{steps:,} steps", steps, point["train_s"],
                     point["rollouts"])
     order = {name: i for i, name in enumerate([*HAPI, *BASELINES])}
-    result = sorted(grouped.values(), key=lambda c: (list(TASKS).index(c["env_id"]), order[c["algo"]], c["budget"]))
+    result = sorted(grouped.values(), key=lambda c: (list(harness.TASKS).index(c["env_id"]), order[c["algo"]], c["budget"]))
     for cell in result:
         cell.update(rollout_summary(cell["rollouts"]))
     return result
@@ -257,18 +180,11 @@ def cells(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
 
 def _interval(values: Sequence[float], spec: str, floor: float | None = 0.0) -> str:
     """``mean [lo, hi]`` (Student t), the lower bound clipped at ``floor`` (counts and times are not negative)."""
-    if not values:
-        return "-"
-    lo, hi = t_interval(values)
-    lo = lo if floor is None else max(lo, floor)
-    mean = float(np.mean(values))
-    return f"{mean:{spec}}" if math.isnan(lo) else f"{mean:{spec}} [{lo:{spec}}, {hi:{spec}}]"
+    return harness.interval_text(*harness.mean_interval(values, floor), spec)
 
 
 def _rate(rollouts: Sequence[Mapping[str, Any]]) -> str:
-    n, k = len(rollouts), sum(bool(r["success"]) for r in rollouts)
-    lo, hi = wilson_interval(k, n)
-    return f"{k / n:.2f} [{lo:.2f}, {hi:.2f}]"
+    return harness.rate_text(sum(bool(r["success"]) for r in rollouts), len(rollouts))
 
 
 def _over_optimum(cell: Mapping[str, Any]) -> str:
@@ -316,13 +232,13 @@ def report(records: Sequence[Mapping[str, Any]], out: Path, command: str, stem: 
         "# Generality: HKLSPI, KLSPI, DQN and PPO on four goal tasks, from many starts",
         "",
         f"Runs: `{RUN_COMMAND}`{' --quick' if stem.endswith('quick') else ''} (resumable records in "
-        f"`{_relative(RECORDS)}/{stem}.jsonl`); this file rendered by `{command}` (do not edit by hand). "
+        f"`{harness.relative(harness.RECORDS)}/{stem}.jsonl`); this file rendered by `{command}` (do not edit by hand). "
         f"{len(records)} runs, {run_s / 60:.0f} min of run time ({_time_by_kind(records)}) on a shared 2-core "
         "machine (2 worker processes, one thread each; other jobs ran beside them, so wall times are loaded ones).",
         "",
         *_protocol_lines(),
     ]
-    for env_id, spec in TASKS.items():
+    for env_id, spec in harness.TASKS.items():
         task_cells = [c for c in all_cells if c["env_id"] == env_id]
         if not task_cells:
             continue
@@ -334,9 +250,7 @@ def report(records: Sequence[Mapping[str, Any]], out: Path, command: str, stem: 
         lines += ["", "## Failed runs", ""]
         lines += [f"- {r['env_id']} {r.get('algo', 'hapi')} seed {r['seed']}: {str(r.get('error', ''))[:200]}"
                   for r in failures]
-    path = out / f"{stem}.md"
-    write_text_atomic(path, "\n".join(lines) + "\n")
-    return path
+    return harness.write_report(out / f"{stem}.md", "\n".join(lines) + "\n")
 
 
 def _time_by_kind(records: Sequence[Mapping[str, Any]]) -> str:
@@ -345,10 +259,6 @@ def _time_by_kind(records: Sequence[Mapping[str, Any]]) -> str:
         name = "HKLSPI + KLSPI" if record.get("kind") == "hapi" else str(record.get("algo", "?")).upper()
         minutes[name] = minutes.get(name, 0.0) + float(record.get("wall_s") or 0.0) / 60
     return ", ".join(f"{name} {value:.0f} min" for name, value in minutes.items())
-
-
-def _relative(path: Path) -> str:
-    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
 def _protocol_lines() -> list[str]:
@@ -385,7 +295,7 @@ def _plot(all_cells: Sequence[Mapping[str, Any]], out: Path, stem: str) -> list[
     colours = {"hklspi": "tab:red", "klspi": "tab:blue", "dqn": "tab:green", "ppo": "tab:purple"}
     paths = []
     for kind, ylabel in (("success", "success rate over starts"), ("steps", "mean steps to goal (successes)")):
-        envs = [e for e in TASKS if any(c["env_id"] == e for c in all_cells)]
+        envs = [e for e in harness.TASKS if any(c["env_id"] == e for c in all_cells)]
         fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.6), squeeze=False)
         for ax, env_id in zip(axes[0], envs, strict=True):
             for algo, colour in colours.items():
@@ -398,7 +308,7 @@ def _plot(all_cells: Sequence[Mapping[str, Any]], out: Path, stem: str) -> list[
                 ys = [c["success"] if kind == "success" else c["steps_to_goal"] for c in mine]
                 ax.plot(xs, ys, "o-", color=colour, label=algo.upper())
             ax.set_xscale("log")
-            ax.set_title(TASKS[env_id].label, fontsize="small")
+            ax.set_title(harness.TASKS[env_id].label, fontsize="small")
             ax.set_xlabel("environment steps used")
             ax.grid(True, which="both", alpha=0.3)
             if kind == "success":
@@ -420,7 +330,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="one seed, the smallest HAPI budget, 2,000 baseline steps, "
                                                                "5 starts; records and report apart from the full run's")
-    parser.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS))
+    parser.add_argument("--tasks", nargs="+", choices=list(harness.TASKS), default=list(harness.TASKS))
     parser.add_argument("--algos", nargs="+", choices=[*HAPI, *BASELINES], default=[*HAPI, *BASELINES])
     parser.add_argument("--seeds", type=int, default=3, help="HKLSPI/KLSPI seeds per budget (default 3)")
     parser.add_argument("--baseline-seeds", type=int, default=1,
@@ -431,9 +341,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--report-only", action="store_true", help="render the report from the records, run nothing")
     args = parser.parse_args(argv)
     stem = "generality_quick" if args.quick else "generality"
-    records_path = RECORDS / f"{stem}.jsonl"
-    out = RECORDS if args.quick else OUT
-    command = "python benchmarks/generality.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    records_path = harness.RECORDS / f"{stem}.jsonl"
+    out = harness.RECORDS if args.quick else harness.RESULTS
+    command = harness.command_line("generality", argv)
     if not args.report_only:
         if args.rerun:
             dropped = drop_records(records_path, args.algos, args.tasks)

@@ -5,13 +5,13 @@ estimate, or with the combined policy under ``collection_policy="tree"``: the sa
 final fit), then fits KLSPI on the very same replay buffer; both greedy policies are rolled out once
 from (-0.5, 0). Runs are resumable records (``sb3_hapi.experiments.sweep``): a killed sweep resumes where it stopped.
 
-    python benchmarks/mountain_car_tables.py --config paper --runs 100          # Tables I/II, paper settings
-    python benchmarks/mountain_car_tables.py --config default --runs 100 --episodes 10
-    python benchmarks/mountain_car_tables.py --config paper --figures --runs 100  # + N = 1..30 curves
-    python benchmarks/mountain_car_tables.py --config paper_tree_collection --runs 100  # collecting with HAPI
-    python benchmarks/mountain_car_tables.py --config paper_ald_0.05 --runs 100   # the library's ALD threshold
-    python benchmarks/mountain_car_tables.py --config paper_literal_wall --runs 100   # env: left_wall="reset"
-    python benchmarks/mountain_car_tables.py --config default_literal_wall --runs 100 --episodes 10
+    python -m benchmarks.mountain_car_tables --config paper --runs 100          # Tables I/II, paper settings
+    python -m benchmarks.mountain_car_tables --config default --runs 100 --episodes 10
+    python -m benchmarks.mountain_car_tables --config paper --figures --runs 100  # + N = 1..30 curves
+    python -m benchmarks.mountain_car_tables --config paper_tree_collection --runs 100  # collecting with HAPI
+    python -m benchmarks.mountain_car_tables --config paper_ald_0.05 --runs 100   # the library's ALD threshold
+    python -m benchmarks.mountain_car_tables --config paper_literal_wall --runs 100   # env: left_wall="reset"
+    python -m benchmarks.mountain_car_tables --config default_literal_wall --runs 100 --episodes 10
 
 Writes ``docs/results/mountain_car_tables_<config>.md`` (and ``.png`` with ``--figures``); the records
 are kept in ``benchmarks/records/``.
@@ -25,6 +25,13 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
+
+from benchmarks import harness
+from sb3_hapi.evaluation import goal_rollout
+from sb3_hapi.experiments.sweep import format_interval, markdown_table, run_sweep, summarise
+from sb3_hapi.save_util import save_figure_atomic
+
 MODELS = {
     1: "MountainCar-HAPI-v0",
     2: "MountainCarGravityUniform-HAPI-v0",
@@ -33,20 +40,8 @@ MODELS = {
     5: "MountainCarActionGaussian-HAPI-v0",
 }
 
-# The paper's settings (section IV-B): widths (0.5, 0.05), gamma 0.9, beta 0.3, N_min 100, eta 0.1,
-# plain epsilon-greedy, a KLSPI (own ALD dictionary, random initial policy) per sub-MDP, an (almost) unregularised
-# LSTDQ: the paper has no ridge. 1e-8 came out best of the unstated choices in `benchmarks/ablation.py --base paper`
-# (Model 1, N = 10, seeds 0-49: 0.84 success against 0.66 at 1e-6) and then raised the success rate in 13 of the 15
-# cells at 100 runs each, both on the literal left wall; `paper_ridge_1e-6` keeps the earlier choice for comparison.
-# The ALD threshold 0.01 is the paper's one stated value (section IV-C, the robot; IV-B gives none); the library's
-# 0.05, used before, is `paper_ald_0.05`. The online re-solve every 50 steps stands for the paper's "every time step"
-# at a fraction of its cost. One tree, as the paper (selection=None: no model-based choice among
-# candidate trees).
 CONFIGS: dict[str, dict[str, Any]] = {
-    "paper": dict(kernel_widths=(0.5, 0.05), gamma=0.9, beta=0.3, n_min=100, exploration_rate=0.1, sticky_steps=1,
-                  goal_episodes=0, bound_values=False, train_freq=50, resolve_growth=0.0, shared_features=False,
-                  node_init="random", ridge=1e-8,
-                  ald_threshold=0.01, selection=None, split_tolerance=0.0),
+    "paper": harness.MOUNTAIN_CAR_PAPER,
     "default": {},
 }
 # The configs below keep the records they were measured with: the paper's settings at the library's ALD threshold.
@@ -74,20 +69,11 @@ PAPER_SR = {1: (0.10, 0.71, 0.10, 0.76, 0.12, 0.89), 2: (0.11, 0.85, 0.12, 0.84,
 PAPER_AS = {1: (266.50, 154.39, 285.10, 127.62, 253.58, 131.89), 2: (217.00, 150.21, 222.25, 142.75, 235.00, 129.37),
             3: (237.90, 146.03, 236.00, 143.59, 288.06, 132.37), 4: (260.90, 147.66, 286.33, 147.8, 291.15, 129.27),
             5: (292.50, 152.73, 270.60, 129.8, 285.38, 125.47)}
-OUT = Path(__file__).resolve().parents[1] / "docs" / "results"
-RECORDS = Path(__file__).resolve().parent / "records"
 
 
 def run_one(task: dict[str, Any]) -> dict[str, Any]:
     """One paired run: collect N episodes, fit HKLSPI and KLSPI on the same buffer, roll both out."""
-    import gymnasium as gym
-    import torch
-
-    from sb3_hapi import HKLSPI, KLSPI
-    from sb3_hapi.arguments import HIERARCHY_ARGUMENTS
-    from sb3_hapi.evaluation import goal_rollout
-
-    torch.set_num_threads(1)
+    harness.one_thread()
     warnings.filterwarnings("ignore")
     config = dict(CONFIGS[task["config"]])
     env_kwargs = ENV_KWARGS.get(task["config"])
@@ -96,18 +82,12 @@ def run_one(task: dict[str, Any]) -> dict[str, Any]:
     def env() -> Any:  # the registered env, or one made with the config's env arguments
         return env_id if env_kwargs is None else gym.make(env_id, **env_kwargs)
 
-    start = time.perf_counter()
-    hapi = HKLSPI(env(), seed=seed, collection_episodes=task["episodes"], **config).learn()
-    collect_and_fit = time.perf_counter() - start
-    hapi_fit = hapi.fit_time
-    flat_config = {k: v for k, v in config.items() if k not in HIERARCHY_ARGUMENTS}
-    start = time.perf_counter()
-    flat = KLSPI(env_id, seed=seed, **flat_config).fit(hapi.replay_buffer)  # type: ignore[arg-type]
-    flat_fit = time.perf_counter() - start
+    hapi, collect_and_fit = harness.learn_hklspi(env, seed, collection_episodes=task["episodes"], **config)
+    flat, flat_fit = harness.paired_klspi(hapi, env_id, seed, **harness.flat_kwargs(config))
     record: dict[str, Any] = {"samples": int(hapi.num_timesteps), "tree_nodes": len(hapi.tree or []),
                               "collection_s": hapi.collection_time, "learn_s": collect_and_fit,
-                              "klspi_fit_s": flat_fit, "hklspi_fit_s": hapi_fit}
-    record["goals_collected"] = goals_collected(hapi)
+                              "klspi_fit_s": flat_fit, "hklspi_fit_s": hapi.fit_time}
+    record["goals_collected"] = harness.goals_collected(hapi)
     for name, model in (("hklspi", hapi), ("klspi", flat)):
         # Models 2-5 are noisy: the evaluation rollout is seeded per run, as the collection is.
         result = goal_rollout(model, env(), seed=seed)
@@ -122,22 +102,10 @@ def tasks_for(config: str, models: list[int], episodes: list[int], runs: int, fi
             for s in range(first_seed, first_seed + runs) for m in models for n in episodes]
 
 
-FEW_GOALS = 2  # a collection that reached the goal at most this often
-
-
-def goals_collected(model: Any) -> int:
-    """How often the model's collection reached the goal: the terminated (not timed-out) transitions of its buffer."""
-    from sb3_hapi import batch_from_buffer
-
-    return int(batch_from_buffer(model.replay_buffer).terminated.sum())
-
-
 def collection_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (model, N): the share of runs whose collection reached the goal at most ``FEW_GOALS`` times, and
     HKLSPI's success rate in those runs and in the others (the collection caps what any fit can reach)."""
-    from sb3_hapi.experiments.sweep import summarise
-
-    marked = [{**r, "few_goals": r["goals_collected"] <= FEW_GOALS} for r in records
+    marked = [{**r, "few_goals": r["goals_collected"] <= harness.FEW_GOALS} for r in records
               if r.get("status") == "ok" and "goals_collected" in r]
     split = {(r["model"], r["episodes"], r["few_goals"]): r
              for r in summarise(marked, by=["model", "episodes", "few_goals"], metrics=["hklspi_success"])}
@@ -151,9 +119,6 @@ def collection_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def write_tables(records: list[dict[str, Any]], config: str, episodes: list[int], path: Path, wall: float) -> None:
-    from sb3_hapi.experiments.sweep import format_interval, markdown_table, summarise
-    from sb3_hapi.save_util import write_text_atomic
-
     rows = summarise(records, by=["model", "episodes"],
                      metrics=["klspi_success", "hklspi_success", "klspi_steps", "hklspi_steps", "samples", "tree_nodes",
                               "learn_s", "klspi_fit_s"])
@@ -189,19 +154,19 @@ def write_tables(records: list[dict[str, Any]], config: str, episodes: list[int]
                                     "learn (collect + HKLSPI fit) s": lambda r: f"{r['learn_s_mean']:.2f}",
                                     "KLSPI fit s": lambda r: f"{r['klspi_fit_s_mean']:.3f}"}), "",
               "## What the collection leaves to the fit", "",
-              f"A run whose collection reached the goal at most {FEW_GOALS} times (*few goals*) gives any fit little to "
-              "learn from: HKLSPI's success rate in those runs and in the others.", "",
+              f"A run whose collection reached the goal at most {harness.FEW_GOALS} times (*few goals*) gives any fit little "
+              "to learn from: HKLSPI's success rate in those runs and in the others.", "",
               markdown_table(collection_rows(records), {
                   "model": "model", "N": "episodes",
                   "goals collected, mean": lambda r: f"{r['goals_collected_mean']:.1f}",
-                  f"runs with <= {FEW_GOALS} goals": lambda r: format_interval(r, "few_goals", ".2f"),
+                  f"runs with <= {harness.FEW_GOALS} goals": lambda r: format_interval(r, "few_goals", ".2f"),
                   "HKLSPI success, few goals": lambda r: _rate(r["few_success"], r["few_runs"]),
                   "HKLSPI success, the others": lambda r: _rate(r["rest_success"], r["rest_runs"]),
                   "HKLSPI success, all": lambda r: f"{r['hklspi_success_mean']:.2f}"}), "",
               f"Run time of the recorded runs: {sum(r.get('wall_s', 0.0) for r in records) / 60:.1f} min in all"
               f", about half that in wall time on 2 workers (this invocation: {wall:.0f} s; a rerun resumes from the "
               "records).", ""]
-    write_text_atomic(path, "\n".join(lines))
+    harness.write_report(path, "\n".join(lines))
 
 
 def _rate(rate: float | None, runs: int) -> str:
@@ -213,9 +178,6 @@ def plot_curves(records: list[dict[str, Any]], config: str, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from sb3_hapi.experiments.sweep import summarise
-    from sb3_hapi.save_util import save_figure_atomic
 
     rows = [r for r in summarise(records, by=["model", "episodes"], metrics=["klspi_success", "hklspi_success",
                                                                            "klspi_steps", "hklspi_steps"])
@@ -254,24 +216,22 @@ def main() -> None:
                         help="seeds first-seed .. first-seed + runs - 1 (default 0; otherwise the files are suffixed "
                              "_seeds<first>-<last>: fresh seeds for a check out of the sample settings were chosen on)")
     args = parser.parse_args()
-    from sb3_hapi.experiments.sweep import run_sweep
-
     tasks = tasks_for(args.config, args.models, args.episodes, args.runs, args.first_seed)
     curve_episodes = sorted(set(args.episodes) | {1, 2, 5, 15, 25}) if args.figures else []
     if args.figures:
         tasks += [t for t in tasks_for(args.config, [1], curve_episodes, args.runs, args.first_seed)
                   if t["episodes"] not in args.episodes]
-    RECORDS.mkdir(parents=True, exist_ok=True)
-    OUT.mkdir(parents=True, exist_ok=True)
+    harness.RECORDS.mkdir(parents=True, exist_ok=True)
+    harness.RESULTS.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    records = run_sweep(tasks, run_one, RECORDS / f"mountain_car_{args.config}.jsonl", workers=args.workers,
+    records = run_sweep(tasks, run_one, harness.RECORDS / f"mountain_car_{args.config}.jsonl", workers=args.workers,
                         backend=args.backend)
     wall = time.perf_counter() - start
     suffix = "" if args.first_seed == 0 else f"_seeds{args.first_seed}-{args.first_seed + args.runs - 1}"
-    out = OUT / f"mountain_car_tables_{args.config}{suffix}.md"
+    out = harness.RESULTS / f"mountain_car_tables_{args.config}{suffix}.md"
     write_tables([r for r in records if r["episodes"] in args.episodes], args.config, args.episodes, out, wall)
     if args.figures:
-        plot_curves(records, args.config, OUT / f"mountain_car_curves_{args.config}{suffix}.png")
+        plot_curves(records, args.config, harness.RESULTS / f"mountain_car_curves_{args.config}{suffix}.png")
     print(f"wrote {out} ({len(records)} runs, {wall:.0f} s)")
 
 

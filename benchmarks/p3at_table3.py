@@ -5,24 +5,24 @@ from the paper's start distribution, as section IV-C); both algorithms fit the s
 are evaluated from (0, 0, 0) on `P3ATTrackerEval-HAPI-v0` (noise-free): steps to the goal set (52)
 and the summed absolute tracking error E_total.
 
-    python benchmarks/p3at_table3.py            # writes docs/results/p3at_table3.md and p3at_fig10.png
+    python -m benchmarks.p3at_table3            # writes docs/results/p3at_table3_paper.md and p3at_fig10_paper.png
 """
 
 from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from benchmarks.harness import RESULTS, flat_kwargs, write_report
 from sb3_hapi import HKLSPI, KLSPI, replay_buffer_from_arrays
 from sb3_hapi.evaluation import goal_rollout
-from sb3_hapi.save_util import save_figure_atomic, write_text_atomic
+from sb3_hapi.save_util import save_figure_atomic
 
-OUT = Path(__file__).resolve().parents[1] / "docs" / "results"
+OUT = RESULTS
 # The paper's settings: gamma 0.9, N_min 50, ALD threshold 0.01, RBF width 4 (in every state dimension); one tree.
 PAPER = dict(kernel_widths=(4.0, 4.0), gamma=0.9, ald_threshold=0.01, selection=None)
 PAPER_TABLE = {"KLSPI": ((79, 183.7), (58, 116.3), (52, 116.1)), "HKLSPI": ((55, 106.3), (50, 101.7), (48, 100.9))}
@@ -71,7 +71,7 @@ def main() -> None:
     for data_set in (1, 2, 3):
         env, buffer = collect(seed=data_set, episodes=args.episodes)
         start = time.perf_counter()
-        flat = KLSPI("HAPIPolicy", env, seed=data_set, **config).fit(buffer)
+        flat = KLSPI("HAPIPolicy", env, seed=data_set, **flat_kwargs(config)).fit(buffer)  # without selection=
         flat_s = time.perf_counter() - start
         start = time.perf_counter()
         hapi = HKLSPI("HAPIPolicy", env, seed=data_set, n_min=50, **config).fit(buffer)
@@ -98,7 +98,7 @@ def main() -> None:
                      f"{flat_s:.2f} | {hapi_s:.2f} |")
     lines += ["", "Fixed PD gains from (0, 0, 0):", "", "| gains | N_goal / E_total |", "|---|---|"]
     lines += [f"| {name}{' (best)' if name == best_name else ''} | {cell(r)} |" for name, r in fixed.items()]
-    write_text_atomic(OUT / f"p3at_table3_{args.config}.md", "\n".join(lines) + "\n")
+    write_report(OUT / f"p3at_table3_{args.config}.md", "\n".join(lines) + "\n")
 
     import matplotlib
 

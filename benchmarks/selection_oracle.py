@@ -1,9 +1,9 @@
 """Selection oracle: HKLSPI's model-based choice of tree against each fixed candidate and the best one in hindsight.
 
-    python benchmarks/selection_oracle.py --quick                      # under a minute: 2 seeds, N = 3, to a temp dir
-    python benchmarks/selection_oracle.py --task MountainCar-HAPI-v0 --episodes 10 --seeds 100   # fits (resumes), report
-    python benchmarks/selection_oracle.py --task MountainCar-HAPI-v0 --episodes 10 --seeds 100 --report-only
-    python benchmarks/selection_oracle.py --import-records /tmp/oracle/mc10.jsonl --import-commit c0d77f8 \\
+    python -m benchmarks.selection_oracle --quick                      # under a minute: 2 seeds, N = 3, to a temp dir
+    python -m benchmarks.selection_oracle --task MountainCar-HAPI-v0 --episodes 10 --seeds 100   # fits (resumes), report
+    python -m benchmarks.selection_oracle --task MountainCar-HAPI-v0 --episodes 10 --seeds 100 --report-only
+    python -m benchmarks.selection_oracle --import-records /tmp/oracle/mc10.jsonl --import-commit c0d77f8 \\
         --import-jitter 0.005                                          # parts 2-3 on records made elsewhere
 
 HKLSPI's default fit (``selection="model"``) grows candidate trees from the same samples (the thresholds ``beta`` and a
@@ -14,131 +14,68 @@ along each axis (the *start jitter*, :func:`sb3_hapi.core.selection.jittered`). 
 choice loses against the best candidate of each seed, found by rolling every candidate out in the true env.
 
 1. **Fits**, per seed: ``HKLSPI(make_train_env(task), seed=s, collection_episodes=N, selection_threads=1,
-   **<zoo_configs/hklspi.yml's task settings>).learn()``, as benchmarks/generality.py fits it (``selection_threads``
-   changes the time, not the trees). Every tree :func:`sb3_hapi.core.pipeline.select_tree` compares (the candidates,
-   then the flat fit, in the order of ``model.selection_report``) is captured with the batch it compared them on
-   (:func:`capture_comparisons`), pickled to ``benchmarks/records/selection_oracle/<task>_<N>/<seed>.pkl``, and
-   evaluated from the task's evaluation starts as generality.py evaluates (MountainCar-HAPI-v0: the 21 grid starts,
-   whose optima are known), one greedy rollout per start. One JSON line per seed in
+   **<zoo_configs/hklspi.yml's task settings>).learn()``, as ``benchmarks.generality`` fits it (``selection_threads``
+   changes the time, not the trees). Every tree the model-based choice compared (the candidates, then the flat fit, in
+   the order of ``model.selection_report``) and the batch it compared them on (``model.last_fit.comparison``) are
+   pickled to ``benchmarks/records/selection_oracle/<task>_<N>/<seed>.pkl``, and evaluated from the task's evaluation
+   starts as ``benchmarks.generality`` evaluates (MountainCar-HAPI-v0: the 21 grid starts, whose optima are known),
+   one greedy rollout per start. One JSON line per seed in
    ``benchmarks/records/selection_oracle/<task>_<N>.jsonl``, written by :func:`sb3_hapi.experiments.sweep.run_sweep`:
    a rerun skips the seeds already recorded.
 2. **Offline** (no refit, no env): the choice rerun on the pickled trees at each start jitter fraction of ``--jitters``
-   and the library's default, with ``select_tree``'s model, starts (``episode_starts(batch)``) and horizon (the env's
-   time limit, at most ``pipeline.SELECTION_HORIZON``). At the library's default the offline choice must be the
-   recorded one; the report counts the seeds where it is (a mismatch means the recording used another jitter or
-   another ``select_tree``).
+   and the library's default, with the choice's model, starts (``episode_starts(batch)``) and horizon (the env's
+   time limit, at most :data:`sb3_hapi.core.pipeline.SELECTION_HORIZON`). At the library's default the offline choice
+   must be the recorded one; the report counts the seeds where it is (a mismatch means the recording used another
+   jitter or another choice).
 3. **Report**, ``docs/results/selection_oracle.md`` (other tasks or budgets: ``selection_oracle_<task>_<N>.md``): per
    fixed candidate, the recorded choice, each jitter's choice and the oracle (per seed, the candidate with the most
    successful starts, then the fewest mean steps to the goal over them; ties: the first), the success rate with a
    Wilson interval over seeds x starts, the steps to the goal and over the per-start optimum with t intervals over the
    successful rollouts, the seeds with a failed start, and the seeds where the choice is the recorded one / the oracle.
 
-``--quick``: 2 seeds, generality.py's quick budget (N = 3 on MountainCar-HAPI-v0) and 5 starts; records and report
-under ``--out`` (default: a new temporary directory). ``--import-records FILE`` runs parts 2 and 3 on records of the
+``--quick``: 2 seeds, ``benchmarks.generality``'s quick budget (N = 3 on MountainCar-HAPI-v0) and 5 starts; records and
+report under ``--out`` (default: a new temporary directory). ``--import-records FILE`` runs parts 2 and 3 on records of the
 same fields (``seed``, ``learn_s``, ``m``, ``cands``) with pickles ``FILE.<seed>.pkl`` beside them.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import pickle
-import shlex
-import subprocess
-import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "envs"), str(ROOT / "benchmarks")]  # benchmarks/: generality
+import gymnasium as gym
+import numpy as np
 
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
-from generality import QUICK_EPISODES, QUICK_STARTS, TASKS, constructor_kwargs, make_task_eval_env, make_train_env  # noqa: E402
-
-import sb3_hapi.core.pipeline as pipeline  # noqa: E402
-from hapi_envs import register_envs  # noqa: E402
-from sb3_hapi.core.config import HierarchyConfig  # noqa: E402
-from sb3_hapi.core.selection import (  # noqa: E402
-    START_JITTER,
-    TransitionModel,
-    choose,
-    episode_starts,
-    jittered,
-    predicted_steps,
-)
-from sb3_hapi.core.solver import SampleBatch  # noqa: E402
-from sb3_hapi.core.tree import DecompositionTree  # noqa: E402
-from sb3_hapi.experiments.starts import evaluate_starts, evaluation_starts  # noqa: E402
-from sb3_hapi.experiments.sweep import load_records, markdown_table, run_sweep, t_interval, wilson_interval  # noqa: E402
-from sb3_hapi.save_util import atomic_write, write_text_atomic  # noqa: E402
+from benchmarks import harness
+from hapi_envs import register_envs
+from sb3_hapi import HierarchyConfig
+from sb3_hapi.core.pipeline import SELECTION_HORIZON
+from sb3_hapi.core.selection import START_JITTER, TransitionModel, choose, episode_starts, jittered, predicted_steps
+from sb3_hapi.core.solver import SampleBatch
+from sb3_hapi.core.tree import DecompositionTree
+from sb3_hapi.experiments.compare import evaluate_starts, evaluation_starts
+from sb3_hapi.experiments.sweep import load_records, markdown_table, run_sweep, wilson_interval
+from sb3_hapi.save_util import atomic_write
 
 Record = dict[str, Any]
 
-RECORDS = ROOT / "benchmarks" / "records" / "selection_oracle"
-OUT = ROOT / "docs" / "results"
+ORACLE_RECORDS = harness.RECORDS / "selection_oracle"
 DEFAULT_TASK, DEFAULT_EPISODES, DEFAULT_SEEDS = "MountainCar-HAPI-v0", 10, "100"
 QUICK_SEEDS = "2"
 JITTERS = (0.005, 0.01, 0.02, 0.03, 0.05)
-#: The library's start jitter fraction: ``select_tree`` calls ``jittered`` with its default.
+#: The library's start jitter fraction: the choice calls ``jittered`` with its default.
 LIBRARY_JITTER = START_JITTER
 
 
 # ------------------------------------------------------------------------------------ 1. fits
-@dataclass(frozen=True)
-class Comparison:
-    """One call of ``select_tree``: the batch and candidate trees it compared, its settings and its result."""
-
-    batch: SampleBatch
-    trees: list[DecompositionTree]
-    n_actions: int
-    horizon: int
-    neighbours: int
-    chosen: int
-    report: list[dict[str, Any]]
-
-
-@contextlib.contextmanager
-def capture_comparisons() -> Iterator[list[Comparison]]:
-    """Record every call of :func:`sb3_hapi.core.pipeline.select_tree` inside the ``with`` block; restored on exit.
-
-    :class:`~sb3_hapi.core.pipeline.FitResult` keeps only the chosen tree, so the candidates are taken where
-    ``choose_tree`` hands them to ``select_tree`` (a module attribute it looks up at each call).
-    """
-    comparisons: list[Comparison] = []
-    original = pipeline.select_tree
-
-    def recording(batch: SampleBatch, trees: list[DecompositionTree], config: HierarchyConfig, n_actions: int,
-                  horizon: int, timings: dict[str, float] | None = None,
-                  starts: np.ndarray | None = None) -> tuple[int, list[dict[str, Any]]]:
-        chosen, report = original(batch, trees, config, n_actions, horizon, timings, starts)
-        comparisons.append(Comparison(batch, list(trees), n_actions, horizon, config.model_neighbours, chosen, report))
-        return chosen, report
-
-    pipeline.select_tree = recording
-    try:
-        yield comparisons
-    finally:
-        pipeline.select_tree = original
-
-
-class TreePolicy:
-    """``predict`` of one candidate tree on a raw observation, on float64 rows as :class:`~sb3_hapi.HAPIPolicy` acts."""
-
-    def __init__(self, tree: DecompositionTree):
-        self.tree = tree
-
-    def predict(self, obs: np.ndarray, deterministic: bool = True) -> tuple[int, None]:
-        return int(self.tree.predict(np.asarray(obs, dtype=np.float64).reshape(1, -1))[0]), None
-
-
 def candidate_record(entry: Mapping[str, Any], rollouts: Sequence[Mapping[str, Any]]) -> Record:
     """A candidate's selection-report entry and its true rollouts, as parallel per-start lists."""
     return {"beta": entry["beta"], "width_scale": entry["width_scale"], "chosen": entry["chosen"],
@@ -147,59 +84,35 @@ def candidate_record(entry: Mapping[str, Any], rollouts: Sequence[Mapping[str, A
             "optimum": [r["optimum"] for r in rollouts]}
 
 
-def git_commit() -> str:
-    """``git describe --always --dirty`` of the checkout ("unknown" outside git)."""
-    result = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=ROOT, capture_output=True, text=True,
-                            check=False)
-    return result.stdout.strip() or "unknown"
-
-
 def run_seed(task: Mapping[str, Any], pickle_dir: str) -> Record:
     """One seed: learn HKLSPI, pickle the compared batch and trees, evaluate every candidate from the task's starts."""
-    import torch
-
-    from sb3_hapi import HKLSPI
-
-    torch.set_num_threads(1)
+    harness.one_thread()
     env_id, seed = task["env_id"], task["seed"]
-    kwargs = {**constructor_kwargs(env_id, "hklspi"), "selection_threads": 1}
-    begin = time.perf_counter()
-    with capture_comparisons() as comparisons:
-        model = HKLSPI(make_train_env(env_id), seed=seed, collection_episodes=task["episodes"], **kwargs).learn()
-    learn_s = time.perf_counter() - begin
-    if not comparisons:
-        raise RuntimeError(f"no model-based choice ran for seed {seed}: fewer than {pipeline.MIN_MODEL_GOALS} goals "
-                           "were collected, so one tree was fitted")
-    final = comparisons[-1]  # the final fit (an evaluation callback's refits would come before it)
-    if model.tree is not final.trees[final.chosen] and len(final.batch) <= pipeline.SELECTION_MAX_SAMPLES:
-        raise RuntimeError("the learned tree is not the chosen candidate captured from select_tree")
-    env = make_task_eval_env(env_id)
+    kwargs = {**harness.constructor_kwargs(env_id, "hklspi"), "selection_threads": 1}
+    model, learn_s = harness.learn_hklspi(lambda: harness.make_train_env(env_id), seed,
+                                          collection_episodes=task["episodes"], **kwargs)
+    final = harness.compared_candidates(model, seed)
+    report = model.selection_report or []
+    env = harness.make_task_eval_env(env_id)
     starts = evaluation_starts(env_id, task["starts"])
-    cands = [candidate_record(entry, evaluate_starts(TreePolicy(tree), env, starts))
-             for tree, entry in zip(final.trees, final.report, strict=True)]
+    cands = [candidate_record(entry, evaluate_starts(harness.TreePolicy(tree), env, starts))
+             for tree, entry in zip(final.trees, report, strict=True)]
     env.close()
     atomic_write(Path(pickle_dir) / f"{seed}.pkl",
                  lambda handle: pickle.dump({"batch": final.batch, "trees": final.trees}, handle))
-    return {"learn_s": learn_s, "m": len(final.batch), "horizon": final.horizon, "n_actions": final.n_actions,
-            "model_neighbours": final.neighbours, "jitter": LIBRARY_JITTER, "commit": git_commit(), "cands": cands}
+    return {"learn_s": learn_s, "m": len(final.batch), "horizon": final.horizon, "n_actions": int(model.action_space.n),  # type: ignore[attr-defined]
+            "model_neighbours": model.hierarchy.model_neighbours, "jitter": LIBRARY_JITTER, "commit": harness.git_commit(),
+            "cands": cands}
 
 
 # ------------------------------------------------------------------------------------ records
-def parse_seeds(text: str) -> list[int]:
-    """``"100"``: seeds 0 to 99 (generality.py's ``--seeds``); ``"20-39"``: seeds 20 to 39."""
-    if "-" in text:
-        first, last = (int(part) for part in text.split("-", 1))
-        return list(range(first, last + 1))
-    return list(range(int(text)))
-
-
 def selection_horizon(env_id: str) -> int:
     """The model rollouts' horizon ``learn`` gives the choice: the env's time limit, at most ``SELECTION_HORIZON``."""
-    from sb3_hapi.base import DEFAULT_EPISODE_STEPS
-
     register_envs()
     steps = gym.spec(env_id).max_episode_steps
-    return min(int(steps or DEFAULT_EPISODE_STEPS), pipeline.SELECTION_HORIZON)
+    if steps is None:
+        raise ValueError(f"{env_id} has no time limit: the records do not say the choice's horizon")
+    return min(int(steps), SELECTION_HORIZON)
 
 
 def native_records(records_path: Path, pickle_dir: Path, task: Mapping[str, Any],
@@ -218,7 +131,7 @@ def imported_records(path: Path, env_id: str, episodes: int, seeds: Sequence[int
 
     What those lines do not hold is filled in from the library (horizon, neighbours) and the env (actions).
     """
-    env = make_train_env(env_id)
+    env = harness.make_train_env(env_id)
     n_actions = int(env.action_space.n)  # type: ignore[attr-defined]
     env.close()
     filled = {"env_id": env_id, "episodes": episodes, "status": "ok", "horizon": selection_horizon(env_id),
@@ -233,7 +146,8 @@ def imported_records(path: Path, env_id: str, episodes: int, seeds: Sequence[int
 # ------------------------------------------------------------------------------------ 2. offline choice
 def model_choices(batch: SampleBatch, trees: Sequence[DecompositionTree], n_actions: int, horizon: int,
                   neighbours: int, fractions: Sequence[float]) -> list[int]:
-    """The candidate ``select_tree`` keeps at each start jitter fraction: its k-NN model and rollouts, rebuilt."""
+    """The candidate the model-based choice keeps at each start jitter fraction: its k-NN model and rollouts, rebuilt
+    from :mod:`sb3_hapi.core.selection` (the library's choice fits one model and rolls out at ``START_JITTER``)."""
     starts = episode_starts(batch)
     span = batch.obs.max(axis=0) - batch.obs.min(axis=0)
     span = np.where(span > 0, span, 1.0)
@@ -286,13 +200,6 @@ def candidate_label(cand: Mapping[str, Any]) -> str:
     return f"beta {cand['beta']:g}{widths}"
 
 
-def _mean_interval(values: Sequence[float]) -> tuple[float | None, float, float]:
-    if not values:
-        return None, math.nan, math.nan
-    lo, hi = t_interval(values)
-    return float(np.mean(values)), lo, hi
-
-
 def summary_row(name: str, records: Sequence[Mapping[str, Any]], picks: Sequence[int]) -> Record:
     """Success, steps to goal and over the optimum, failing seeds and agreement of one candidate per record.
 
@@ -304,8 +211,8 @@ def summary_row(name: str, records: Sequence[Mapping[str, Any]], picks: Sequence
                for steps, optimum, success in zip(cand["steps"], cand["optimum"], cand["success"], strict=True) if success]
     known = reached and all(optimum is not None for _, optimum in reached)
     lo, hi = wilson_interval(sum(successes), len(successes))
-    steps, steps_lo, steps_hi = _mean_interval([float(steps) for steps, _ in reached])
-    over, over_lo, over_hi = _mean_interval([steps - optimum for steps, optimum in reached] if known else [])
+    steps, steps_lo, steps_hi = harness.mean_interval([float(steps) for steps, _ in reached])
+    over, over_lo, over_hi = harness.mean_interval([steps - optimum for steps, optimum in reached] if known else [])
     return {"choice": name, "seeds": len(records), "episodes": len(successes), "successes": sum(successes),
             "success": sum(successes) / len(successes) if successes else math.nan, "success_lo": lo, "success_hi": hi,
             "steps": steps, "steps_lo": steps_lo, "steps_hi": steps_hi, "over": over, "over_lo": over_lo,
@@ -332,18 +239,12 @@ def summary_rows(records: Sequence[Mapping[str, Any]], choices: Mapping[float, S
     return rows
 
 
-def _format(mean: float | None, lo: float, hi: float, spec: str) -> str:
-    if mean is None:
-        return "-"
-    return f"{mean:{spec}}" if math.isnan(lo) else f"{mean:{spec}} [{lo:{spec}}, {hi:{spec}}]"
-
-
 COLUMNS: dict[str, str | Callable[[Mapping[str, Any]], Any]] = {
     "choice": "choice",
     "seeds x starts": lambda r: f"{r['seeds']} x {r['episodes'] // max(r['seeds'], 1)}",
-    "success [95% CI]": lambda r: _format(r["success"], r["success_lo"], r["success_hi"], ".3f"),
-    "steps to goal [95% CI]": lambda r: _format(r["steps"], r["steps_lo"], r["steps_hi"], ".1f"),
-    "steps over optimum [95% CI]": lambda r: _format(r["over"], r["over_lo"], r["over_hi"], ".2f"),
+    "success [95% CI]": lambda r: harness.interval_text(r["success"], r["success_lo"], r["success_hi"], ".3f"),
+    "steps to goal [95% CI]": lambda r: harness.interval_text(r["steps"], r["steps_lo"], r["steps_hi"], ".1f"),
+    "steps over optimum [95% CI]": lambda r: harness.interval_text(r["over"], r["over_lo"], r["over_hi"], ".2f"),
     "seeds with a failure": "failing_seeds",
     "same as recorded": lambda r: f"{r['same_as_recorded']}/{r['seeds']}",
     "same as oracle": lambda r: f"{r['same_as_oracle']}/{r['seeds']}",
@@ -409,20 +310,18 @@ def report(records: Sequence[Mapping[str, Any]], failed: Sequence[Mapping[str, A
     if failed:
         lines += ["", "## Failed runs", ""]
         lines += [f"- seed {r['seed']}: {str(r.get('error', ''))[:200]}" for r in failed]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(path, "\n".join(lines) + "\n")
-    return path
+    return harness.write_report(path, "\n".join(lines) + "\n")
 
 
 # ------------------------------------------------------------------------------------ command line
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", choices=list(TASKS), default=DEFAULT_TASK)
+    parser.add_argument("--task", choices=list(harness.TASKS), default=DEFAULT_TASK)
     parser.add_argument("--episodes", type=int, help=f"collection episodes N (default {DEFAULT_EPISODES}; --quick: "
-                                                      "generality.py's quick budget)")
+                                                      "benchmarks.generality's quick budget)")
     parser.add_argument("--seeds", help=f"a count (seeds 0 to count - 1) or a range A-B (default {DEFAULT_SEEDS}; "
                                         f"--quick: {QUICK_SEEDS})")
-    parser.add_argument("--starts", type=int, help=f"evaluation starts (default: the task's; --quick: {QUICK_STARTS})")
+    parser.add_argument("--starts", type=int, help=f"evaluation starts (default: the task's; --quick: {harness.QUICK_STARTS})")
     parser.add_argument("--jitters", type=float, nargs="+", default=list(JITTERS),
                         help="start jitter fractions of the offline choice (the library's default is always added)")
     parser.add_argument("--workers", type=int, default=1, help="parallel fits (default 1)")
@@ -447,10 +346,10 @@ def report_name(task: str, episodes: int, seeds: Sequence[int] = ()) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    command = "python benchmarks/selection_oracle.py " + shlex.join(sys.argv[1:] if argv is None else argv)
-    episodes = args.episodes or (QUICK_EPISODES[args.task] if args.quick else DEFAULT_EPISODES)
-    seeds = parse_seeds(args.seeds or (QUICK_SEEDS if args.quick else DEFAULT_SEEDS))
-    out = args.out or (Path(tempfile.mkdtemp(prefix="selection_oracle_")) if args.quick else OUT)
+    command = harness.command_line("selection_oracle", argv)
+    episodes = args.episodes or (harness.QUICK_EPISODES[args.task] if args.quick else DEFAULT_EPISODES)
+    seeds = harness.parse_seeds(args.seeds or (QUICK_SEEDS if args.quick else DEFAULT_SEEDS))
+    out = args.out or (Path(tempfile.mkdtemp(prefix="selection_oracle_")) if args.quick else harness.RESULTS)
     fractions = sorted({*args.jitters, LIBRARY_JITTER})
     if args.import_records is not None:
         records = imported_records(args.import_records, args.task, episodes, seeds, args.import_commit,
@@ -458,22 +357,22 @@ def main(argv: list[str] | None = None) -> None:
         failed: list[Record] = []
         source = f"imported from `{args.import_records}`"
     else:
-        records_dir = args.records or (out / "records" if args.quick else RECORDS)
+        records_dir = args.records or (out / "records" if args.quick else ORACLE_RECORDS)
         name = f"{args.task}_{episodes}"
         records_path, pickle_dir = records_dir / f"{name}.jsonl", records_dir / name
         task = {"env_id": args.task, "episodes": episodes,
-                "starts": args.starts or (QUICK_STARTS if args.quick else TASKS[args.task].starts)}
+                "starts": args.starts or (harness.QUICK_STARTS if args.quick else harness.TASKS[args.task].starts)}
         if not args.report_only:
             run_sweep([{**task, "seed": seed} for seed in seeds], partial(run_seed, pickle_dir=str(pickle_dir)),
                       records_path, workers=args.workers)
         records, failed = native_records(records_path, pickle_dir, task, seeds)
-        source = f"`{records_path.relative_to(ROOT) if records_path.is_relative_to(ROOT) else records_path}`"
+        source = f"`{harness.relative(records_path)}`"
     if not records:
         raise SystemExit("no records to report on")
     jitter = recorded_jitter(records)
     choices = offline_choices(records, sorted({*fractions, *([] if jitter is None else [jitter])}))
     print(agreement_line(records, choices))
-    fit_command = (f"python benchmarks/selection_oracle.py --task {args.task} --episodes {episodes} --seeds "
+    fit_command = (f"python -m benchmarks.selection_oracle --task {args.task} --episodes {episodes} --seeds "
                    f"{args.seeds or (QUICK_SEEDS if args.quick else DEFAULT_SEEDS)}")
     path = report(records, failed, choices, out / report_name(args.task, episodes, seeds), source, command, fit_command)
     print(f"wrote {path}")

@@ -2,29 +2,29 @@
 
 Run from the repository root::
 
-    python benchmarks/speed.py            # everything, about 10 minutes on 2 shared cores
-    python benchmarks/speed.py --quick    # smoke run (about 1 minute), written to benchmarks/records/speed_quick/
-    python benchmarks/speed.py --parts 1,5
+    python -m benchmarks.speed            # everything, about 10 minutes on 2 shared cores
+    python -m benchmarks.speed --quick    # smoke run (about 1 minute), written to benchmarks/records/speed_quick/
+    python -m benchmarks.speed --parts 1,5
 
 Writes ``docs/results/speed.md`` (tables), ``speed_lstdq.png``, ``speed_collection.png``, ``speed_scale.png``
 and ``speed_end_to_end.png``; the raw numbers go to ``benchmarks/records/speed.json``, rewritten atomically (a
 temporary file beside it, fsynced, then renamed) as soon as each part is measured, so that a failing report or a
-later part loses no measurement. The report (``benchmarks/speed_report.py``) is rendered from that file alone, and
+later part loses no measurement. The report (``benchmarks.speed_report``) is rendered from that file alone, and
 can be rendered by itself::
 
-    python benchmarks/speed.py --report-only            # speed.md and the plots again from benchmarks/records/speed.json
-    python benchmarks/speed.py --parts 3,4 --update     # rerun parts 3 and 4, keep the other parts' records
+    python -m benchmarks.speed --report-only            # speed.md and the plots again from benchmarks/records/speed.json
+    python -m benchmarks.speed --parts 3,4 --update     # rerun parts 3 and 4, keep the other parts' records
 
 1. **LSTDQ efficiency**: one full policy evaluation (block build, cross blocks of a policy, solve) against a plain
    numpy product ``F^T F'`` of the same shapes timed in alternation; the ratio is of throughputs (FLOP/s).
-2. **mushroom-rl 1.10.2** (``speed_mushroom.py``): its LSPI, run in ``benchmarks/.venv-mushroom`` (created here on
+2. **mushroom-rl 1.10.2** (``benchmarks.speed_mushroom``): its LSPI, run in ``benchmarks/.venv-mushroom`` (created here on
    first use; it pins numpy 1.24.4 / torch 2.5.1 and never enters the project's environment), against ours on the same
    samples and features; weights are compared with a dense, textbook LSTDQ reference, with and without terminal
    samples.
 3. **Adaptive collection**: the cost of every online re-solve of ``learn()`` against the samples collected so far.
 4. **End to end**: ``HKLSPI("MountainCar-HAPI-v0").learn()`` at N = 10 and 30 episodes, split into collection,
    online re-solves and the final fit, against SB3's DQN at its rl-zoo budget (``zoo_configs/dqn.yml``).
-5. **Scale** (``speed_scale.py``): ``HKLSPI.fit`` on 10^3 to 10^6 uniform random one-step transitions, each point
+5. **Scale** (``benchmarks.speed_scale``): ``HKLSPI.fit`` on 10^3 to 10^6 uniform random one-step transitions, each point
    in its own subprocess (its peak resident memory, ``VmHWM``), against m and the dictionary size.
 
 Every BLAS and torch computation runs on one thread (``threadpoolctl``, ``torch.set_num_threads(1)``, and the
@@ -47,23 +47,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "envs"), str(ROOT / "benchmarks")]  # benchmarks/: speed_common, speed_report
+import numpy as np
+from threadpoolctl import threadpool_limits
 
-import numpy as np  # noqa: E402
-from speed_common import (  # noqa: E402
-    GAMMA,
-    GIB,
-    PART_TITLES,
-    median,
-    now,
-    profile_summary,
-    timed,
-)
-from speed_mushroom import part_mushroom  # noqa: E402
-from speed_report import render_report  # noqa: E402
-from speed_scale import part_scale  # noqa: E402
-from threadpoolctl import threadpool_limits  # noqa: E402
+from benchmarks.harness import ROOT, command_line
+from benchmarks.speed_common import GAMMA, GIB, PART_TITLES, median, now, profile_summary, timed
+from benchmarks.speed_mushroom import part_mushroom
+from benchmarks.speed_report import render_report
+from benchmarks.speed_scale import part_scale
 
 
 # --------------------------------------------------------------------------------------------- helpers
@@ -251,7 +242,7 @@ def resolve_summary(calls: list[dict[str, Any]]) -> dict[str, Any]:
 
 def part_collection(quick: bool) -> dict[str, Any]:
     """Cost of the online re-solves against the samples collected, and learn()'s stage totals per collection config."""
-    from sb3_hapi.buffers import batch_from_buffer
+    from sb3_hapi import batch_from_buffer
 
     episodes = 5 if quick else 30
     configs: dict[str, dict[str, Any]] = {
@@ -415,7 +406,7 @@ def run_meta(argv: list[str] | None) -> dict[str, Any]:
     import torch
 
     return {
-        "command": "python benchmarks/speed.py" + "".join(f" {arg}" for arg in (sys.argv[1:] if argv is None else argv)),
+        "command": command_line("speed", argv),
         "date": time.strftime("%Y-%m-%d %H:%M"), "load_start": load_average(),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
         "numpy": np.__version__, "torch": torch.__version__,
@@ -478,7 +469,7 @@ def main(argv: list[str] | None = None) -> None:
         plots = render_report(records_path, out_dir)
     except Exception:
         print(f"the report failed; every measured part is in {records_path}: fix the report and run "
-              "`python benchmarks/speed.py --report-only" + (" --quick" if args.quick else "") + "` to render it alone",
+              "`python -m benchmarks.speed --report-only" + (" --quick" if args.quick else "") + "` to render it alone",
               file=sys.stderr, flush=True)
         raise
     print(f"wrote {out_dir / 'speed.md'} and {', '.join(plots)} in {wall:.0f} s")

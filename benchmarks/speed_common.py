@@ -1,7 +1,7 @@
-"""What the speed benchmark's measuring (``speed.py``) and its report (``speed_report.py``) share.
+"""What the speed benchmark's measuring (``benchmarks.speed``) and its report (``benchmarks.speed_report``) share.
 
-A module of its own so that the report never imports ``speed.py``: it renders the records alone. The measuring
-modules (``speed.py``, ``speed_scale.py``) share its timing and data helpers.
+A module of its own so that the report never imports ``benchmarks.speed``: it renders the records alone. The
+measuring modules (``benchmarks.speed``, ``benchmarks.speed_scale``) share its timing and data helpers.
 """
 
 from __future__ import annotations
@@ -16,6 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from hapi_envs.mountain_car import MountainCarParams, mountain_car_step
+
+#: The repository root (not ``benchmarks.harness.ROOT``: a scale point's child process imports this module, and its
+#: peak memory must not include the harness's imports).
 ROOT = Path(__file__).resolve().parents[1]
 ONE_THREAD = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
 GIB = 2.0**30
@@ -54,8 +58,6 @@ def profile_summary(profiler: cProfile.Profile, limit: int = 14) -> list[tuple[s
 
 def mountain_car_transitions(m: int, seed: int) -> dict[str, np.ndarray]:
     """Uniform random one-step transitions: p ~ U[-1.5, 0.5], v ~ U[-0.07, 0.07], a ~ U{0, 1} (eq. 48-49)."""
-    from hapi_envs.mountain_car import MountainCarParams, mountain_car_step
-
     rng = np.random.default_rng(seed)
     params = MountainCarParams()
     obs = rng.uniform(params.low, params.high, size=(m, 2))

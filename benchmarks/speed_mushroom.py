@@ -1,7 +1,7 @@
 """Part 2 of the speed benchmark: our LSPI against mushroom-rl's on the same samples and features.
 
 mushroom-rl runs in its own virtual environment (``benchmarks/.venv-mushroom``, created on first use: it pins numpy
-1.24.4 and torch 2.5.1, which never enter the project's environment), in a subprocess; ``speed.py`` calls
+1.24.4 and torch 2.5.1, which never enter the project's environment), in a subprocess; ``benchmarks.speed`` calls
 :func:`part_mushroom`.
 """
 
@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from speed_common import GAMMA, ONE_THREAD, ROOT, median, mountain_car_transitions, timed
+
+from benchmarks.speed_common import GAMMA, ONE_THREAD, ROOT, median, mountain_car_transitions, timed
 
 MUSHROOM_VENV = ROOT / "benchmarks" / ".venv-mushroom"
 MUSHROOM_VERSION = "1.10.2"

@@ -1,7 +1,7 @@
 """The speed benchmark's report: ``speed.md`` and its plots, rendered from the records file alone.
 
-``benchmarks/speed.py`` measures and records; it calls :func:`render_report` after a run and for ``--report-only``.
-This module never measures and never imports ``speed.py``: every number it writes comes from the records.
+``benchmarks.speed`` measures and records; it calls :func:`render_report` after a run and for ``--report-only``.
+This module never measures and never imports ``benchmarks.speed``: every number it writes comes from the records.
 """
 
 from __future__ import annotations
@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-from speed_common import GAMMA, PART_TITLES, median  # a sibling module: benchmarks/ is on sys.path
+
+from benchmarks.speed_common import GAMMA, PART_TITLES, median
 
 
 # ------------------------------------------------------------------------------------------------ tables

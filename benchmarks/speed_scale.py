@@ -1,7 +1,7 @@
 """Part 5 of the speed benchmark (scale): ``HKLSPI.fit`` on 10^3 to 10^6 uniform random one-step transitions.
 
-Each point runs in its own subprocess (this file, with ``--scale-point``), so that its peak resident memory
-(``VmHWM``) is its own; ``speed.py`` calls :func:`part_scale`.
+Each point runs in its own subprocess (``python -m benchmarks.speed_scale --scale-point M``), so that its peak
+resident memory (``VmHWM``) is its own; ``benchmarks.speed`` calls :func:`part_scale`.
 """
 
 from __future__ import annotations
@@ -18,11 +18,9 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "envs"), str(ROOT / "benchmarks")]
+from threadpoolctl import threadpool_limits
 
-from speed_common import ONE_THREAD, mountain_car_transitions, now, profile_summary, timed  # noqa: E402
-from threadpoolctl import threadpool_limits  # noqa: E402
+from benchmarks.speed_common import ONE_THREAD, ROOT, mountain_car_transitions, now, profile_summary, timed
 
 SCALE_VARIANTS = {"default": {}, "one tree": {"selection": None}}
 
@@ -41,8 +39,7 @@ def scale_point(m: int, max_dictionary_size: int | None, one_tree: bool, profile
     """Child process: fit HKLSPI on m uniform random transitions; print one JSON line (time, stages, memory)."""
     import gymnasium as gym
 
-    import sb3_hapi  # noqa: F401  (registers the environments)
-    from sb3_hapi import HKLSPI, replay_buffer_from_arrays
+    from sb3_hapi import HKLSPI, replay_buffer_from_arrays  # importing sb3_hapi registers the environments
 
     env = gym.make("MountainCar-HAPI-v0")
     data = mountain_car_transitions(m, seed=5)
@@ -96,12 +93,12 @@ def run_scale_point(m: int, max_dictionary_size: int | None, memory_limit_gib: f
                     profile: bool = False, one_tree: bool = False) -> dict[str, Any]:
     """One scale point in a subprocess, killed past ``memory_limit_gib`` resident or ``timeout_s``."""
     profile_file = tempfile.NamedTemporaryFile(suffix=".json", delete=False) if profile else None
-    command = [sys.executable, str(Path(__file__).resolve()), "--scale-point", str(m),
+    command = [sys.executable, "-m", "benchmarks.speed_scale", "--scale-point", str(m),
                "--dictionary", str(max_dictionary_size or 0)] + (["--one-tree"] if one_tree else [])
     if profile_file is not None:
         command += ["--profile-to", profile_file.name]
     start = now()
-    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
                              env={**os.environ, **ONE_THREAD})
     peak, killed = watch_child(child, memory_limit_gib, timeout_s)
     stdout, stderr = child.communicate()
@@ -150,7 +147,7 @@ def part_scale(quick: bool, memory_limit_gib: float) -> dict[str, Any]:
 
 def main() -> None:
     """Child process: one scale point (``--scale-point M [--dictionary D] [--one-tree] [--profile-to FILE]``)."""
-    parser = argparse.ArgumentParser(description="one scale point of the speed benchmark's part 5 (run by speed.py)")
+    parser = argparse.ArgumentParser(description="one scale point of the speed benchmark's part 5 (run by benchmarks.speed)")
     parser.add_argument("--scale-point", type=int, required=True)
     parser.add_argument("--dictionary", type=int, default=0)
     parser.add_argument("--one-tree", action="store_true")

@@ -1,17 +1,17 @@
 """What each split of Algorithm 1 changes: the evidence behind ``split_tolerance`` (issue 14).
 
-    python benchmarks/split_changes.py              # the 2-D car at N = 10 (8 seeds), the 3-D car at N = 20 (1 seed)
-    python benchmarks/split_changes.py --task MountainCar-HAPI-v0 --episodes 10 --seeds 8
-    python benchmarks/split_changes.py --report-only
+    python -m benchmarks.split_changes              # the 2-D car at N = 10 (8 seeds), the 3-D car at N = 20 (1 seed)
+    python -m benchmarks.split_changes --task MountainCar-HAPI-v0 --episodes 10 --seeds 8
+    python -m benchmarks.split_changes --report-only
 
 Per seed: ``HKLSPI(make_train_env(task), seed=s, collection_episodes=N, split_tolerance=0.0, selection_threads=1,
 **<zoo_configs/hklspi.yml's task settings>).learn()`` (the paper's stopping rule), with every candidate tree of the
-model-based choice captured (benchmarks/selection_oracle.py's ``capture_comparisons``). For each candidate:
+model-based choice (``model.last_fit.comparison``). For each candidate:
 
 - each node's ``changed_actions``: the fraction of its samples ``D_i`` whose greedy action differs from its parent's
   (the quantity ``split_tolerance`` thresholds), and how many nodes fall below 0.5%, 1% and 2%;
 - each *prefix* of the tree (its first j nodes, the j-th acting wherever no earlier node does) rolled out greedily on
-  the env's own vectorised dynamics from the task's evaluation starts (benchmarks/generality.py's), all starts in
+  the env's own vectorised dynamics from the task's evaluation starts (``benchmarks.generality``'s), all starts in
   lockstep, so that a prefix's success and steps show whether the nodes after it helped; the whole tree is also
   rolled out in the env itself, as a check of the lockstep rollouts.
 
@@ -23,27 +23,21 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import shlex
-import sys
-import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "envs"), str(ROOT / "benchmarks")]
+import numpy as np
 
-import numpy as np  # noqa: E402
-from generality import constructor_kwargs, make_task_eval_env, make_train_env  # noqa: E402
-from selection_oracle import TreePolicy, capture_comparisons  # noqa: E402
+from benchmarks import harness
+from hapi_envs.mountain_car import mountain_car_terminal, mountain_car_transition
+from hapi_envs.mountain_car3d import mountain_car3d_terminal, mountain_car3d_transition
+from sb3_hapi.core.tree import DecompositionTree
+from sb3_hapi.experiments.compare import evaluate_starts, evaluation_starts
+from sb3_hapi.experiments.sweep import load_records, markdown_table, run_sweep
 
-from sb3_hapi.core.tree import DecompositionTree  # noqa: E402
-from sb3_hapi.experiments.starts import evaluate_starts, evaluation_starts  # noqa: E402
-from sb3_hapi.experiments.sweep import load_records, markdown_table, run_sweep  # noqa: E402
-from sb3_hapi.save_util import write_text_atomic  # noqa: E402
-
-RECORDS = ROOT / "benchmarks" / "records" / "split_changes"
-OUT = ROOT / "docs" / "results" / "split_changes.md"
+SPLIT_RECORDS = harness.RECORDS / "split_changes"
+OUT = harness.RESULTS / "split_changes.md"
 DEFAULT_RUNS = (("MountainCar-HAPI-v0", 10, 8, 21), ("MountainCar3D-HAPI-v0", 20, 1, 20))
 LEVELS = (0.005, 0.01, 0.02)
 Record = dict[str, Any]
@@ -66,9 +60,6 @@ def lockstep_rollouts(tree: DecompositionTree, env: Any, starts: Sequence[Any]) 
 
     The same rollouts as the env's (the policy sees the float32 observations), without a Python step per start.
     """
-    from hapi_envs.mountain_car import mountain_car_terminal, mountain_car_transition
-    from hapi_envs.mountain_car3d import mountain_car3d_terminal, mountain_car3d_transition
-
     base, params = env.unwrapped, env.unwrapped.params
     states = []
     for start in starts:
@@ -98,30 +89,22 @@ def lockstep_rollouts(tree: DecompositionTree, env: Any, starts: Sequence[Any]) 
 
 def run_seed(task: Mapping[str, Any]) -> Record:
     """One seed: learn at split_tolerance=0, then every candidate's node changes and prefixes' true rollouts."""
-    import torch
-
-    from sb3_hapi import HKLSPI
-
-    torch.set_num_threads(1)
+    harness.one_thread()
     env_id, seed = task["env_id"], task["seed"]
-    kwargs = {**constructor_kwargs(env_id, "hklspi"), "selection_threads": 1, "split_tolerance": 0.0}
-    begin = time.perf_counter()
-    with capture_comparisons() as comparisons:
-        HKLSPI(make_train_env(env_id), seed=seed, collection_episodes=task["episodes"], **kwargs).learn()
-    learn_s = time.perf_counter() - begin
-    if not comparisons:
-        raise RuntimeError(f"no model-based choice ran for seed {seed} (fewer than 2 goals collected)")
-    final = comparisons[-1]
-    env, starts = make_task_eval_env(env_id), evaluation_starts(env_id, task["starts"])
+    kwargs = {**harness.constructor_kwargs(env_id, "hklspi"), "selection_threads": 1, "split_tolerance": 0.0}
+    model, learn_s = harness.learn_hklspi(lambda: harness.make_train_env(env_id), seed,
+                                          collection_episodes=task["episodes"], **kwargs)
+    final = harness.compared_candidates(model, seed)
+    env, starts = harness.make_task_eval_env(env_id), evaluation_starts(env_id, task["starts"])
     cands = []
-    for tree, entry in zip(final.trees, final.report, strict=True):
+    for tree, entry in zip(final.trees, model.selection_report or [], strict=True):
         prefixes = []
         for length in prefix_lengths(len(tree)):
             rollouts = lockstep_rollouts(prefix(tree, length), env, starts)
             reached = [steps for success, steps in rollouts if success]
             prefixes.append({"nodes": length, "success": float(np.mean([success for success, _ in rollouts])),
                              "steps": float(np.mean(reached)) if reached else None})
-        in_env = evaluate_starts(TreePolicy(tree), env, starts)
+        in_env = evaluate_starts(harness.TreePolicy(tree), env, starts)
         if [(r["success"], r["steps"]) for r in in_env] != lockstep_rollouts(tree, env, starts):
             raise RuntimeError(f"seed {seed}: the lockstep rollouts of a tree differ from the env's")
         cands.append({"beta": entry["beta"], "width_scale": entry["width_scale"], "chosen": entry["chosen"],
@@ -136,7 +119,7 @@ def tasks_of(runs: Sequence[tuple[str, int, int, int]]) -> list[Record]:
 
 
 def records_path(env_id: str, episodes: int) -> Path:
-    return RECORDS / f"{env_id}_{episodes}.jsonl"
+    return SPLIT_RECORDS / f"{env_id}_{episodes}.jsonl"
 
 
 def summary(records: Sequence[Mapping[str, Any]]) -> list[Record]:
@@ -196,8 +179,7 @@ def report(records: Sequence[Mapping[str, Any]], command: str) -> Path:
         "does), averaged over the trees. The library stops a tree at the first node below `split_tolerance` (0.01).",
         "", markdown_table(summary(records), columns), "## Trees", "", *tree_lines(records),
     ]
-    write_text_atomic(OUT, "\n".join(lines) + "\n")
-    return OUT
+    return harness.write_report(OUT, "\n".join(lines) + "\n")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -213,11 +195,10 @@ def main(argv: list[str] | None = None) -> None:
     if not args.report_only:
         for env_id, episodes, seeds, starts in runs:
             run_sweep(tasks_of([(env_id, episodes, seeds, starts)]), run_seed, records_path(env_id, episodes), workers=1)
-    records = [{**r} for path in sorted(RECORDS.glob("*.jsonl")) for r in load_records(path) if r["status"] == "ok"]
+    records = [{**r} for path in sorted(SPLIT_RECORDS.glob("*.jsonl")) for r in load_records(path) if r["status"] == "ok"]
     if not records:
         raise SystemExit("no records to report on")
-    command = "python benchmarks/split_changes.py " + shlex.join(sys.argv[1:] if argv is None else argv)
-    print(f"wrote {report(records, command.strip())}")
+    print(f"wrote {report(records, harness.command_line('split_changes', argv))}")
 
 
 if __name__ == "__main__":

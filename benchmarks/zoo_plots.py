@@ -29,13 +29,12 @@ matplotlib.use("Agg")  # files only: no display needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from benchmarks.harness import RECORDS, RESULTS  # noqa: E402
 from sb3_hapi.experiments.configs import config_file  # noqa: E402
 from sb3_hapi.experiments.zoo import main as zoo  # noqa: E402
 from sb3_hapi.save_util import save_figure_atomic, write_text_atomic  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-RESULTS = ROOT / "docs" / "results"
-SCRATCH = ROOT / "benchmarks" / "records" / "zoo_plots"  # benchmarks/records/ is git-ignored
+SCRATCH = RECORDS / "zoo_plots"  # benchmarks/records/ is git-ignored
 ENV = "MountainCar-HAPI-v0"
 
 

@@ -6,10 +6,7 @@ does for sweep_helpers.py. The fixtures shared between modules are in conftest.p
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import gymnasium as gym
 import numpy as np
@@ -25,18 +22,6 @@ START = {"state": [-0.5, 0.0]}
 SEEDS = (0, 1, 2, 3, 4)
 CHAIN_KERNEL = dict(kernel_widths=(10.0,), dictionary=np.arange(-9, 10) * 10.0)
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_benchmark(name: str) -> ModuleType:
-    """``benchmarks/<name>.py`` as the module ``<name>_benchmark`` (registered, so its dataclasses find their module)."""
-    if str(ROOT / "benchmarks") not in sys.path:
-        sys.path.insert(0, str(ROOT / "benchmarks"))  # the benchmarks import their siblings by bare name
-    spec = importlib.util.spec_from_file_location(f"{name}_benchmark", ROOT / "benchmarks" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def chain_buffer(transitions=None):

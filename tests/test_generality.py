@@ -1,11 +1,10 @@
-"""The start-distribution evaluation of sb3_hapi.experiments.compare (``--starts``) and benchmarks/generality.py's pieces
+"""The start-distribution evaluation of sb3_hapi.experiments.compare (``--starts``) and benchmarks.generality's pieces
 (seconds)."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -14,8 +13,9 @@ import yaml
 
 pytest.importorskip("rl_zoo3")
 
-from helpers import ROOT, load_benchmark  # noqa: E402
+from helpers import ROOT  # noqa: E402
 
+from benchmarks import generality, harness  # noqa: E402
 from sb3_hapi.experiments.compare import (  # noqa: E402
     MOUNTAIN_CAR_GRID,
     evaluate_starts,
@@ -36,11 +36,6 @@ class PumpEnergy:
 
     def predict(self, obs: np.ndarray, deterministic: bool = True) -> tuple[np.ndarray, None]:
         return np.asarray(self.right if obs[1] >= 0 else 0), None
-
-
-@pytest.fixture(scope="module")
-def generality() -> ModuleType:
-    return load_benchmark("generality")
 
 
 # ------------------------------------------------------------------------------------ starts
@@ -125,8 +120,8 @@ def _rollouts(successes: list[bool], steps: int, optimum: float | None = None) -
     return [{"success": s, "steps": steps if s else 1000, "optimum": optimum, "tracking_error": 0.0} for s in successes]
 
 
-def test_tasks_put_hapi_first_and_baselines_seed_by_seed(generality: ModuleType) -> None:
-    tasks = generality.make_tasks(list(generality.TASKS), ["hklspi", "klspi", "dqn"], seeds=2, baseline_seeds=2,
+def test_tasks_put_hapi_first_and_baselines_seed_by_seed() -> None:
+    tasks = generality.make_tasks(list(harness.TASKS), ["hklspi", "klspi", "dqn"], seeds=2, baseline_seeds=2,
                                   quick=False)
     kinds = [t["kind"] for t in tasks]
     first_baseline = kinds.index("baseline")
@@ -139,13 +134,13 @@ def test_tasks_put_hapi_first_and_baselines_seed_by_seed(generality: ModuleType)
     quick = generality.make_tasks(["MountainCar-HAPI-v0"], ["hklspi", "ppo"], seeds=3, baseline_seeds=3, quick=True)
     assert [(t["kind"], t.get("episodes"), t.get("budget"), t["starts"]) for t in quick] == [
         ("hapi", 3, None, 5), ("baseline", None, 2_000, 5)]
-    assert generality.constructor_kwargs("P3ATTracker-HAPI-v0", "hklspi")["kernel_widths"] == [4.0, 4.0]
-    assert generality.constructor_kwargs("MountainCar3D-HAPI-v0", "hklspi") == {}
-    collection = generality.make_train_env("P3ATTracker-HAPI-v0")  # trained on the collection env, not the evaluation one
+    assert harness.constructor_kwargs("P3ATTracker-HAPI-v0", "hklspi")["kernel_widths"] == [4.0, 4.0]
+    assert harness.constructor_kwargs("MountainCar3D-HAPI-v0", "hklspi") == {}
+    collection = harness.make_train_env("P3ATTracker-HAPI-v0")  # trained on the collection env, not the evaluation one
     assert collection.spec is not None and collection.spec.max_episode_steps == 10
 
 
-def test_cells_report_and_rerun(generality: ModuleType, tmp_path: Path) -> None:
+def test_cells_report_and_rerun(tmp_path: Path) -> None:
     hapi = {"kind": "hapi", "env_id": "MountainCar-HAPI-v0", "episodes": 10, "seed": 0, "starts": 2, "status": "ok",
             "hklspi": {"env_steps": 2000, "train_s": 3.0, "rollouts": _rollouts([True, True], 90, 86.0)},
             "klspi": {"env_steps": 2000, "train_s": 1.0, "rollouts": _rollouts([True, False], 150, 86.0)}}
@@ -155,7 +150,7 @@ def test_cells_report_and_rerun(generality: ModuleType, tmp_path: Path) -> None:
     found = generality.cells([dqn, hapi])
     assert [(c["algo"], c["budget"], c["success"]) for c in found] == [("hklspi", 10, 1.0), ("klspi", 10, 0.5),
                                                                        ("dqn", 500, 0.5)]
-    path = generality.report([hapi, dqn], tmp_path, "python benchmarks/generality.py", "generality_test")
+    path = generality.report([hapi, dqn], tmp_path, "python -m benchmarks.generality", "generality_test")
     text = path.read_text()
     assert "| HKLSPI | 10 episodes | 1 x 2 | 2,000 | 1.00 [" in text and "| 4.0 [4.0, 4.0] |" in text  # 90 - 86
     assert "- HKLSPI: 2,000 (10 episodes)" in text and "- DQN: not reached" in text

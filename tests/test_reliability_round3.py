@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
-from helpers import CHAIN, CHAIN_KERNEL, MC, OneStepEnv, chain_buffer, load_benchmark
+from helpers import CHAIN, CHAIN_KERNEL, MC, OneStepEnv, chain_buffer
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_hapi
@@ -302,7 +302,8 @@ def test_case10_a_failed_report_write_keeps_the_previous_files(tmp_path: Path, m
 def test_case11_speed_parts_without_update_refuse_to_drop_the_other_parts(tmp_path: Path,
                                                                          monkeypatch: pytest.MonkeyPatch) -> None:
     """--parts 3 without --update rewrote the records with part 3 only."""
-    speed = load_benchmark("speed")
+    from benchmarks import speed
+
     records = tmp_path / "speed.json"
     kept = {"meta": {"date": "2026-01-01 00:00"}, "results": {"1": {"lstdq": 1}, "4": {"runs": []}}}
     records.write_text(json.dumps(kept))

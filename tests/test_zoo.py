@@ -274,12 +274,9 @@ def test_baseline_seeds_must_name_a_baseline_of_the_comparison() -> None:
 
 
 def test_the_zoo_paper_config_is_the_tables_paper_config() -> None:
-    """zoo_configs/hklspi_paper.yml and `benchmarks/mountain_car_tables.py --config paper` run the same settings."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        from mountain_car_tables import CONFIGS as TABLE_CONFIGS
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+    """zoo_configs/hklspi_paper.yml and `python -m benchmarks.mountain_car_tables --config paper` run the same settings."""
+    from benchmarks.mountain_car_tables import CONFIGS as TABLE_CONFIGS
+
     entry = yaml.safe_load((CONFIGS / "hklspi_paper.yml").read_text())[ENV]
     # Besides the budget keys, the zoo file states two library defaults: r_T = 100 (the largest reward seen at the
     # goal, the tables' "auto") and collection_policy 'online'.

@@ -5,7 +5,10 @@ each fit then runs in its own process with the code of the checkout it is given,
 machine in one run::
 
     git worktree add --detach ../before <commit>
-    python benchmarks/fit_ab.py MountainCar3D-HAPI-v0 5 --checkouts ../before . --repeats 2
+    python -m tools.fit_ab MountainCar3D-HAPI-v0 5 --checkouts ../before . --repeats 2
+
+Each child runs this file as a script with ``PYTHONPATH`` set to the checkout it fits with (and its ``envs/``), so that
+``sb3_hapi`` and ``hapi_envs`` come from there; the parent uses this checkout's.
 
 Prints, per fit, the wall time, the largest stages and the tree (nodes, first thresholds, every candidate's nodes),
 then the median per checkout: equal trees and a time ratio.
@@ -35,8 +38,7 @@ def collect(env_id: str, episodes: int) -> None:
     """Collect ``episodes`` episodes as ``learn()`` does (one tree, to save the final fit's time) and save them."""
     import numpy as np
 
-    from sb3_hapi import HKLSPI
-    from sb3_hapi.buffers import batch_from_buffer
+    from sb3_hapi import HKLSPI, batch_from_buffer
 
     model = HKLSPI(env_id, seed=0, collection_episodes=episodes, selection=None)
     with warnings.catch_warnings():
@@ -88,18 +90,19 @@ def main() -> None:
     parser.add_argument("--child", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child is not None:
-        sys.path[:0] = [str(args.child), str(args.child / "envs")]
         print(json.dumps(fit_once(args.env_id, args.episodes)))
         return
-    sys.path[:0] = [str(ROOT), str(ROOT / "envs")]
     if not buffer_path(args.env_id, args.episodes).exists():
         collect(args.env_id, args.episodes)
     results: dict[str, list[dict[str, Any]]] = {}
     for _ in range(args.repeats):
         for checkout in args.checkouts:
-            command = [sys.executable, __file__, args.env_id, str(args.episodes), "--child", str(checkout.resolve())]
+            code = checkout.resolve()
+            # A script's own folder (tools/) is first on its sys.path, so sb3_hapi comes from PYTHONPATH: the checkout.
+            command = [sys.executable, __file__, args.env_id, str(args.episodes), "--child", str(code)]
             out = subprocess.run(command, capture_output=True, text=True, check=True,
-                                 env={**os.environ, "OMP_NUM_THREADS": "1"})
+                                 env={**os.environ, "OMP_NUM_THREADS": "1",
+                                      "PYTHONPATH": os.pathsep.join([str(code), str(code / "envs")])})
             row = json.loads(out.stdout.strip().splitlines()[-1])
             results.setdefault(str(checkout), []).append(row)
             stages = ", ".join(f"{k} {v:.1f}" for k, v in row["stages"].items())

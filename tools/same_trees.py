@@ -3,8 +3,8 @@
 For seeds 0-19 on ``MountainCar-HAPI-v0`` at the defaults, each run's chosen candidate index, number of tree nodes and
 ``goal_rollout(model, "MountainCar-HAPI-v0").steps``. Record them on one commit, then compare on another::
 
-    python benchmarks/same_trees.py --out benchmarks/records/same_trees_before.json      # on the starting commit
-    python benchmarks/same_trees.py --compare benchmarks/records/same_trees_before.json  # after the change
+    python -m tools.same_trees --out benchmarks/records/same_trees_before.json      # on the starting commit
+    python -m tools.same_trees --compare benchmarks/records/same_trees_before.json  # after the change
 
 ``--compare`` prints both side by side and exits with status 1 when a run differs.
 """
@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 import warnings
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "envs")]
+from sb3_hapi import HKLSPI
+from sb3_hapi.evaluation import goal_rollout
+from sb3_hapi.save_util import write_text_atomic
 
 ENV_ID = "MountainCar-HAPI-v0"
 FIELDS = ("chosen", "nodes", "steps", "success")
@@ -28,9 +28,6 @@ FIELDS = ("chosen", "nodes", "steps", "success")
 
 def outcome(seed: int) -> dict[str, Any]:
     """One default ``HKLSPI(ENV_ID, seed=seed).learn()``: the chosen candidate, its nodes, its goal rollout."""
-    from sb3_hapi import HKLSPI
-    from sb3_hapi.evaluation import goal_rollout
-
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -75,8 +72,6 @@ def main(argv: list[str] | None = None) -> int:
     before = json.loads(args.compare.read_text())["runs"] if args.compare else None
     print(table(before, rows))
     if args.out:
-        from sb3_hapi.save_util import write_text_atomic
-
         write_text_atomic(args.out, json.dumps({"runs": rows}, indent=1))
     if before is None:
         return 0

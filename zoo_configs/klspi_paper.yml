@@ -28,7 +28,7 @@ MountainCar-HAPI-v0: &mountain_car
   collection_policy: 'online'
   train_freq: 50                  # stands for the paper's "every time step" (a re-solve every 50 steps, at a fraction of the cost)
   resolve_growth: 0.0             # re-solve every train_freq steps (the library default re-solves geometrically)
-  ridge: 1.0e-8                   # the paper's LSTDQ has no ridge (benchmarks/mountain_car_tables.py --config paper)
+  ridge: 1.0e-8                   # the paper's LSTDQ has no ridge (python -m benchmarks.mountain_car_tables --config paper)
   ald_threshold: 0.01             # the paper's one stated ALD threshold (section IV-C); IV-B gives none
 
 # The paper's Models 2-5 (Table I): the same settings.

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,13 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.harness import RECORDS, RESULTS, command_line, write_report
 from benchmarks.suite.run import run_record
 from benchmarks.suite.tasks import TASKS
 from sb3_hapi.experiments.sweep import load_records, run_sweep, t_interval, wilson_interval
-from sb3_hapi.save_util import write_text_atomic
 
-ROOT = Path(__file__).resolve().parents[2]
-RECORDS = ROOT / "benchmarks" / "records"
 QUICK_TASKS = ("point2d", "mountaincar200")
 
 
@@ -187,15 +184,13 @@ def main(argv: list[str] | None = None) -> None:
         args.seeds, args.starts, args.budget = 1, 5, args.budget or 3_000
         args.deep_budget = min(args.deep_budget, 3_000)
     records_path = args.records or RECORDS / ("suite_quick.jsonl" if args.quick else "suite.jsonl")
-    out = args.out or (records_path.with_suffix(".md") if args.quick else ROOT / "docs" / "results" / "suite.md")
+    out = args.out or (records_path.with_suffix(".md") if args.quick else RESULTS / "suite.md")
     entries = runs(args)
     if not args.report_only:
         run_sweep(entries, run_record, records_path, workers=args.workers, progress=not args.quick)
     records = load_records(records_path) if records_path.exists() else []
     given = [a for a in (argv if argv is not None else sys.argv[1:]) if a != "--report-only"]
-    command = "python -m benchmarks.suite " + " ".join(shlex.quote(a) for a in given)
-    text = report(records, command.strip())
-    write_text_atomic(out, text)
+    write_report(out, report(records, command_line("suite", given)))
     print(f"wrote {out}")
 
 

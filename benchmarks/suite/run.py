@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect
 import time
 import warnings
 from typing import Any
@@ -10,11 +9,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from benchmarks.harness import flat_kwargs, learn_hklspi, one_thread, paired_klspi
 from benchmarks.suite import references as ref
 from benchmarks.suite.tasks import TASKS, Task, evaluation_starts, make_env
-from sb3_hapi import HKLSPI, KLSPI
 from sb3_hapi.evaluation import goal_rollout
-from sb3_hapi.experiments.starts import MOUNTAIN_CAR_GRID
+from sb3_hapi.experiments.compare import MOUNTAIN_CAR_GRID
 
 __all__ = ["evaluate", "reference_record", "run_record"]
 
@@ -83,9 +82,7 @@ def _rank(steps: list[int | None]) -> tuple[int, float]:
 def _hapi(task: Task, seed: int, budget: int | None, n_starts: int, kwargs: dict[str, Any]) -> dict[str, Any]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        start = time.perf_counter()
-        model = HKLSPI(make_env(task), seed=seed, **kwargs).learn(budget)
-        learn_s = time.perf_counter() - start
+        model, learn_s = learn_hklspi(lambda: make_env(task), seed, budget, **kwargs)
     buffer = model.replay_buffer
     assert buffer is not None
     goals = buffer.dones[: buffer.pos] * (1 - buffer.timeouts[: buffer.pos])
@@ -93,21 +90,18 @@ def _hapi(task: Task, seed: int, budget: int | None, n_starts: int, kwargs: dict
                               "goal_transitions": int(goals.sum()),
                               "warnings": sorted({str(w.message)[:160] for w in caught if "HAPI" in type(w.message).__name__})}
     record.update(evaluate(model, task, n_starts))
+    flat, fit_s = paired_klspi(model, lambda: make_env(task), seed, **flat_kwargs(kwargs))
     start = time.perf_counter()
-    accepted = inspect.signature(KLSPI).parameters
-    flat_kwargs = {name: value for name, value in kwargs.items() if name in accepted}
-    flat = KLSPI(make_env(task), seed=seed, **flat_kwargs).fit(buffer)  # paired: the same samples
     flat_result = evaluate(flat, task, n_starts)
-    record.update({"klspi_fit_s": time.perf_counter() - start, "klspi_success": flat_result["success"],
+    record.update({"klspi_fit_s": fit_s + time.perf_counter() - start, "klspi_success": flat_result["success"],
                    "klspi_steps": flat_result["steps"], "klspi_per_start": flat_result["per_start"]})
     return record
 
 
 def _deep(algo: str, task: Task, seed: int, budget: int, n_starts: int) -> dict[str, Any]:
-    import torch
     from stable_baselines3 import DQN, PPO
 
-    torch.set_num_threads(1)
+    one_thread()
     cls = {"dqn": DQN, "ppo": PPO}[algo]
     start = time.perf_counter()
     model = cls("MlpPolicy", make_env(task), seed=seed, verbose=0).learn(budget)
