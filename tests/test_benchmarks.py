@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 from helpers import ROOT
 
-from benchmarks import ablation, mountain_car_tables, selection_oracle, speed, speed_report, split_changes
+from benchmarks import ablation, harness, mountain_car_tables, selection_oracle, speed, speed_report, split_changes
 from benchmarks.harness import TreePolicy, make_task_eval_env
 from sb3_hapi import HKLSPI
 from sb3_hapi.experiments.compare import evaluate_starts, evaluation_starts
@@ -246,7 +246,7 @@ def test_selection_oracle_summaries_by_hand() -> None:
     assert oracle.agreement_line(records, choices).endswith("recorded one on 1 of 2 seeds; it differs on seeds 1.")
     assert oracle.agreement_line([{**r, "jitter": None} for r in records], choices).startswith("The records' start jitter")
     assert oracle.candidate_label(_candidate(0.3, [], [], [], width_scale=1.25)) == "beta 0.3, widths x 1.25"
-    assert oracle.parse_seeds("3") == [0, 1, 2] and oracle.parse_seeds("5-7") == [5, 6, 7]
+    assert harness.parse_seeds("3") == [0, 1, 2] and harness.parse_seeds("5-7") == [5, 6, 7]
 
 
 def test_selection_oracle_quick_run_replays_the_recorded_choice(tmp_path: Path) -> None:
