@@ -268,6 +268,6 @@ def test_a_gamma_candidate_is_fitted_with_its_own_discount(collected: HKLSPI) ->
     batch = batch_from_buffer(buffer)
     solvers = {key[1:]: pipeline.candidate_solver(model.solver, key[1], key[2], model._solver)
                for key in model.hierarchy.candidates}
-    trees = pipeline.fit_candidates(batch, solvers, model.hierarchy, [np.random.default_rng(i) for i in range(3)])
+    trees = pipeline.fit_candidates(batch, solvers, model.hierarchy, [np.random.default_rng(i) for i in range(3)]).trees
     values = [tree.nodes[0].q_function.value(batch.obs) for tree in trees]
     assert values[1].mean() > values[0].mean() + 1.0  # gamma 0.97 values the far-off goal more than 0.9 does

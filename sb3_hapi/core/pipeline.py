@@ -28,8 +28,9 @@ from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, inf
 from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root, flat_tree
 
-__all__ = ["SELECTION_HORIZON", "Comparison", "FitProgress", "FitResult", "FitWarning", "NoTerminalSamples", "diagnose",
-           "fit_goal_task", "fit_tree"]
+__all__ = ["SELECTION_HORIZON", "CandidateTrees", "Comparison", "FitProgress", "FitResult", "FitWarning",
+           "NoTerminalSamples", "Ranking", "StageResult", "TreeStage", "diagnose", "fit_and_choose", "fit_candidates",
+           "fit_goal_task", "fit_tree", "flat_fit", "one_tree", "rank_in_model"]
 
 
 class FitProgress(Protocol):
@@ -79,30 +80,74 @@ class Comparison:
 
 
 @dataclass
-class FitResult:
-    """A fitted tree with what the fit measured and reported."""
+class StageResult:
+    """What a stage of the fit reports beside its value; :meth:`FitResult.merge` gathers the stages in one place."""
 
-    tree: DecompositionTree
-    #: One dict per candidate of the model-based choice (``None`` when one tree was fitted).
-    selection_report: list[dict[str, Any]] | None = None
-    #: The trees and samples of the model-based choice (``None`` when one tree was fitted).
-    comparison: Comparison | None = None
-    #: Logger values (``hapi/...``).
-    diagnostics: dict[str, float | str] = field(default_factory=dict)
-    #: Messages for a :class:`~sb3_hapi.core.validation.HAPIWarning`, each with the condition it reports.
-    warnings: list[FitWarning] = field(default_factory=list)
+    #: Wall time of each stage in seconds (see :attr:`FitResult.timings`).
+    timings: dict[str, float] = field(default_factory=dict)
     #: Messages for the log only (not warnings).
     notes: list[str] = field(default_factory=list)
-    #: Wall time of each stage in seconds: ``root_s`` (root fits: features, system, API), ``tree_s`` (one tree's growth
-    #: after its root) or ``candidates_s`` (all candidates, roots included) with ``candidate_<i>_s`` (each candidate's
-    #: growth), ``starts_s`` (the episode starts), ``selection_s`` with ``model_s`` (k-NN model) and ``rollouts_s``,
-    #: ``refit_s`` (the chosen candidate on the whole batch, when compared on a subsample), ``diagnostics_s``, ``total_s``.
-    #: Stages run in threads sum their threads' times.
-    timings: dict[str, float] = field(default_factory=dict)
+    #: Messages for a :class:`~sb3_hapi.core.validation.HAPIWarning`, each with the condition it reports.
+    warnings: list[FitWarning] = field(default_factory=list)
+    #: Logger values (``hapi/...``).
+    diagnostics: dict[str, float | str] = field(default_factory=dict)
 
     def warn(self, kind: str, message: str) -> None:
         """Add a warning message about the condition ``kind`` (one of :data:`FitWarning`'s kinds)."""
         self.warnings.append(FitWarning(kind, message))
+
+
+@dataclass
+class CandidateTrees(StageResult):
+    """:func:`fit_candidates`: one tree per candidate, and the flat fit of the first candidate's root."""
+
+    trees: list[DecompositionTree] = field(default_factory=list)
+    flat: DecompositionTree | None = None
+
+
+@dataclass
+class Ranking(StageResult):
+    """:func:`rank_in_model`: the chosen candidate and the per-candidate report."""
+
+    chosen: int = 0
+    report: list[dict[str, Any]] = field(default_factory=list)
+
+
+@dataclass
+class TreeStage(StageResult):
+    """A stage that gives the fit's tree: the flat fit, one tree, or the model-based choice (with its report)."""
+
+    tree: DecompositionTree = field(default_factory=lambda: DecompositionTree())
+    report: list[dict[str, Any]] | None = None
+    comparison: Comparison | None = None
+
+
+@dataclass
+class FitResult(StageResult):
+    """A fitted tree with what the fit measured and reported.
+
+    :attr:`timings` holds ``root_s`` (root fits: features, system, API), ``tree_s`` (one tree's growth after its root)
+    or ``candidates_s`` (all candidates, roots included) with ``candidate_<i>_s`` (each candidate's growth),
+    ``starts_s`` (the episode starts), ``selection_s`` with ``model_s`` (k-NN model) and ``rollouts_s``, ``refit_s``
+    (the chosen candidate on the whole batch, when compared on a subsample), ``diagnostics_s`` and ``total_s``.
+    Stages run in threads sum their threads' times.
+    """
+
+    tree: DecompositionTree = field(default_factory=lambda: DecompositionTree())
+    #: One dict per candidate of the model-based choice (``None`` when one tree was fitted).
+    selection_report: list[dict[str, Any]] | None = None
+    #: The trees and samples of the model-based choice (``None`` when one tree was fitted).
+    comparison: Comparison | None = None
+
+    def merge(self, stage: StageResult) -> None:
+        """Add a stage's timings (summed), notes, warnings and logger values; a :class:`TreeStage` gives the tree."""
+        for key, seconds in stage.timings.items():
+            self.timings[key] = self.timings.get(key, 0.0) + seconds
+        self.notes += stage.notes
+        self.warnings += stage.warnings
+        self.diagnostics.update(stage.diagnostics)
+        if isinstance(stage, TreeStage):
+            self.tree, self.selection_report, self.comparison = stage.tree, stage.report, stage.comparison
 
 
 #: Batches up to this many samples fit their width groups' roots side by side; larger ones one group at a time, so
@@ -149,18 +194,16 @@ def flat_fit_tree(q_function: QFunction, info: PolicyIterationInfo, values: np.n
 
 
 def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config: HierarchyConfig,
-                   rngs: list[np.random.Generator], timings: dict[str, float] | None = None,
-                   flat: list[DecompositionTree] | None = None,
-                   progress: FitProgress | None = None) -> list[DecompositionTree]:
-    """One tree per ``(beta, width_scale, gamma)`` candidate of ``config`` on ``batch``.
+                   rngs: list[np.random.Generator], progress: FitProgress | None = None) -> CandidateTrees:
+    """One tree per ``(beta, width_scale, gamma)`` candidate of ``config`` on ``batch``, and the flat fit.
 
     Candidates with the same solver (kernel widths and discount) share one root fit
     (:func:`~sb3_hapi.core.tree.fit_root`); the first candidate draws from ``rngs[0]`` exactly as a single fit would,
-    so it is the tree ``selection=None`` gives. ``timings`` receives ``root_s`` (the roots) and ``candidate_<i>_s``
-    (each tree's growth after its root). A ``flat`` list receives the one-node tree of the first candidate's root:
-    flat API (KLSPI) on the same samples.
+    so it is the tree ``selection=None`` gives. The timings are ``root_s`` (the roots) and ``candidate_<i>_s`` (each
+    tree's growth after its root). The flat fit is the one-node tree of the first candidate's root: flat API (KLSPI)
+    on the same samples.
     """
-    timings = {} if timings is None else timings
+    out = CandidateTrees()
     candidates = list(config.candidates)
     groups: dict[SolverKey, list[int]] = {}
     for i, (_, scale, gamma) in enumerate(candidates):
@@ -171,17 +214,17 @@ def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], conf
     def root_of(key: SolverKey) -> RootFit | None:
         if not config.shared_features:
             return None
-        return _timed(timings, "root_s", lambda: fit_root(batch, solvers[key], rngs[groups[key][0]]))
+        return _timed(out.timings, "root_s", lambda: fit_root(batch, solvers[key], rngs[groups[key][0]]))
 
     def grow(i: int, root: RootFit | None) -> DecompositionTree:
         beta, scale, gamma = candidates[i]
         on_node = None if progress is None else \
             lambda node: progress(f"candidate {i + 1}/{len(candidates)}: node {node.index + 1}", passing=True)
-        tree = _timed(timings, f"candidate_{i}_s", lambda: decompose(batch, solvers[scale, gamma], rngs[i], config,
-                                                                     beta, on_node=on_node, root=root))
+        tree = _timed(out.timings, f"candidate_{i}_s", lambda: decompose(batch, solvers[scale, gamma], rngs[i], config,
+                                                                         beta, on_node=on_node, root=root))
         if progress is not None:
             progress(f"candidate {i + 1}/{len(candidates)} ({candidate_label(candidates[i])}): {len(tree)} nodes, "
-                     f"{tree.nodes[0].q_function.features.n_features} features, {timings[f'candidate_{i}_s']:.1f} s")
+                     f"{tree.nodes[0].q_function.features.n_features} features, {out.timings[f'candidate_{i}_s']:.1f} s")
         return tree
 
     # Large batches: one width group at a time, its system released before the next group's is built.
@@ -191,56 +234,61 @@ def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], conf
         for scales in batches:
             roots = dict(zip(scales, run(root_of, scales), strict=True))
             first = roots.get(candidates[0][1:])
-            if flat is not None and first is not None:  # the root of the model's own widths is the flat fit
-                flat.append(flat_fit_tree(first.q_function, first.info, first.values, batch))
+            if out.flat is None and first is not None:  # the root of the model's own widths is the flat fit
+                out.flat = flat_fit_tree(first.q_function, first.info, first.values, batch)
             members = [i for scale in scales for i in groups[scale]]
             grown = run(lambda i, roots=roots: grow(i, roots[candidates[i][1:]]), members)
             for i, tree in zip(members, grown, strict=True):
                 trees[i] = tree
             del roots, grown
-    return [tree for tree in trees if tree is not None]
+    out.trees = [tree for tree in trees if tree is not None]
+    return out
 
 
-def select_tree(batch: SampleBatch, trees: list[DecompositionTree], config: HierarchyConfig, n_actions: int,
-                horizon: int, timings: dict[str, float] | None = None,
-                starts: np.ndarray | None = None) -> tuple[int, list[dict[str, Any]]]:
-    """The index of the tree with the fewest predicted failures and steps to the goal, and the per-candidate report.
+def rank_in_model(batch: SampleBatch, trees: list[DecompositionTree], config: HierarchyConfig, n_actions: int,
+                  horizon: int, starts: np.ndarray | None = None) -> Ranking:
+    """Roll every tree out in a k-NN model of ``batch`` and rank them (:func:`~sb3_hapi.core.selection.choose`: the
+    fewest predicted failures, then steps to the goal), with the per-candidate report.
 
     :param starts: the rollouts' start states (default: ``episode_starts(batch)``).
-    :param timings: receives ``model_s`` (the starts and the k-NN model) and ``rollouts_s`` (the model rollouts).
+    The timings are ``model_s`` (the starts and the k-NN model) and ``rollouts_s`` (the model rollouts).
     """
-    timings = {} if timings is None else timings
+    out = Ranking()
     start = time.perf_counter()
     starts = episode_starts(batch) if starts is None else starts
     span = batch.obs.max(axis=0) - batch.obs.min(axis=0)
     span = np.where(span > 0, span, 1.0)
     model = TransitionModel.fit(batch, n_actions, 1.0 / span, config.model_neighbours)
-    timings["model_s"] = time.perf_counter() - start
-    steps, exact = _timed(timings, "rollouts_s", lambda: predicted_steps(
+    out.timings["model_s"] = time.perf_counter() - start
+    steps, exact = _timed(out.timings, "rollouts_s", lambda: predicted_steps(
         model, [tree.predict for tree in trees], jittered(starts, span), horizon))
-    chosen, ranked = choose(steps, horizon), informative(steps, horizon)
+    out.chosen, ranked = choose(steps, horizon), informative(steps, horizon)
     labels = [*config.candidates, *[(None, 1.0, None)] * (len(trees) - len(config.candidates))]  # then the flat fit
     # predicted_steps: mean over the (jittered) starts that reach the goal in the model; a lower bound where not exact
-    report = [
-        {"beta": beta, "width_scale": scale, "gamma": gamma, "flat": beta is None, "nodes": len(tree), "chosen": i == chosen,
-         "informative_model": ranked, "predicted_failures": int((row > horizon).sum()), "exact": bool(ok.all()),
-         "predicted_steps": float(row[row <= horizon].mean()) if (row <= horizon).any() else None,
+    out.report = [
+        {"beta": beta, "width_scale": scale, "gamma": gamma, "flat": beta is None, "nodes": len(tree),
+         "chosen": i == out.chosen, "informative_model": ranked, "predicted_failures": int((row > horizon).sum()),
+         "exact": bool(ok.all()), "predicted_steps": float(row[row <= horizon].mean()) if (row <= horizon).any() else None,
          "first_start_steps": int(row[0]) if row[0] <= horizon else None, "first_start_exact": bool(ok[0])}
         for i, ((beta, scale, gamma), tree, row, ok) in enumerate(zip(labels, trees, steps, exact, strict=True))
     ]
-    return chosen, report
+    if not ranked:
+        out.notes.append("every candidate fails from most starts in the model of the samples, so the model cannot "
+                         "rank them: the first candidate (the tree selection=None fits) was kept")
+    return out
 
 
-def choose_tree(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config: HierarchyConfig, rng: np.random.Generator,
-                starts: np.ndarray, seed: int, horizon: int, result: FitResult,
-                progress: FitProgress | None = None) -> DecompositionTree:
-    """The model-based choice (beyond the paper): fit every candidate, keep the one with the fewest predicted steps.
+def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config: HierarchyConfig,
+                   rng: np.random.Generator, starts: np.ndarray, seed: int, horizon: int,
+                   progress: FitProgress | None = None) -> TreeStage:
+    """The model-based choice (beyond the paper): fit every candidate (:func:`fit_candidates`), rank them in a model
+    of the samples (:func:`rank_in_model`), keep the one with the fewest predicted steps.
 
     Above :data:`SELECTION_MAX_SAMPLES` samples the candidates are compared on a random subsample of that size (from
     their own generators) and the chosen one is refitted on ``batch`` from the generator a whole-batch fit uses, with
     the features (ALD dictionary) of its compared fit: a dictionary over a random subsample of that size covers the
     visited states as one over every sample does, without an ALD pass over the whole batch. The choice then costs a
-    bounded amount beside one whole-batch tree. Fills ``result``'s report, comparison and timings.
+    bounded amount beside one whole-batch tree.
     """
     n_actions = next(iter(solvers.values())).n_actions
     rngs = [rng] + [streams.candidate(seed, i) for i in range(1, len(config.candidates))]
@@ -250,37 +298,75 @@ def choose_tree(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config:
         if batch.terminated[rows].any():
             compared = batch.subset(rows)
             compare_rngs = [streams.compared_candidate(seed, i) for i in range(len(config.candidates))]
-    flat: list[DecompositionTree] = []
-    trees = _timed(result.timings, "candidates_s", lambda: fit_candidates(compared, solvers, config, compare_rngs,
-                                                                           result.timings, flat, progress))
+    out = TreeStage()
+    fitted = _timed(out.timings, "candidates_s", lambda: fit_candidates(compared, solvers, config, compare_rngs, progress))
     # The flat fit is a candidate too (last: a tie keeps a tree), so the choice never predicts worse than KLSPI.
-    trees = [*trees, *flat[:1]]
+    trees = [*fitted.trees, *([fitted.flat] if fitted.flat is not None else [])]
     if progress is not None:
         progress(f"choosing among {len(trees)} fits: model rollouts", passing=True)
-    chosen, result.selection_report = _timed(result.timings, "selection_s", lambda: select_tree(
-        compared, trees, config, n_actions, horizon, result.timings, starts))
-    result.comparison = Comparison(compared, trees, horizon)
-    if not result.selection_report[0]["informative_model"]:
-        result.notes.append("every candidate fails from most starts in the model of the samples, so the model cannot "
-                            "rank them: the first candidate (the tree selection=None fits) was kept")
+    ranking = _timed(out.timings, "selection_s", lambda: rank_in_model(compared, trees, config, n_actions, horizon,
+                                                                         starts))
+    for stage in (fitted, ranking):
+        _add_timings(out.timings, stage.timings)
+        out.notes += stage.notes
+    out.report, out.comparison, chosen = ranking.report, Comparison(compared, trees, horizon), ranking.chosen
     if compared is batch:
-        return trees[chosen]
+        out.tree = trees[chosen]
+        return out
     if progress is not None:
         progress(f"refitting the chosen fit on all {len(batch)} samples", passing=True)
+
     def reusing(solver: ApiSolver) -> ApiSolver:  # the compared fit's features, kept for the whole-batch refit
         return replace(solver, feature_spec=FixedFeatureSpec(trees[chosen].nodes[0].q_function.features))
 
     if chosen >= len(config.candidates):  # the flat fit, refitted on the whole batch
-        q_function, info = _timed(result.timings, "refit_s", lambda: reusing(solvers[1.0, None]).solve(batch, rngs[0]))
-        result.notes.append(f"the candidates were compared on {len(compared)} of the {len(batch)} samples; the chosen "
-                            "flat fit was refitted on all of them")
-        return flat_fit_tree(q_function, info, q_function.value(batch.obs), batch)
+        q_function, info = _timed(out.timings, "refit_s", lambda: reusing(solvers[1.0, None]).solve(batch, rngs[0]))
+        out.notes.append(f"the candidates were compared on {len(compared)} of the {len(batch)} samples; the chosen "
+                         "flat fit was refitted on all of them")
+        out.tree = flat_fit_tree(q_function, info, q_function.value(batch.obs), batch)
+        return out
     beta, scale, gamma = config.candidates[chosen]
-    result.notes.append(f"the {len(config.candidates)} candidate trees were compared on {len(compared)} of the "
-                        f"{len(batch)} samples (a random subsample); the chosen one "
-                        f"({candidate_label(config.candidates[chosen])}) was refitted on all of them")
-    return _timed(result.timings, "refit_s", lambda: decompose(batch, reusing(solvers[scale, gamma]), rngs[chosen], config,
-                                                               beta))
+    out.notes.append(f"the {len(config.candidates)} candidate trees were compared on {len(compared)} of the "
+                     f"{len(batch)} samples (a random subsample); the chosen one "
+                     f"({candidate_label(config.candidates[chosen])}) was refitted on all of them")
+    out.tree = _timed(out.timings, "refit_s", lambda: decompose(batch, reusing(solvers[scale, gamma]), rngs[chosen],
+                                                                config, beta))
+    return out
+
+
+def flat_fit(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator,
+             progress: FitProgress | None = None) -> TreeStage:
+    """One flat API fit (LSPI/KLSPI) on ``batch`` as a one-node tree (timed as ``root_s``)."""
+    out = TreeStage()
+    if progress is not None:
+        progress(f"flat fit on {len(batch)} samples", passing=True)
+    q_function, info = _timed(out.timings, "root_s", lambda: solver.solve(batch, rng))
+    out.tree = flat_fit_tree(q_function, info, q_function.value(batch.obs), batch)
+    if progress is not None:
+        progress(f"flat fit on {len(batch)} samples: {q_function.features.n_features} features, {info.iterations} "
+                 f"iterations ({info.stop_reason})")
+    return out
+
+
+def one_tree(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator, config: HierarchyConfig,
+             progress: FitProgress | None = None) -> TreeStage:
+    """Algorithm 1 once with ``config``'s settings: the root (``root_s``, shared features), then the tree (``tree_s``);
+    :func:`~sb3_hapi.core.tree.fit_root` then ``decompose`` from it is the same tree as ``decompose`` alone."""
+    out = TreeStage()
+    if progress is not None:
+        progress(f"tree on {len(batch)} samples: root", passing=True)
+    root = _timed(out.timings, "root_s", lambda: fit_root(batch, solver, rng)) if config.shared_features else None
+    grown = None if progress is None else lambda node: progress(f"tree: node {node.index + 1}", passing=True)
+    out.tree = _timed(out.timings, "tree_s", lambda: decompose(batch, solver, rng, config, on_node=grown, root=root))
+    if progress is not None:
+        progress(f"tree on {len(batch)} samples: {len(out.tree)} nodes (stopped: {out.tree.stop_reason or 'flat'}), "
+                 f"{out.tree.nodes[0].q_function.features.n_features} features")
+    return out
+
+
+def _add_timings(into: dict[str, float], timings: dict[str, float]) -> None:
+    for key, seconds in timings.items():
+        into[key] = into.get(key, 0.0) + seconds
 
 
 def fit_tree(
@@ -298,6 +384,9 @@ def fit_tree(
 ) -> FitResult:
     """Fit the final tree on ``batch``: HAPI's decomposition when ``hierarchy`` is given, else one flat API fit.
 
+    The stages (:func:`flat_fit`, :func:`one_tree` or :func:`fit_and_choose`, then :func:`diagnose`) return what
+    they report; :meth:`FitResult.merge` gathers it.
+
     :param width_solver: the solver of a candidate whose kernel widths are scaled by a factor (model-based choice).
     :param seed: seeds the generators of the candidates after the first (the first draws from ``rng``).
     :param horizon: the longest model rollout of the model-based choice.
@@ -307,14 +396,9 @@ def fit_tree(
     :param progress: called with a line per stage of a long fit (the candidates, the choice, the tree).
     """
     start = time.perf_counter()
-
-    def say(message: str, passing: bool = False) -> None:
-        if progress is not None:
-            progress(message, passing=passing)
-
     if len(batch) == 0:
         raise ValueError("no samples to fit: collect some (learn) or pass a non-empty replay buffer")
-    result = FitResult(DecompositionTree())
+    result = FitResult()
     undecomposable = hierarchy is not None and isinstance(hierarchy.terminal_reward, str) and not batch.terminated.any()
     if undecomposable and not flat_fallback:
         raise NoTerminalSamples(
@@ -328,38 +412,31 @@ def fit_tree(
             "decompose (eq. 16 needs a terminal reward): a single flat node was fitted instead. Collect more (raise "
             "max_collection_steps or total_timesteps, or sticky_steps for longer exploratory moves) or pass "
             "terminal_reward= explicitly")
+    choosing = hierarchy is not None and not undecomposable and hierarchy.selection == "model" and \
+        len(hierarchy.candidates) > 1 and batch.terminated.sum() >= MIN_MODEL_GOALS
+    starts = _timed(result.timings, "starts_s", lambda: episode_starts(batch)) if choosing else np.zeros((0, 0))
     if hierarchy is None or undecomposable:
-        say(f"flat fit on {len(batch)} samples", passing=True)
-        q_function, info = _timed(result.timings, "root_s", lambda: solver.solve(batch, rng))
-        tree = flat_fit_tree(q_function, info, q_function.value(batch.obs), batch)
-        say(f"flat fit on {len(batch)} samples: {q_function.features.n_features} features, {info.iterations} "
-            f"iterations ({info.stop_reason})")
-    elif hierarchy.selection == "model" and len(hierarchy.candidates) > 1 and batch.terminated.sum() >= MIN_MODEL_GOALS \
-            and len(starts := _timed(result.timings, "starts_s", lambda: episode_starts(batch))):
+        result.merge(flat_fit(batch, solver, rng, progress))
+    elif len(starts):  # a goal and starts to count the steps between: the model-based choice
         solvers = {(scale, gamma): candidate_solver(solver, scale, gamma, width_solver)
                    for _, scale, gamma in hierarchy.candidates}
-        say(f"fitting {len(hierarchy.candidates)} candidate trees and the flat fit on {len(batch)} samples")
-        tree = choose_tree(batch, solvers, hierarchy, rng, starts, seed, horizon, result, progress)
+        if progress is not None:
+            progress(f"fitting {len(hierarchy.candidates)} candidate trees and the flat fit on {len(batch)} samples")
+        result.merge(fit_and_choose(batch, solvers, hierarchy, rng, starts, seed, horizon, progress))
         kept = next(c for c in result.selection_report or [] if c["chosen"])
         label = "the flat fit" if kept["flat"] else candidate_label((kept["beta"], kept["width_scale"], kept["gamma"]))
-        say(f"kept {label}: {len(tree)} nodes (stopped: {tree.stop_reason or 'flat'}), "
-            f"{kept['predicted_failures']} predicted failures")
+        if progress is not None:
+            progress(f"kept {label}: {len(result.tree)} nodes (stopped: {result.tree.stop_reason or 'flat'}), "
+                     f"{kept['predicted_failures']} predicted failures")
     else:  # one tree, or nothing to choose between (no start or goal to count steps between)
-        # fit_root then decompose from it is the same tree as decompose alone; timed apart (root_s, tree_s)
-        say(f"tree on {len(batch)} samples: root", passing=True)
-        root = _timed(result.timings, "root_s", lambda: fit_root(batch, solver, rng)) if hierarchy.shared_features \
-            else None
-        grown = None if progress is None else lambda node: progress(f"tree: node {node.index + 1}", passing=True)
-        tree = _timed(result.timings, "tree_s", lambda: decompose(batch, solver, rng, hierarchy, on_node=grown,
-                                                                  root=root))
-        say(f"tree on {len(batch)} samples: {len(tree)} nodes (stopped: {tree.stop_reason or 'flat'}), "
-            f"{tree.nodes[0].q_function.features.n_features} features")
+        result.merge(one_tree(batch, solver, rng, hierarchy, progress))
     if on_node is not None:
-        for node in tree.nodes:
+        for node in result.tree.nodes:
             on_node(node)
-    result.tree = tree
-    _timed(result.timings, "diagnostics_s", lambda: diagnose(result, batch, solver.ridge, hierarchical=hierarchy is not None,
-                                                             fallback=undecomposable))
+    diagnosis = StageResult()
+    result.merge(_timed(diagnosis.timings, "diagnostics_s", lambda: diagnose(
+        result.tree, batch, solver.ridge, hierarchical=hierarchy is not None, fallback=undecomposable)))
+    result.merge(diagnosis)
     result.timings["total_s"] = time.perf_counter() - start
     return result
 
@@ -375,27 +452,29 @@ def fit_goal_task(batch: SampleBatch, solver: ApiSolver, hierarchy: HierarchyCon
     """
     goal_reward = cost_form_goal_reward(batch.rewards, batch.terminated)
     batch = with_goal_reward(batch, goal_reward)
-    result = fit_tree(batch, solver, hierarchy, rng, **options)
+    result, extra = fit_tree(batch, solver, hierarchy, rng, **options), StageResult()
     raised = {i: node.info.ridge_factor for i, node in enumerate(result.tree.nodes) if node.info.ridge_factor != 1.0}
-    result.diagnostics["hapi/raised_ridge_nodes"] = len(raised)
+    extra.diagnostics["hapi/raised_ridge_nodes"] = len(raised)
     if raised:
         low, high = value_bounds(batch.rewards, batch.terminated, solver.gamma)
         nodes = ", ".join(f"node {i}: {factor:g} x" for i, factor in raised.items())
-        result.warn("raised_ridge",
+        extra.warn("raised_ridge",
             f"the values of some nodes left the range the rewards allow, [{low:.4g}, {high:.4g}] (LSTDQ diverged on "
             f"their samples), so they were re-solved with a larger ridge than ridge={solver.ridge:g} ({nodes}). More "
             "samples, or a larger ridge= from the start, avoid the re-solve")
     if goal_reward is not None:
-        result.notes.append(f"every reward is <= 0 and the episodes end at a goal (cost form): the fit rewards the "
+        extra.notes.append(f"every reward is <= 0 and the episodes end at a goal (cost form): the fit rewards the "
                             f"{int(batch.terminated.sum())} goal transitions with {goal_reward:g} "
                             f"({COST_FORM_GOAL_STEPS:g} x the step cost)")
-        result.diagnostics["hapi/goal_reward"] = goal_reward
+        extra.diagnostics["hapi/goal_reward"] = goal_reward
+    result.merge(extra)
     return result
 
 
-def diagnose(result: FitResult, batch: SampleBatch, ridge: float, *, hierarchical: bool, fallback: bool) -> None:
-    """Check ``result.tree`` (finite weights) and add what the fit worked around to ``result`` (messages, logger values)."""
-    tree = result.tree
+def diagnose(tree: DecompositionTree, batch: SampleBatch, ridge: float, *, hierarchical: bool,
+             fallback: bool) -> StageResult:
+    """Check ``tree`` (finite weights) and say what the fit worked around (messages, logger values)."""
+    result = StageResult()
     for position, node in enumerate(tree.nodes):
         if not np.all(np.isfinite(node.q_function.weights)):
             raise NumericalError(f"node {position} of the fit has non-finite weights: the LSTDQ system is degenerate; "
@@ -447,6 +526,7 @@ def diagnose(result: FitResult, batch: SampleBatch, ridge: float, *, hierarchica
         "hapi/feature_condition": condition,
         "hapi/flat_fallback": int(fallback),
     })
+    return result
 
 
 def node_action_counts(tree: DecompositionTree, batch: SampleBatch, n_actions: int) -> list[np.ndarray]:
