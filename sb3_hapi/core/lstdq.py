@@ -458,26 +458,13 @@ class LSTDQSystem:
         changed = np.flatnonzero((self.next_actions != factored_actions) & ~self.absorbing)
         if changed.size == 0:
             return refined_solve(factor, factored_matrix, b)
-        n, k = len(b), self.n_features
+        n = len(b)
         if changed.size > n // LOW_RANK_FRACTION:
             return None
-        cols = np.arange(changed.size)
-        f, f_next = self._take(self._features, changed), self._take(self._next_features, changed)
-        u = np.zeros((n, changed.size))
-        v = np.zeros((n, changed.size))
-        block = np.arange(k)
-        u[self.actions[changed][:, None] * k + block, cols[:, None]] = f
-        v[self.next_actions[changed][:, None] * k + block, cols[:, None]] = -self.gamma * f_next
-        old = factored_actions[changed]
-        counted = old >= 0
-        v[old[counted][:, None] * k + block, cols[counted][:, None]] += self.gamma * f_next[counted]
+        u, v = policy_change_update(self._take(self._features, changed), self._take(self._next_features, changed),
+                                    self.actions[changed], factored_actions[changed], self.next_actions[changed],
+                                    self.gamma, n)
         return low_rank_solve(factor, u, v, LowRankUpdate(factored_matrix, u, v), b)
-
-    def _regularised_matrix(self, lam: float) -> np.ndarray:
-        """``A + lambda I`` (a new array)."""
-        a_mat = self.matrix()
-        a_mat[np.diag_indices_from(a_mat)] += lam
-        return a_mat
 
     def solve(self, ridge: float = SolverConfig.ridge) -> np.ndarray:
         """Weights ``(n_actions, k)`` solving ``(A + lambda I) W = b`` with ``lambda = ridge * mean(diag(Phi^T Phi))``."""
@@ -488,20 +475,41 @@ class LSTDQSystem:
         w = self._solve_updated(b, lam)
         a_mat: np.ndarray | None = None
         if w is None:
-            a_mat = self._regularised_matrix(lam)
+            a_mat = with_ridge(self.matrix(), lam)
             factor, solved = factor_and_solve(a_mat, b) if np.all(np.isfinite(a_mat)) else (None, None)
             w = np.full_like(b, np.nan) if solved is None else solved
             keep = factor is not None and bool(np.all(np.isfinite(w)))
             self._factored = (factor, a_mat, self.next_actions.copy(), lam) if keep and factor is not None else None
         if not np.all(np.isfinite(w)):
             logger.warning("LSTDQ system singular at ridge %.3g; falling back to least squares", ridge)
-            w = np.linalg.lstsq(self._regularised_matrix(lam) if a_mat is None else a_mat, b, rcond=None)[0]
+            w = np.linalg.lstsq(with_ridge(self.matrix(), lam) if a_mat is None else a_mat, b, rcond=None)[0]
         if not np.all(np.isfinite(w)):
             raise NumericalError(
                 "LSTDQ produced non-finite weights: the samples or rewards contain inf/NaN or the features are degenerate; "
                 "check the data and increase `ridge`."
             )
         return w.reshape(n_a, k)
+
+
+def with_ridge(matrix: np.ndarray, lam: float) -> np.ndarray:
+    """``matrix + lambda I``, in place (``matrix`` is a fresh array: :meth:`LSTDQSystem.matrix`)."""
+    matrix[np.diag_indices_from(matrix)] += lam
+    return matrix
+
+
+def policy_change_update(features: np.ndarray, next_features: np.ndarray, actions: np.ndarray, old: np.ndarray,
+                         new: np.ndarray, gamma: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The change of ``A`` (eq. 8, ``(n, n)``) when samples with features ``(c, k)`` and successor features move
+    their next action from ``old`` (``-1``: not counted) to ``new``: ``U V^T`` with ``U, V`` of shape ``(n, c)``,
+    one rank-one term ``f_i (gamma f'_i [old_i] - gamma f'_i [new_i])^T`` per sample in action ``a_i``'s block row."""
+    c, k = features.shape
+    cols, block = np.arange(c), np.arange(k)
+    u, v = np.zeros((n, c)), np.zeros((n, c))
+    u[actions[:, None] * k + block, cols[:, None]] = features
+    v[new[:, None] * k + block, cols[:, None]] = -gamma * next_features
+    counted = old >= 0
+    v[old[counted][:, None] * k + block, cols[counted][:, None]] += gamma * next_features[counted]
+    return u, v
 
 
 def lstdq(

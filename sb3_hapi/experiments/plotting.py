@@ -249,6 +249,23 @@ def _sorted_1d(states: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return obs[order], obs[order, 0], order
 
 
+#: Half the height of a policy row of :func:`plot_local_policies_1d` (rows are 1 apart).
+ROW_HALF_HEIGHT = 0.32
+
+
+def _policy_row(ax: Axes, x: np.ndarray, centre: float, actions: np.ndarray, n_actions: int, colours: Any,
+                acting: np.ndarray | None) -> None:
+    """One step row of :func:`plot_local_policies_1d` at height ``centre``: the action's level, its colour band and,
+    where ``acting`` is given, the grey band where the node acts."""
+    if acting is not None:
+        ax.fill_between(x, centre - 0.46, centre + 0.46, where=acting, step="mid", color="0.86", linewidth=0)
+    level = centre + ROW_HALF_HEIGHT * (2.0 * actions / max(n_actions - 1, 1) - 1.0)
+    for action in range(n_actions):
+        ax.fill_between(x, centre, level, where=actions == action, step="mid", color=colours(action), alpha=0.75,
+                        linewidth=0)
+    ax.step(x, level, where="mid", color="k", linewidth=0.9)
+
+
 def plot_local_policies_1d(
     tree: DecompositionTree | Any,
     states: ArrayLike,
@@ -294,22 +311,10 @@ def plot_local_policies_1d(
     n_local = len(tree) if show_local else 0
     n_rows = n_local + 1
     colours = _discrete_colours(max(n_actions, 2), cmap)
-    half_height = 0.32
     ax = _axes(ax, (9.0, 0.45 * n_rows + 1.5))
-
-    def draw_row(row: int, actions: np.ndarray, acting: np.ndarray | None) -> None:
-        centre = n_rows - 1 - row
-        if acting is not None:
-            ax.fill_between(x, centre - 0.46, centre + 0.46, where=acting, step="mid", color="0.86", linewidth=0)
-        level = centre + half_height * (2.0 * actions / max(n_actions - 1, 1) - 1.0)
-        for action in range(n_actions):
-            ax.fill_between(x, centre, level, where=actions == action, step="mid", color=colours(action), alpha=0.75,
-                            linewidth=0)
-        ax.step(x, level, where="mid", color="k", linewidth=0.9)
-
     for index in range(n_local):
-        draw_row(index, local[index], region == index)
-    draw_row(n_local, combined, None)
+        _policy_row(ax, x, n_rows - 1 - index, local[index], n_actions, colours, region == index)
+    _policy_row(ax, x, 0, combined, n_actions, colours, None)
     if n_local:
         ax.axhline(0.5, color="k", linewidth=0.6)  # separates the combined row from the local ones
 
@@ -323,7 +328,7 @@ def plot_local_policies_1d(
         if optimal.shape != combined.shape:
             raise ValueError(f"optimal_actions has {optimal.size} entries, states has {len(x)}")
         wrong = combined != optimal
-        (marks,) = ax.plot(x[wrong], np.full(int(wrong.sum()), half_height + 0.1), linestyle="none", marker="v",
+        (marks,) = ax.plot(x[wrong], np.full(int(wrong.sum()), ROW_HALF_HEIGHT + 0.1), linestyle="none", marker="v",
                            color="red", markersize=4)
         marks.set_label(rf"$\pi_c$ not optimal ({int(wrong.sum())} of {len(x)})")
         handles.append(marks)

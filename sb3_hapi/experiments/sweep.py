@@ -369,6 +369,16 @@ def _run_ray(
 # ------------------------------------------------------------------------------------ the sweep
 
 
+def _normalised_task(task: object) -> Record:
+    """``task`` as the records file will hold it (lists for tuples, etc.), checked for reserved settings."""
+    if not isinstance(task, Mapping):
+        raise TypeError(f"a task must be a dict of settings, got {type(task).__name__}")
+    reserved = RESERVED_FIELDS.intersection(task)
+    if reserved:
+        raise ValueError(f"task settings {sorted(reserved)} are reserved for the sweep: {dict(task)}")
+    return json.loads(_dumps(dict(task)))  # type: ignore[no-any-return]
+
+
 def run_sweep(
     tasks: Sequence[Mapping[str, Any]],
     fn: Callable[[Record], Mapping[str, Any]],
@@ -422,31 +432,17 @@ def run_sweep(
         raise ValueError(f"workers must be >= 1, got {workers}")
     if address is not None and backend != "ray":
         raise ValueError("address is a Ray cluster address: it needs backend='ray'")
-    normalised: list[Record] = []
-    for task in tasks:
-        if not isinstance(task, Mapping):
-            raise TypeError(f"a task must be a dict of settings, got {type(task).__name__}")
-        reserved = RESERVED_FIELDS.intersection(task)
-        if reserved:
-            raise ValueError(f"task settings {sorted(reserved)} are reserved for the sweep: {dict(task)}")
-        normalised.append(json.loads(_dumps(dict(task))))  # what the file will hold: lists for tuples, etc.
+    normalised = [_normalised_task(task) for task in tasks]
     keys = [task_key(task) for task in normalised]
 
     writer = _RecordWriter(Path(records_path))
     try:
         recorded = _latest_by_key(writer.records)
-        pending: dict[str, Record] = {}
-        for key, task in zip(keys, normalised, strict=True):
-            previous = recorded.get(key)
-            if previous is None or (retry_failed and previous.get("status") == "failed"):
-                pending[key] = task
+        pending = {key: task for key, task in zip(keys, normalised, strict=True)
+                   if key not in recorded or (retry_failed and recorded[key].get("status") == "failed")}
         if pending:
-            if backend == "ray":
-                outcomes = _run_ray(fn, pending, workers, address)
-            elif workers == 1:
-                outcomes = _run_inline(fn, pending)
-            else:
-                outcomes = _run_processes(fn, pending, workers)
+            outcomes = (_run_ray(fn, pending, workers, address) if backend == "ray" else
+                        _run_inline(fn, pending) if workers == 1 else _run_processes(fn, pending, workers))
             n_unique = len(set(keys))
             # closing: on any exit the backend's generator stops its pool or Ray tasks before we return
             with _progress_bar(progress, total=n_unique, initial=n_unique - len(pending)) as bar, closing(outcomes):
