@@ -45,7 +45,7 @@ from hapi_envs.chain import (  # noqa: E402
     chain_uniform_samples,
 )
 from hapi_envs.core import Transitions  # noqa: E402
-from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, ApiAlgorithm, DecompositionTree, replay_buffer_from_arrays  # noqa: E402
+from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, DecompositionTree, PolicyIterationAlgorithm, replay_buffer_from_arrays  # noqa: E402
 from sb3_hapi.experiments.plotting import plot_local_policies_1d, plot_node_values_1d  # noqa: E402
 from sb3_hapi.save_util import save_figure_atomic, write_text_atomic  # noqa: E402
 
@@ -57,7 +57,7 @@ N_MIN = 20
 DICTIONARY = np.arange(-9, 10) * 10.0  # eq. (47)
 POLYNOMIAL: dict[str, Any] = {"feature_scale": 10 / 201}  # eq. (46)
 KERNEL: dict[str, Any] = {"kernel_widths": (10.0,), "dictionary": DICTIONARY}  # eq. (47)
-ALGORITHMS: dict[str, tuple[type[ApiAlgorithm], dict[str, Any]]] = {
+ALGORITHMS: dict[str, tuple[type[PolicyIterationAlgorithm], dict[str, Any]]] = {
     "LSPI": (LSPI, POLYNOMIAL),
     "KLSPI": (KLSPI, KERNEL),
     "HLSPI": (HLSPI, {**POLYNOMIAL, "n_min": N_MIN}),
@@ -94,7 +94,7 @@ def chain_data(chain: str, seed: int) -> Transitions:
     return chain_uniform_samples(STOCHASTIC_SAMPLES, STOCHASTIC_SLIP, np.random.default_rng(seed))
 
 
-def fit(algorithm: str, chain: str, seed: int, data: Transitions, ridge: float = 1e-3) -> ApiAlgorithm:
+def fit(algorithm: str, chain: str, seed: int, data: Transitions, ridge: float = 1e-3) -> PolicyIterationAlgorithm:
     """``algorithm`` fitted on ``data`` with the section IV-A hyperparameters."""
     env = gym.make("Chain-HAPI-v0")
     buffer = replay_buffer_from_arrays(data.obs, data.actions, data.rewards, data.next_obs, data.terminated,
@@ -103,13 +103,13 @@ def fit(algorithm: str, chain: str, seed: int, data: Transitions, ridge: float =
     return cls("HAPIPolicy", env, gamma=GAMMA, ridge=ridge, seed=seed, **kwargs).fit(buffer)
 
 
-def optimal_count(model: ApiAlgorithm) -> int:
+def optimal_count(model: PolicyIterationAlgorithm) -> int:
     """Number of the 200 non-absorbing states where the combined policy (``model.predict``) is optimal."""
     actions, _ = model.predict(STATES, deterministic=True)
     return int((np.asarray(actions).reshape(-1) == OPTIMAL).sum())
 
 
-def tree_of(model: ApiAlgorithm) -> DecompositionTree:
+def tree_of(model: PolicyIterationAlgorithm) -> DecompositionTree:
     assert model.tree is not None
     return model.tree
 
@@ -172,7 +172,7 @@ def sub_mdp_values(tree: DecompositionTree, slip: float) -> list[np.ndarray]:
 
 
 # --------------------------------------------------------------------------------------------- figures
-def figure_policies(models: dict[str, ApiAlgorithm], chain: str, path: Path) -> None:
+def figure_policies(models: dict[str, PolicyIterationAlgorithm], chain: str, path: Path) -> None:
     """Fig. 5: HKLSPI's and HLSPI's local and combined policies, and the flat LSPI and KLSPI policies below."""
     panels = [("HKLSPI", True), ("HLSPI", True), ("KLSPI", False), ("LSPI", False)]
     rows = [len(tree_of(models[name])) + 1 if local else 1 for name, local in panels]
@@ -195,7 +195,7 @@ def figure_policies(models: dict[str, ApiAlgorithm], chain: str, path: Path) -> 
     plt.close(fig)
 
 
-def figure_values(models: dict[str, dict[str, ApiAlgorithm]], path: Path) -> None:
+def figure_values(models: dict[str, dict[str, PolicyIterationAlgorithm]], path: Path) -> None:
     """Value curves: flat V against V*, HKLSPI's node values against their exact sub-MDP values, and Q(R) - Q(L)."""
     fig, axes = plt.subplots(len(CHAINS), 3, figsize=(17.0, 8.5), layout="constrained")
     x = STATES.reshape(-1)
@@ -339,7 +339,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     runs: list[Run] = []
-    figure_models: dict[str, dict[str, ApiAlgorithm]] = {chain: {} for chain in CHAINS}
+    figure_models: dict[str, dict[str, PolicyIterationAlgorithm]] = {chain: {} for chain in CHAINS}
     for chain in CHAINS:
         for seed in range(args.seeds):
             data = chain_data(chain, seed)

@@ -29,7 +29,7 @@ can be rendered by itself::
 
 Every BLAS and torch computation runs on one thread (``threadpoolctl``, ``torch.set_num_threads(1)``, and the
 ``*_NUM_THREADS`` variables of the subprocesses): on two shared cores, spinning thread pools slow each other
-down by an order of magnitude, and one thread is what ``ApiAlgorithm(blas_threads=1)`` uses by default.
+down by an order of magnitude, and one thread is what ``PolicyIterationAlgorithm(blas_threads=1)`` uses by default.
 """
 
 from __future__ import annotations
@@ -192,14 +192,16 @@ def learn_record(seed: int, episodes: int, **kwargs: Any) -> tuple[Any, dict[str
 
 
 def replay_online(batch: Any, solver: Any, seed: int, train_freq: int, growth: float) -> list[dict[str, Any]]:
-    """``OnlineApi`` fed ``batch`` ``train_freq`` samples at a time, re-solved on ``learn()``'s schedule; one record per call.
+    """``OnlinePolicyIteration`` fed ``batch`` ``train_freq`` samples at a time, re-solved on ``learn()``'s schedule;
+    one record per call.
 
-    The schedule of ``ApiAlgorithm.train``: re-solve when the samples queued since the last solve reach ``growth`` times
+    The schedule of ``PolicyIterationAlgorithm.train``: re-solve when the samples queued since the last solve reach
+    ``growth`` times
     the samples solved (``growth=0``: at every call). Same samples, order and generator as ``learn()``'s online estimate.
     """
-    from sb3_hapi.core.online import OnlineApi
+    from sb3_hapi.core.online import OnlinePolicyIteration
 
-    online = OnlineApi(solver, np.random.default_rng([seed, 3]))
+    online = OnlinePolicyIteration(solver, np.random.default_rng([seed, 3]))
     records = []
     for lo in range(0, len(batch), train_freq):
         start = now()

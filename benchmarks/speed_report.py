@@ -233,9 +233,9 @@ def md_collection(part: dict[str, Any]) -> list[str]:
         "",
         markdown_table(["config", "episodes", "samples", "learn() s", "collection s", "online s", "final fit s"], learn_rows),
         "",
-        f"The online re-solves one by one: the defaults' {part['samples']:,} samples fed to `OnlineApi` 100 at a time "
-        "(`train_freq`) in collection order, re-solved on `train()`'s schedule: when the samples queued since the last "
-        "solve reach `resolve_growth` times those solved (0: at every call). One re-solve costs O(samples) (greedy "
+        f"The online re-solves one by one: the defaults' {part['samples']:,} samples fed to `OnlinePolicyIteration` 100 at"
+        " a time (`train_freq`) in collection order, re-solved on `train()`'s schedule: when the samples queued since the"
+        " last solve reach `resolve_growth` times those solved (0: at every call). One re-solve costs O(samples) (greedy "
         "actions at every stored successor, plus the new samples' rows): exponent e is the slope of log(re-solve time) "
         "against log(samples) over the second half. Re-solving at every call makes the total O(m^(1+e)); the geometric "
         "schedule makes it O(m) whatever e is. Cost per collected sample = all calls' time so far / samples, at a "

@@ -5,7 +5,7 @@
 
 import hapi_envs  # noqa: F401  (registers Chain-HAPI-v0, MountainCar-HAPI-v0, P3ATTracker-HAPI-v0, ...)
 from sb3_hapi._version import __version__ as __version__
-from sb3_hapi.base import ApiAlgorithm
+from sb3_hapi.base import PolicyIterationAlgorithm
 from sb3_hapi.buffers import batch_from_buffer, replay_buffer_from_arrays
 from sb3_hapi.callbacks import HAPICallback, TreeRecorder
 from sb3_hapi.core.config import HierarchyConfig
@@ -17,7 +17,7 @@ from sb3_hapi.policies import HAPIPolicy
 from sb3_hapi.wrappers import GoalReward
 
 __all__ = [
-    "ApiAlgorithm",
+    "PolicyIterationAlgorithm",
     "HierarchyConfig",
     "HKLSPI",
     "HLSPI",

@@ -45,7 +45,7 @@ from sb3_hapi.collection import DEFAULT_STICKY_STEPS, CollectionConfig, OnlineCo
 from sb3_hapi.core import streams
 from sb3_hapi.core.config import HierarchyConfig, KernelConfig, SolverConfig, config_fields
 from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_goal_task
-from sb3_hapi.core.solver import ApiSolver, FeatureSpec, SampleBatch
+from sb3_hapi.core.solver import FeatureSpec, PolicyIterationSolver, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree
 from sb3_hapi.core.validation import check_integer, warn_at_caller
 from sb3_hapi.env_util import (
@@ -74,12 +74,12 @@ from sb3_hapi.save_util import (
 )
 from sb3_hapi.vec_env import wrap_env
 
-__all__ = ["DEFAULT_EPISODE_STEPS", "ApiAlgorithm"]
+__all__ = ["DEFAULT_EPISODE_STEPS", "PolicyIterationAlgorithm"]
 
-SelfApiAlgorithm = TypeVar("SelfApiAlgorithm", bound="ApiAlgorithm")
+SelfPolicyIterationAlgorithm = TypeVar("SelfPolicyIterationAlgorithm", bound="PolicyIterationAlgorithm")
 
 
-class ApiAlgorithm(CollectingAlgorithm):
+class PolicyIterationAlgorithm(CollectingAlgorithm):
     """Approximate policy iteration (flat or hierarchical) as an SB3 off-policy algorithm.
 
     Subclasses name their feature config (``feature_config``) and whether the final fit decomposes (``hierarchical``).
@@ -184,7 +184,7 @@ class ApiAlgorithm(CollectingAlgorithm):
             return config.feature_spec(low, high, width_scale, unbounded_dims(self.observation_space))
         return config.feature_spec(low, high, width_scale)  # type: ignore[no-any-return]
 
-    def _solver(self, width_scale: float = 1.0) -> ApiSolver:
+    def _solver(self, width_scale: float = 1.0) -> PolicyIterationSolver:
         """The API solver over the features with kernel widths scaled by ``width_scale``."""
         settings = SolverConfig(self.gamma, self.ridge, self.max_iterations, self.tol, self.bound_values)
         return settings.solver(self._feature_spec(width_scale), int(self.action_space.n))  # type: ignore[attr-defined]
@@ -285,7 +285,8 @@ class ApiAlgorithm(CollectingAlgorithm):
         """
         return self._fit(batch, callback, flat_fallback=False)
 
-    def fit(self: SelfApiAlgorithm, replay_buffer: ReplayBuffer, callback: BaseCallback | None = None) -> SelfApiAlgorithm:
+    def fit(self: SelfPolicyIterationAlgorithm, replay_buffer: ReplayBuffer,
+            callback: BaseCallback | None = None) -> SelfPolicyIterationAlgorithm:
         """Fit from an existing SB3 replay buffer without collecting (the paper's fixed-sample protocol)."""
         self.fit_batch(batch_from_buffer(replay_buffer), callback)
         return self
@@ -306,9 +307,9 @@ class ApiAlgorithm(CollectingAlgorithm):
         return self._callback
 
     # ------------------------------------------------------------------ learn, predict, save, load
-    def learn(self: SelfApiAlgorithm, total_timesteps: int | None = None, callback: MaybeCallback = None,  # type: ignore
+    def learn(self: SelfPolicyIterationAlgorithm, total_timesteps: int | None = None, callback: MaybeCallback = None,  # type: ignore
               log_interval: int = 4, tb_log_name: str = "run", reset_num_timesteps: bool = True,
-              progress_bar: bool = False) -> SelfApiAlgorithm:
+              progress_bar: bool = False) -> SelfPolicyIterationAlgorithm:
         """Collect samples adaptively (SB3's loop), then fit the final policy on the whole buffer; the HAPI callbacks
         get the final tree (``on_tree``) and then every callback its ``on_training_end``.
 
@@ -377,7 +378,8 @@ class ApiAlgorithm(CollectingAlgorithm):
             if isinstance(path, io.BufferedIOBase):
                 super().save(path, exclude, include)
             else:
-                atomic_write(model_path(path), lambda handle: super(ApiAlgorithm, self).save(handle, exclude, include))
+                atomic_write(model_path(path),
+                             lambda handle: super(PolicyIterationAlgorithm, self).save(handle, exclude, include))
         except BaseException:
             self.saved_by = saved_by
             raise
@@ -385,9 +387,9 @@ class ApiAlgorithm(CollectingAlgorithm):
             self._callback = callback
 
     @classmethod
-    def load(cls: type[SelfApiAlgorithm], path: str | pathlib.Path | io.BufferedIOBase,  # type: ignore[override]
+    def load(cls: type[SelfPolicyIterationAlgorithm], path: str | pathlib.Path | io.BufferedIOBase,  # type: ignore[override]
              env: GymEnv | str | None = None, device: str = "auto", custom_objects: dict[str, Any] | None = None,
-             print_system_info: bool = False, force_reset: bool = True, **kwargs: Any) -> SelfApiAlgorithm:
+             print_system_info: bool = False, force_reset: bool = True, **kwargs: Any) -> SelfPolicyIterationAlgorithm:
         """Load a model saved by :meth:`save` (``env`` may be omitted to only predict).
 
         Hyperparameters in ``kwargs`` pass the same checks as in the constructor, and so do the values the file holds

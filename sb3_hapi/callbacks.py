@@ -216,7 +216,8 @@ class FitProgressBar(ProgressBarCallback):
         self.describe(f"fitting on {n_samples:,} samples")
 
     def end_fit(self, result: FitResult, quiet: bool) -> None:
-        """A fit ended: back to collecting after :meth:`~sb3_hapi.base.ApiAlgorithm.refresh_tree`'s, else the tree."""
+        """A fit ended: back to collecting after a
+        :meth:`~sb3_hapi.base.PolicyIterationAlgorithm.refresh_tree`, else the tree it fitted."""
         if quiet:
             self.describe("collecting")
         else:

@@ -9,8 +9,8 @@ import numpy as np
 
 from sb3_hapi.core.config import hyperparameter
 from sb3_hapi.core.goal import goal_reward_from, with_goal_reward
-from sb3_hapi.core.online import OnlineApi
-from sb3_hapi.core.solver import ApiSolver, SampleBatch
+from sb3_hapi.core.online import OnlinePolicyIteration
+from sb3_hapi.core.solver import PolicyIterationSolver, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, flat_tree
 from sb3_hapi.core.validation import check_choice, check_integer, check_real
 
@@ -153,9 +153,9 @@ class OnlineCollection:
     :param refit_every: environment steps between two refits of the combined policy.
     """
 
-    def __init__(self, solver: ApiSolver, rng: np.random.Generator, resolve_growth: float,
+    def __init__(self, solver: PolicyIterationSolver, rng: np.random.Generator, resolve_growth: float,
                  refit: Callable[[SampleBatch], DecompositionTree] | None = None, refit_every: int = 250):
-        self.online = OnlineApi(solver, rng)
+        self.online = OnlinePolicyIteration(solver, rng)
         self.resolve_growth, self.refit, self.refit_every = resolve_growth, refit, refit_every
         self.estimate: DecompositionTree | None = None  # the online flat estimate, as a one-node tree
         self.combined: DecompositionTree | None = None

@@ -8,19 +8,19 @@ from typing_extensions import Unpack
 
 from sb3_hapi._docs import algorithm_doc
 from sb3_hapi.arguments import HKLSPIArguments, KLSPIArguments
-from sb3_hapi.base import ApiAlgorithm
+from sb3_hapi.base import PolicyIterationAlgorithm
 from sb3_hapi.core.config import KERNEL_CANDIDATES, KernelConfig
 
 __all__ = ["HKLSPI", "KLSPI"]
 
 
-class KLSPI(ApiAlgorithm):
+class KLSPI(PolicyIterationAlgorithm):
     """Kernel-based LSPI (Xu et al. 2007): Gaussian kernel features over an ALD dictionary."""
 
     __doc__ = algorithm_doc(__doc__, KernelConfig, hierarchical=False)
     feature_config = KernelConfig
     candidate_keys = ("beta", "width_scale", "gamma")
-    _saved_attributes = (*ApiAlgorithm._saved_attributes, "kernel_widths", "dictionary", "ald_threshold")
+    _saved_attributes = (*PolicyIterationAlgorithm._saved_attributes, "kernel_widths", "dictionary", "ald_threshold")
 
     def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, **kwargs: Unpack[KLSPIArguments]) -> None:
         super().__init__(policy, env, **kwargs)

@@ -8,18 +8,18 @@ from typing_extensions import Unpack
 
 from sb3_hapi._docs import algorithm_doc
 from sb3_hapi.arguments import HLSPIArguments, LSPIArguments
-from sb3_hapi.base import ApiAlgorithm
+from sb3_hapi.base import PolicyIterationAlgorithm
 from sb3_hapi.core.config import LINEAR_CANDIDATES, PolynomialConfig
 
 __all__ = ["HLSPI", "LSPI"]
 
 
-class LSPI(ApiAlgorithm):
+class LSPI(PolicyIterationAlgorithm):
     """Least-squares policy iteration (Lagoudakis and Parr) with the polynomial basis of eq. (46)."""
 
     __doc__ = algorithm_doc(__doc__, PolynomialConfig, hierarchical=False)
     feature_config = PolynomialConfig
-    _saved_attributes = (*ApiAlgorithm._saved_attributes, "degree", "feature_scale")
+    _saved_attributes = (*PolicyIterationAlgorithm._saved_attributes, "degree", "feature_scale")
 
     def __init__(self, policy: Any = "HAPIPolicy", env: Any = None, **kwargs: Unpack[LSPIArguments]) -> None:
         super().__init__(policy, env, **kwargs)

@@ -26,7 +26,7 @@ from sb3_hapi.buffers import newest_rows
 from sb3_hapi.collection import OnlineCollection, StickyEpsilonGreedy
 from sb3_hapi.core import streams
 from sb3_hapi.core.config import HierarchyConfig
-from sb3_hapi.core.solver import ApiSolver, SampleBatch
+from sb3_hapi.core.solver import PolicyIterationSolver, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, decompose
 from sb3_hapi.core.validation import warn_at_caller
 from sb3_hapi.env_util import check_finite_step
@@ -37,9 +37,9 @@ DEFAULT_EPISODE_STEPS = 10_000  # step bound per collection episode when the env
 
 
 class CollectingAlgorithm(OffPolicyAlgorithm):
-    """The collection half of :class:`~sb3_hapi.base.ApiAlgorithm`: SB3's hooks, the timings and the warnings."""
+    """The collection half of :class:`~sb3_hapi.base.PolicyIterationAlgorithm`: SB3's hooks, the timings and the warnings."""
 
-    solver: ApiSolver
+    solver: PolicyIterationSolver
     hierarchy: HierarchyConfig | None
     hierarchical: ClassVar[bool]
     collection_policy: str

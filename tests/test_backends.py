@@ -14,7 +14,7 @@ from hapi_envs.mountain_car import MountainCarParams, mountain_car_step
 from sb3_hapi.core.backends import resolve_device, torch_policy_iteration
 from sb3_hapi.core.features import ald_dictionary
 from sb3_hapi.core.lstdq import LSTDQSystem, NumericalError, policy_iteration
-from sb3_hapi.core.solver import AldKernelSpec, ApiSolver, SampleBatch
+from sb3_hapi.core.solver import AldKernelSpec, PolicyIterationSolver, SampleBatch
 
 RTOL = 1e-8
 
@@ -87,8 +87,9 @@ def test_api_solver_torch_backend_matches_numpy() -> None:
     batch = mountain_car_batch(3000, seed=2)
     spec = AldKernelSpec((0.2, 0.014), threshold=0.05, max_size=50)
     # the torch backend solves once: compare with the numpy solve that is not re-solved on out-of-bounds values
-    q_np, info_np = ApiSolver(spec, 2, bound_values=False).solve(batch, np.random.default_rng(7))
-    q_t, info_t = ApiSolver(spec, 2, backend="torch", device="cpu", bound_values=False).solve(batch, np.random.default_rng(7))
+    q_np, info_np = PolicyIterationSolver(spec, 2, bound_values=False).solve(batch, np.random.default_rng(7))
+    torch_solver = PolicyIterationSolver(spec, 2, backend="torch", device="cpu", bound_values=False)
+    q_t, info_t = torch_solver.solve(batch, np.random.default_rng(7))
     assert relative_error(q_t.weights, q_np.weights) < RTOL
     assert info_t.stop_reason == info_np.stop_reason and info_t.iterations == info_np.iterations
     np.testing.assert_array_equal(q_t.greedy(batch.obs), q_np.greedy(batch.obs))

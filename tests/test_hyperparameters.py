@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from helpers import MC
 
-from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, ApiAlgorithm, HAPIPolicy, HAPIWarning, arguments
+from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, HAPIPolicy, HAPIWarning, PolicyIterationAlgorithm, arguments
 from sb3_hapi.collection import CollectionConfig
 from sb3_hapi.core.config import HierarchyConfig, KernelConfig, PolynomialConfig, SolverConfig
 
@@ -217,10 +217,10 @@ def test_the_guide_lists_every_config_through_the_directive() -> None:
 
 def test_the_class_attribute_mirror_and_saved_attributes_name_real_hyperparameters() -> None:
     fields = _fields(HKLSPI)
-    mirrored = [name for name in vars(ApiAlgorithm) if name in fields]
-    assert mirrored and set(mirrored) <= set(vars(ApiAlgorithm).get("__annotations__", {}))
+    mirrored = [name for name in vars(PolicyIterationAlgorithm) if name in fields]
+    assert mirrored and set(mirrored) <= set(vars(PolicyIterationAlgorithm).get("__annotations__", {}))
     for name in mirrored:
-        assert getattr(ApiAlgorithm, name) == fields[name].default, name
+        assert getattr(PolicyIterationAlgorithm, name) == fields[name].default, name
     for algo in ALGORITHMS:
         assert set(algo._saved_attributes) <= set(_fields(algo)), algo.__name__
 

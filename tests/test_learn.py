@@ -63,16 +63,16 @@ def test_bad_learn_budget(budget, error) -> None:
 @pytest.mark.parametrize("growth", [0.0, 0.2])
 def test_online_resolve_schedule(growth: float, monkeypatch: pytest.MonkeyPatch) -> None:
     """resolve_growth=0 re-solves every train_freq steps; 0.2 only once the buffer grew by a fifth (geometric)."""
-    from sb3_hapi.core.online import OnlineApi
+    from sb3_hapi.core.online import OnlinePolicyIteration
 
     sizes: list[tuple[int, int]] = []
-    solve = OnlineApi.solve
+    solve = OnlinePolicyIteration.solve
 
-    def recording(self: OnlineApi):  # type: ignore[no-untyped-def]
+    def recording(self: OnlinePolicyIteration):  # type: ignore[no-untyped-def]
         sizes.append((self.n_solved, self.n_pending))
         return solve(self)
 
-    monkeypatch.setattr(OnlineApi, "solve", recording)
+    monkeypatch.setattr(OnlinePolicyIteration, "solve", recording)
     model = KLSPI(MC, seed=0, train_freq=100, resolve_growth=growth).learn(total_timesteps=3000)
     assert model.num_timesteps == 3000
     # The first solve waits for informative samples (here the first goal: every other reward is -1), then the schedule.

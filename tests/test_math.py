@@ -18,7 +18,7 @@ from sb3_hapi.core.features import (
     gaussian_kernel,
 )
 from sb3_hapi.core.lstdq import LSTDQSystem, low_rank_solve, lstdq, policy_iteration
-from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
+from sb3_hapi.core.solver import FixedFeatureSpec, PolicyIterationSolver, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, combine_policies, decompose, split_samples
 
 
@@ -31,7 +31,7 @@ class OneHot:
     def __call__(self, states: np.ndarray) -> np.ndarray:
         return np.eye(self.n_features)[np.asarray(states, dtype=np.int64).reshape(-1)]
 
-def grow(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator, beta: float | None = None,
+def grow(batch: SampleBatch, solver: PolicyIterationSolver, rng: np.random.Generator, beta: float | None = None,
          root: object = None, **settings: object) -> DecompositionTree:
     """``decompose`` with the paper's rules by default (one dictionary per node, no split tolerance)."""
     config = HierarchyConfig(**{"shared_features": False, "split_tolerance": 0.0, **settings})  # type: ignore[arg-type]
@@ -269,7 +269,7 @@ def test_float32_feature_storage_gives_the_float64_weights(monkeypatch: pytest.M
     from sb3_hapi.core.solver import AldKernelSpec
 
     batch = goal_batch(np.random.default_rng(3), 3000)
-    solver = ApiSolver(AldKernelSpec((0.2, 0.014), 0.1), 2)
+    solver = PolicyIterationSolver(AldKernelSpec((0.2, 0.014), 0.1), 2)
     fmap = solver.feature_spec.build(batch)
     wide = solver.build_system(batch, fmap)
     monkeypatch.setattr(features_module, "FLOAT32_MIN_ENTRIES", 1)
@@ -298,7 +298,7 @@ def test_policy_iteration_finds_optimal_tabular_policy(seed: int) -> None:
     rng = np.random.default_rng(seed + 10)
     nxt, reward = random_absorbing_mdp(rng, n_states=8)
     batch = tabular_batch(nxt, reward)
-    solver = ApiSolver(FixedFeatureSpec(OneHot(8)), 2, 0.9, ridge=0.0)
+    solver = PolicyIterationSolver(FixedFeatureSpec(OneHot(8)), 2, 0.9, ridge=0.0)
     q_fn, info = solver.solve(batch, np.random.default_rng(seed))
     q_star = value_iteration(nxt, reward, 0.9)
     states = np.arange(1, 8)[:, None]
@@ -348,7 +348,7 @@ def test_decompose_stops_when_no_value_is_positive() -> None:
     """A value function with max V <= 0 cannot split: the root is the only (last) node."""
     states = np.arange(1, 50, dtype=float)
     batch = SampleBatch.from_arrays(states, np.zeros(49), -np.ones(49), states + 1, states == 49)
-    solver = ApiSolver(FixedFeatureSpec(PolynomialFeatures(2, 0.02)), 2, 0.9)
+    solver = PolicyIterationSolver(FixedFeatureSpec(PolynomialFeatures(2, 0.02)), 2, 0.9)
     tree = grow(batch, solver, np.random.default_rng(0), terminal_reward=-1.0)
     assert len(tree) == 1 and tree.nodes[0].is_last
 
@@ -356,7 +356,7 @@ def test_decompose_stops_when_no_value_is_positive() -> None:
 def test_decompose_without_terminal_samples_is_a_clear_error() -> None:
     states = np.arange(1, 20, dtype=float)
     batch = SampleBatch.from_arrays(states, np.zeros(19), -np.ones(19), states + 1, np.zeros(19, bool))
-    solver = ApiSolver(FixedFeatureSpec(PolynomialFeatures(2, 0.02)), 2, 0.9)
+    solver = PolicyIterationSolver(FixedFeatureSpec(PolynomialFeatures(2, 0.02)), 2, 0.9)
     with pytest.raises(ValueError, match="needs terminal transitions"):
         grow(batch, solver, np.random.default_rng(0))
 
@@ -370,7 +370,7 @@ def test_non_finite_samples_are_rejected_with_the_row() -> None:
 
 def test_online_api_incremental_blocks_equal_a_fresh_build() -> None:
     """Appending samples and ALD centres must give the same normal equations as building from scratch."""
-    from sb3_hapi.core.online import OnlineApi
+    from sb3_hapi.core.online import OnlinePolicyIteration
     from sb3_hapi.core.solver import AldKernelSpec
 
     rng = np.random.default_rng(7)
@@ -379,8 +379,8 @@ def test_online_api_incremental_blocks_equal_a_fresh_build() -> None:
     acts = rng.integers(0, 2, 3000)
     term = rng.random(3000) < 0.01
     rewards = np.where(term, 100.0, -1.0)
-    solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
-    online = OnlineApi(solver, np.random.default_rng(0))
+    solver = PolicyIterationSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
+    online = OnlinePolicyIteration(solver, np.random.default_rng(0))
     for lo in range(0, 3000, 250):
         online.add(SampleBatch.from_arrays(obs[lo : lo + 250], acts[lo : lo + 250], rewards[lo : lo + 250],
                                            nxt[lo : lo + 250], term[lo : lo + 250]))
@@ -464,7 +464,7 @@ def test_property_policy_iteration_is_optimal_on_tabular_mdps(seed: int, n_state
     rng = np.random.default_rng(seed)
     nxt, reward = random_absorbing_mdp(rng, n_states, n_actions)
     batch = tabular_batch(nxt, reward)
-    solver = ApiSolver(FixedFeatureSpec(OneHot(n_states)), n_actions, 0.9, ridge=0.0, max_iterations=50)
+    solver = PolicyIterationSolver(FixedFeatureSpec(OneHot(n_states)), n_actions, 0.9, ridge=0.0, max_iterations=50)
     q_fn, info = solver.solve(batch, rng)
     q_star = value_iteration(nxt, reward, 0.9)
     states = np.arange(1, n_states)[:, None]
@@ -491,7 +491,7 @@ def test_trees_grown_from_one_root_equal_separate_decompositions() -> None:
     from sb3_hapi.core.tree import fit_root
 
     batch = goal_batch(np.random.default_rng(9))
-    solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
+    solver = PolicyIterationSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
     root = fit_root(batch, solver, np.random.default_rng(1))
     # matrix() brings a system's cross blocks up to its policy, which changes later sums' rounding: take it from a twin
     before = fit_root(batch, solver, np.random.default_rng(1)).system.matrix()
@@ -514,7 +514,7 @@ def test_a_split_that_changes_too_few_actions_ends_the_tree(shared: bool) -> Non
     from sb3_hapi.core.solver import AldKernelSpec
 
     batch = goal_batch(np.random.default_rng(9))
-    solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
+    solver = PolicyIterationSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
     paper = grow(batch, solver, np.random.default_rng(1), shared_features=shared)
     assert len(paper) > 2 and paper.stop_reason in ("n_min", "empty_split", "no_positive_value")
     assert paper.nodes[0].changed_actions is None
@@ -546,7 +546,7 @@ def test_stacked_node_features_give_the_node_by_node_q_values() -> None:
 
     rng = np.random.default_rng(11)
     batch = goal_batch(rng)
-    tree = grow(batch, ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9), np.random.default_rng(1),
+    tree = grow(batch, PolicyIterationSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9), np.random.default_rng(1),
                      shared_features=False)
     assert len(tree) > 2 and len({id(n.q_function.features) for n in tree.nodes}) == len(tree)
     states = np.column_stack([rng.uniform(-1.5, 0.5, 300), rng.uniform(-0.07, 0.07, 300)])
@@ -560,13 +560,14 @@ def test_stacked_node_features_give_the_node_by_node_q_values() -> None:
 
 
 def test_online_api_extend_grows_the_batch_and_then_refuses_to_solve() -> None:
-    from sb3_hapi.core.online import OnlineApi
+    from sb3_hapi.core.online import OnlinePolicyIteration
     from sb3_hapi.core.solver import AldKernelSpec
 
     rng = np.random.default_rng(3)
     obs = rng.uniform(-1, 1, (200, 2))
     batch = SampleBatch.from_arrays(obs, rng.integers(0, 2, 200), -np.ones(200), obs, np.zeros(200, dtype=bool))
-    online = OnlineApi(ApiSolver(AldKernelSpec((0.5, 0.5), 0.1, 100), 2, 0.9), np.random.default_rng(0))
+    solver = PolicyIterationSolver(AldKernelSpec((0.5, 0.5), 0.1, 100), 2, 0.9)
+    online = OnlinePolicyIteration(solver, np.random.default_rng(0))
     online.add(batch.subset(slice(0, 100)))
     online.solve()
     online.add(batch.subset(slice(100, 150)))
@@ -600,7 +601,7 @@ def test_decompose_records_each_nodes_action_counts(shared: bool) -> None:
     from sb3_hapi.core.solver import AldKernelSpec
 
     batch = goal_batch(np.random.default_rng(9))
-    solver = ApiSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
+    solver = PolicyIterationSolver(AldKernelSpec((0.3, 0.03), 0.1, 500), 2, 0.9)
     tree = grow(batch, solver, np.random.default_rng(1), shared_features=shared)
     assert len(tree) > 1
     region = tree.region(batch.obs)

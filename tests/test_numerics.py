@@ -15,7 +15,7 @@ from stable_baselines3.common.logger import configure
 from hapi_envs.chain import chain_transitions
 from sb3_hapi import HKLSPI, KLSPI, HAPIWarning
 from sb3_hapi.core.lstdq import NumericalError
-from sb3_hapi.core.solver import ApiSolver, QFunction
+from sb3_hapi.core.solver import PolicyIterationSolver, QFunction
 
 
 def test_no_terminal_transition_learn_falls_back_to_a_flat_node_fit_raises(tmp_path: Path) -> None:
@@ -63,13 +63,13 @@ def test_near_singular_kernel_matrix_is_regularised_and_reported() -> None:
 
 
 def test_cycling_policy_iteration_is_reported_in_the_logger(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    solve = ApiSolver.solve
+    solve = PolicyIterationSolver.solve
 
     def cycling_solve(self, *args, **kwargs):
         q_function, info = solve(self, *args, **kwargs)
         return q_function, dataclasses.replace(info, stop_reason="cycled")
 
-    monkeypatch.setattr(ApiSolver, "solve", cycling_solve)
+    monkeypatch.setattr(PolicyIterationSolver, "solve", cycling_solve)
     env, buffer = chain_buffer()
     model = KLSPI("HAPIPolicy", env, seed=0, **CHAIN_KERNEL)
     model.set_logger(configure(str(tmp_path), ["csv", "log"]))
@@ -84,13 +84,13 @@ def test_non_finite_weights_are_never_installed(monkeypatch: pytest.MonkeyPatch)
     env, buffer = chain_buffer()
     model = KLSPI("HAPIPolicy", env, seed=0, **CHAIN_KERNEL).fit(buffer)
     good = model.tree
-    solve = ApiSolver.solve
+    solve = PolicyIterationSolver.solve
 
     def nan_solve(self, *args, **kwargs):
         q_function, info = solve(self, *args, **kwargs)
         return QFunction(q_function.features, np.full_like(q_function.weights, np.nan)), info
 
-    monkeypatch.setattr(ApiSolver, "solve", nan_solve)
+    monkeypatch.setattr(PolicyIterationSolver, "solve", nan_solve)
     with pytest.raises(NumericalError, match=r"non-finite weights.*raise ridge"):
         model.fit(buffer)
     assert model.tree is good and model.policy.tree is good

@@ -17,7 +17,7 @@ from sb3_hapi.core.features import KernelFeatures, PolynomialFeatures
 from sb3_hapi.core.validation import check_choice, check_integer, check_real
 
 if TYPE_CHECKING:  # the solver module takes its defaults from these configs
-    from sb3_hapi.core.solver import ApiSolver, FeatureSpec
+    from sb3_hapi.core.solver import FeatureSpec, PolicyIterationSolver
 
 __all__ = ["Candidate", "HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig", "config_fields",
            "hyperparameter"]
@@ -103,10 +103,10 @@ class SolverConfig:
                             "the paper's LSPI (each solve once, whatever its values)")
         _set(self, "bound_values", bool(self.bound_values))
 
-    def solver(self, feature_spec: FeatureSpec, n_actions: int) -> ApiSolver:
+    def solver(self, feature_spec: FeatureSpec, n_actions: int) -> PolicyIterationSolver:
         """The API solver with these settings over ``feature_spec``."""
-        from sb3_hapi.core.solver import ApiSolver
-        return ApiSolver(feature_spec, n_actions, self.gamma, self.ridge, self.max_iterations, self.tol,
+        from sb3_hapi.core.solver import PolicyIterationSolver
+        return PolicyIterationSolver(feature_spec, n_actions, self.gamma, self.ridge, self.max_iterations, self.tol,
                          bound_values=self.bound_values)
 
 

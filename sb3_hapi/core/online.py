@@ -16,16 +16,16 @@ import numpy as np
 from sb3_hapi.core.bounds import bounded_policy_iteration
 from sb3_hapi.core.features import AldDictionary, FeatureMap, KernelFeatures, ald_dictionary
 from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo
-from sb3_hapi.core.solver import AldKernelSpec, ApiSolver, QFunction, SampleBatch
+from sb3_hapi.core.solver import AldKernelSpec, PolicyIterationSolver, QFunction, SampleBatch
 
-__all__ = ["OnlineApi"]
+__all__ = ["OnlinePolicyIteration"]
 
 
 @dataclass
-class OnlineApi:
+class OnlinePolicyIteration:
     """Incremental LSPI/KLSPI over a growing sample set."""
 
-    solver: ApiSolver
+    solver: PolicyIterationSolver
     rng: np.random.Generator
     batch: SampleBatch | None = None
     dictionary: AldDictionary | None = None
@@ -77,7 +77,7 @@ class OnlineApi:
     def solve(self) -> QFunction | None:
         """Re-solve on all samples so far (warm-started); ``None`` while there are no samples."""
         if self._extended:
-            raise RuntimeError("OnlineApi.solve after extend(): the batch holds samples its system never saw")
+            raise RuntimeError("OnlinePolicyIteration.solve after extend(): the batch holds samples its system never saw")
         if self._pending:
             new = self._concat(self._pending)
             self._pending.clear()

@@ -25,7 +25,7 @@ from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
 from sb3_hapi.core.goal import COST_FORM_GOAL_STEPS, cost_form_goal_reward, terminal_looks_like_failure, with_goal_reward
 from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, informative, jittered, predicted_steps
-from sb3_hapi.core.solver import ApiSolver, FixedFeatureSpec, QFunction, SampleBatch
+from sb3_hapi.core.solver import FixedFeatureSpec, PolicyIterationSolver, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root, flat_tree
 
 __all__ = ["SELECTION_HORIZON", "CandidateTrees", "Comparison", "FitProgress", "FitResult", "FitWarning",
@@ -179,8 +179,8 @@ def candidate_label(candidate: Candidate) -> str:
     return f"beta={beta:g}, width_scale={scale:g}" + ("" if gamma is None else f", gamma={gamma:g}")
 
 
-def candidate_solver(solver: ApiSolver, width_scale: float, gamma: float | None,
-                     width_solver: Callable[[float], ApiSolver] | None) -> ApiSolver:
+def candidate_solver(solver: PolicyIterationSolver, width_scale: float, gamma: float | None,
+                     width_solver: Callable[[float], PolicyIterationSolver] | None) -> PolicyIterationSolver:
     """``solver`` with its kernel widths scaled by ``width_scale`` (through ``width_solver``) and its discount set."""
     scaled = solver if width_scale == 1.0 or width_solver is None else width_solver(width_scale)
     return scaled if gamma is None or gamma == scaled.gamma else replace(scaled, gamma=gamma)
@@ -193,7 +193,7 @@ def flat_fit_tree(q_function: QFunction, info: PolicyIterationInfo, values: np.n
                      np.bincount(batch.actions, minlength=int(q_function.weights.shape[0])))
 
 
-def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config: HierarchyConfig,
+def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationSolver], config: HierarchyConfig,
                    rngs: list[np.random.Generator], progress: FitProgress | None = None) -> CandidateTrees:
     """One tree per ``(beta, width_scale, gamma)`` candidate of ``config`` on ``batch``, and the flat fit.
 
@@ -278,7 +278,7 @@ def rank_in_model(batch: SampleBatch, trees: list[DecompositionTree], config: Hi
     return out
 
 
-def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], config: HierarchyConfig,
+def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationSolver], config: HierarchyConfig,
                    rng: np.random.Generator, starts: np.ndarray, seed: int, horizon: int,
                    progress: FitProgress | None = None) -> TreeStage:
     """The model-based choice (beyond the paper): fit every candidate (:func:`fit_candidates`), rank them in a model
@@ -316,7 +316,7 @@ def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], conf
     if progress is not None:
         progress(f"refitting the chosen fit on all {len(batch)} samples", passing=True)
 
-    def reusing(solver: ApiSolver) -> ApiSolver:  # the compared fit's features, kept for the whole-batch refit
+    def reusing(solver: PolicyIterationSolver) -> PolicyIterationSolver:  # the compared fit's features, for the refit
         return replace(solver, feature_spec=FixedFeatureSpec(trees[chosen].nodes[0].q_function.features))
 
     if chosen >= len(config.candidates):  # the flat fit, refitted on the whole batch
@@ -334,7 +334,7 @@ def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, ApiSolver], conf
     return out
 
 
-def flat_fit(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator,
+def flat_fit(batch: SampleBatch, solver: PolicyIterationSolver, rng: np.random.Generator,
              progress: FitProgress | None = None) -> TreeStage:
     """One flat API fit (LSPI/KLSPI) on ``batch`` as a one-node tree (timed as ``root_s``)."""
     out = TreeStage()
@@ -348,7 +348,7 @@ def flat_fit(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator,
     return out
 
 
-def one_tree(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator, config: HierarchyConfig,
+def one_tree(batch: SampleBatch, solver: PolicyIterationSolver, rng: np.random.Generator, config: HierarchyConfig,
              progress: FitProgress | None = None) -> TreeStage:
     """Algorithm 1 once with ``config``'s settings: the root (``root_s``, shared features), then the tree (``tree_s``);
     :func:`~sb3_hapi.core.tree.fit_root` then ``decompose`` from it is the same tree as ``decompose`` alone."""
@@ -371,11 +371,11 @@ def _add_timings(into: dict[str, float], timings: dict[str, float]) -> None:
 
 def fit_tree(
     batch: SampleBatch,
-    solver: ApiSolver,
+    solver: PolicyIterationSolver,
     hierarchy: HierarchyConfig | None,
     rng: np.random.Generator,
     *,
-    width_solver: Callable[[float], ApiSolver] | None = None,
+    width_solver: Callable[[float], PolicyIterationSolver] | None = None,
     seed: int = 0,
     horizon: int = SELECTION_HORIZON,
     on_node: Callable[[TreeNode], None] | None = None,
@@ -441,8 +441,8 @@ def fit_tree(
     return result
 
 
-def fit_goal_task(batch: SampleBatch, solver: ApiSolver, hierarchy: HierarchyConfig | None, rng: np.random.Generator,
-                  **options: Any) -> FitResult:
+def fit_goal_task(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: HierarchyConfig | None,
+                  rng: np.random.Generator, **options: Any) -> FitResult:
     """:func:`fit_tree` on ``batch`` in goal form: a cost-form batch first gets its goal reward
     (:func:`~sb3_hapi.core.goal.cost_form_goal_reward`). The result's notes and diagnostics (``hapi/goal_reward``,
     ``hapi/raised_ridge_nodes``) and warnings say what was done, also where a node's values left what the rewards

@@ -18,7 +18,7 @@ from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, q_values
 
 __all__ = [
     "AldKernelSpec",
-    "ApiSolver",
+    "PolicyIterationSolver",
     "FeatureSpec",
     "FixedFeatureSpec",
     "QFunction",
@@ -167,7 +167,7 @@ def data_widths(widths: np.ndarray, fractions: tuple[float | None, ...] | None, 
 
 
 @dataclass(frozen=True)
-class ApiSolver:
+class PolicyIterationSolver:
     """Approximate policy iteration (LSPI / KLSPI) on a batch: features, then bounded LSTDQ iterations.
 
     :param feature_spec: how the state features are built.

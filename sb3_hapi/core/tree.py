@@ -30,7 +30,7 @@ import numpy as np
 from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, as_states
 from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, q_values
-from sb3_hapi.core.solver import ApiSolver, QFunction, SampleBatch
+from sb3_hapi.core.solver import PolicyIterationSolver, QFunction, SampleBatch
 
 __all__ = [
     "DecompositionTree",
@@ -259,7 +259,7 @@ class RootFit:
     values: np.ndarray  # V_1 at the samples' states
 
 
-def fit_root(batch: SampleBatch, solver: ApiSolver, rng: np.random.Generator) -> RootFit:
+def fit_root(batch: SampleBatch, solver: PolicyIterationSolver, rng: np.random.Generator) -> RootFit:
     """API on the whole batch from a random policy drawn from ``rng`` (the root of :func:`decompose`)."""
     feature_map = solver.feature_spec.build(batch)
     system = solver.build_system(batch, feature_map)
@@ -276,7 +276,7 @@ def _values_and_greedy(q_function: QFunction, system: LSTDQSystem | None,
 
 def decompose(
     batch: SampleBatch,
-    solver: ApiSolver,
+    solver: PolicyIterationSolver,
     rng: np.random.Generator,
     config: HierarchyConfig,
     beta: float | None = None,
@@ -341,7 +341,7 @@ class _NodeGrower:
     """The state of Algorithm 1 between nodes: the current sub-MDP ``D_i`` (as a restricted LSTDQ system with shared
     features, else as relabelled samples), its depth and boundary count, and the parent's policy."""
 
-    def __init__(self, solver: ApiSolver, rng: np.random.Generator, config: HierarchyConfig, data: SampleBatch,
+    def __init__(self, solver: PolicyIterationSolver, rng: np.random.Generator, config: HierarchyConfig, data: SampleBatch,
                  shared_map: FeatureMap | None, system: LSTDQSystem | None):
         self.solver, self.rng, self.config = solver, rng, config
         self.data, self.shared_map, self.system = data, shared_map, system

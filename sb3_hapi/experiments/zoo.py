@@ -54,7 +54,7 @@ from stable_baselines3.common.monitor import LoadMonitorResultsError, load_resul
 
 import sb3_hapi  # noqa: F401  (registers the HAPI environments with gymnasium)
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI
-from sb3_hapi.base import ApiAlgorithm
+from sb3_hapi.base import PolicyIterationAlgorithm
 from sb3_hapi.experiments.configs import config_dir, config_file
 
 __all__ = [
@@ -74,7 +74,7 @@ __all__ = [
     "sampled_names",
 ]
 
-HAPI_ALGOS: dict[str, type[ApiAlgorithm]] = {"lspi": LSPI, "klspi": KLSPI, "hlspi": HLSPI, "hklspi": HKLSPI}
+HAPI_ALGOS: dict[str, type[PolicyIterationAlgorithm]] = {"lspi": LSPI, "klspi": KLSPI, "hlspi": HLSPI, "hklspi": HKLSPI}
 
 # Errors that mean "these hyperparameters do not work here", not "the code is broken":
 # ``NumericalError`` (a singular LSTDQ system) is an ArithmeticError, ``LinAlgError`` a ValueError.
@@ -222,7 +222,7 @@ class _FinalPolicyEvaluation(EvalCallback):
     _episodes: int = 0
 
     def _on_step(self) -> bool:
-        if not isinstance(self.model, ApiAlgorithm):
+        if not isinstance(self.model, PolicyIterationAlgorithm):
             return super()._on_step()
         finished = int(np.sum(self.locals.get("dones", 0)))
         reached = milestone_reached(self._episodes, self._episodes + finished)
@@ -234,7 +234,7 @@ class _FinalPolicyEvaluation(EvalCallback):
     def _evaluate_now(self) -> bool:
         """EvalCallback's evaluation (log, ``evaluations.npz``, best model) at this step, whatever ``eval_freq``."""
         self._evaluated_at = self.num_timesteps
-        if isinstance(self.model, ApiAlgorithm):
+        if isinstance(self.model, PolicyIterationAlgorithm):
             self.model.refresh_tree()  # the tree on the samples so far (a no-op after the final fit)
         eval_freq, self.eval_freq = self.eval_freq, 1  # EvalCallback evaluates when n_calls % eval_freq == 0
         try:
@@ -244,7 +244,8 @@ class _FinalPolicyEvaluation(EvalCallback):
 
     def _on_training_end(self) -> None:
         # rl-zoo3 calls on_training_end of its first callback a second time: evaluate once per model state.
-        if isinstance(self.model, ApiAlgorithm) and self.eval_freq > 0 and self._evaluated_at != self.num_timesteps:
+        model = self.model
+        if isinstance(model, PolicyIterationAlgorithm) and self.eval_freq > 0 and self._evaluated_at != self.num_timesteps:
             self._evaluate_now()
             self._on_final_evaluation()
         super()._on_training_end()
