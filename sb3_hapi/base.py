@@ -168,7 +168,7 @@ class PolicyIterationAlgorithm(CollectingAlgorithm):
     @property
     def hyperparameters(self) -> dict[str, Any]:
         """Every hyperparameter's value, by name (the hierarchy's fields too), as JSON-able data."""
-        hierarchy = getattr(self, "hierarchy", None)
+        hierarchy = self.hierarchy
         return {name: plain(getattr(hierarchy if name in HIERARCHY_ARGUMENTS else self, name))
                 for name in hyperparameter_names(type(self))}
 
@@ -190,7 +190,7 @@ class PolicyIterationAlgorithm(CollectingAlgorithm):
         return settings.solver(self._feature_spec(width_scale), int(self.action_space.n))  # type: ignore[attr-defined]
 
     def _setup_model(self) -> None:
-        if getattr(self, "observation_space", None) is None:
+        if getattr(self, "observation_space", None) is None:  # SB3 sets it only when an env was given
             raise ValueError(f"{type(self).__name__} needs an environment: pass env= (an instance or a registered id such "
                              f"as 'MountainCar-HAPI-v0'), or use {type(self).__name__}.load(path) for a saved model")
         check_spaces(self.observation_space, self.action_space)
