@@ -23,8 +23,9 @@ RANDOM_START_KWARGS: dict[str, dict[str, Any]] = {"P3ATTrackerEval-HAPI-v0": {"s
 #: The command whose output, ``docs/results/mountain_car_optima.md``, holds the optima below: a breadth-first search
 #: over the environments' own dynamics (``hapi_envs.mountain_car_transition``; Gymnasium's equations for
 #: MountainCar-v0), merging the states of one level that share a cell of a 1800 x 1400 grid. Each number is the length
-#: of a plan the search found, so an upper bound on the optimum. ``tests/test_goal_tasks.py`` checks the constants
-#: against that file and reruns the search from one start.
+#: of a plan the search found, so an upper bound on the optimum; on a grid twice as fine the search finds the same
+#: steps (``docs/results/mountain_car_optima_two_resolutions.md``). ``tests/test_goal_tasks.py`` checks the constants
+#: against the file and reruns the search from one start.
 OPTIMA_COMMAND = "python -m benchmarks.suite.optima --resolutions 1800x1400 --v0-starts 51"
 #: MountainCar-HAPI-v0's 21 grid starts: (p0, fewest steps to the goal from (p0, 0)), by :data:`OPTIMA_COMMAND`.
 MOUNTAIN_CAR_GRID: tuple[tuple[float, int], ...] = tuple(zip(
