@@ -314,8 +314,8 @@ class PolicyIterationAlgorithm(CollectingAlgorithm):
         get the final tree (``on_tree``) and then every callback its ``on_training_end``.
 
         :param total_timesteps: environment steps to collect; ``None`` (default) collects ``collection_episodes``
-            episodes per environment (the paper's N, 10), and more until ``goal_episodes`` of them reached the goal,
-            for at most ``max_collection_steps`` steps (30,000). A warning says when the goal was reached too rarely.
+            episodes per environment, and more until ``goal_episodes`` of them reached the goal, for at most
+            ``max_collection_steps`` steps. A warning says when the goal was reached too rarely.
         """
         if self.env is None:
             raise ValueError(f"this model has no environment: pass env= when loading it ({type(self).__name__}.load(path, "
