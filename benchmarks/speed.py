@@ -143,7 +143,8 @@ def part_backends(quick: bool) -> dict[str, Any]:
     import torch
 
     from sb3_hapi.core.backends import torch_policy_iteration
-    from sb3_hapi.core.lstdq import LSTDQSystem, policy_iteration
+    from sb3_hapi.core.lstdq import LSTDQSystem
+    from sb3_hapi.core.policy_iteration import policy_iteration
 
     m, k = (20_000, 50) if quick else (200_000, 100)
     rng = np.random.default_rng(0)

@@ -152,7 +152,8 @@ def run_mushroom(python: Path, data: dict[str, np.ndarray], absorbing: np.ndarra
 
 def mushroom_variant(python: Path, data: dict[str, np.ndarray], absorbing: np.ndarray, repeats: int) -> dict[str, Any]:
     """Ours, mushroom's and the dense reference's weights and times on one variant (terminal samples or not)."""
-    from sb3_hapi.core.lstdq import LSTDQSystem, policy_iteration
+    from sb3_hapi.core.lstdq import LSTDQSystem
+    from sb3_hapi.core.policy_iteration import policy_iteration
 
     features, n_actions, k = data["features"], 2, data["features"].shape[1]
     ours_next = data["next_features"].copy()

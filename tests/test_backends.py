@@ -13,7 +13,8 @@ from threadpoolctl import threadpool_limits
 from hapi_envs.mountain_car import MountainCarParams, mountain_car_step
 from sb3_hapi.core.backends import resolve_device, torch_policy_iteration
 from sb3_hapi.core.features import ald_dictionary
-from sb3_hapi.core.lstdq import LSTDQSystem, NumericalError, policy_iteration
+from sb3_hapi.core.lstdq import LSTDQSystem, NumericalError
+from sb3_hapi.core.policy_iteration import policy_iteration
 from sb3_hapi.core.solver import AldKernelSpec, PolicyIterationSolver, SampleBatch
 
 RTOL = 1e-8

@@ -17,7 +17,8 @@ from sb3_hapi.core.features import (
     ald_residuals,
     gaussian_kernel,
 )
-from sb3_hapi.core.lstdq import LSTDQSystem, low_rank_solve, lstdq, policy_iteration
+from sb3_hapi.core.lstdq import LSTDQSystem, low_rank_solve, lstdq
+from sb3_hapi.core.policy_iteration import policy_iteration
 from sb3_hapi.core.solver import FixedFeatureSpec, PolicyIterationSolver, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, combine_policies, decompose, split_samples
 

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from sb3_hapi import KLSPI
-from sb3_hapi.core.lstdq import PolicyIterationInfo
+from sb3_hapi.core.policy_iteration import PolicyIterationInfo
 from sb3_hapi.core.solver import QFunction
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
 

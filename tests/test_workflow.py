@@ -286,8 +286,8 @@ def test_the_guide_explains_every_stop_reason() -> None:
     stops = re.search(r"stops = \{(.*?)\}\n", tree_source, re.S)
     assert stops is not None
     tree_reasons = set(re.findall(r'"(\w+)":', stops.group(1))) | set(re.findall(r'stop_reason = "(\w+)"', tree_source))
-    lstdq_source = (ROOT / "sb3_hapi" / "core" / "lstdq.py").read_text()
-    iteration_reasons = set(re.findall(r'reason(?:, change)? = "(\w+)"', lstdq_source))
+    iteration_source = (ROOT / "sb3_hapi" / "core" / "policy_iteration.py").read_text()
+    iteration_reasons = set(re.findall(r'reason(?:, change)? = "(\w+)"', iteration_source))
     assert {"n_min", "empty_split"} <= tree_reasons and {"converged", "cycled"} <= iteration_reasons
     guide = (ROOT / "docs" / "guide" / "algorithms.rst").read_text()
     section = guide[guide.index(".. _stop-reasons:"):guide.index(".. _plotting:")]

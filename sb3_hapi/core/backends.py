@@ -1,6 +1,6 @@
 """A torch backend for batch LSTDQ policy iteration (eq. 8), on a GPU when one is present.
 
-:func:`torch_policy_iteration` is :func:`sb3_hapi.core.lstdq.policy_iteration` over an
+:func:`torch_policy_iteration` is :func:`sb3_hapi.core.policy_iteration.policy_iteration` over an
 :class:`sb3_hapi.core.lstdq.LSTDQSystem`, step for step, on torch tensors: the same per-action blocks
 ``G_a = F_a^T F_a``, ``b_a = F_a^T r_a`` and ``C[a, a'] = sum_{i: a_i = a, pi(x'_i) = a'} f(x_i) f(x'_i)^T``
 (updated only for the samples whose greedy next action changed), the same relative ridge
@@ -18,7 +18,8 @@ import numpy as np
 import torch
 
 from sb3_hapi.core.config import SolverConfig
-from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo, policy_iteration
+from sb3_hapi.core.lstdq import NumericalError
+from sb3_hapi.core.policy_iteration import PolicyIterationInfo, policy_iteration
 
 __all__ = ["resolve_device", "torch_policy_iteration"]
 
@@ -140,9 +141,10 @@ def torch_policy_iteration(
 ) -> tuple[np.ndarray, PolicyIterationInfo]:
     """Final weights ``(n_actions, k)`` of LSTDQ policy iteration (eq. 8) run in torch on ``device``, and its info.
 
-    Mirrors :func:`sb3_hapi.core.lstdq.policy_iteration` on an :class:`~sb3_hapi.core.lstdq.LSTDQSystem`: greedy next actions
-    of the current weights (ties to the lowest action), delta updates of the cross blocks, a relative ridge, and the
-    stop reasons ``"converged"``, ``"weights"``, ``"cycled"`` and ``"max_iterations"``.
+    Mirrors :func:`sb3_hapi.core.policy_iteration.policy_iteration` on an
+    :class:`~sb3_hapi.core.lstdq.LSTDQSystem`: greedy next actions of the current weights (ties to the lowest
+    action), delta updates of the cross blocks, a relative ridge, and the stop reasons ``"converged"``,
+    ``"weights"``, ``"cycled"`` and ``"max_iterations"``.
 
     :param features: state features ``(m, k)``.
     :param actions: actions ``(m,)`` in ``0..n_actions-1``.

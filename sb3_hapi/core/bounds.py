@@ -10,7 +10,8 @@ import dataclasses
 
 import numpy as np
 
-from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, policy_iteration
+from sb3_hapi.core.lstdq import LSTDQSystem
+from sb3_hapi.core.policy_iteration import PolicyIterationInfo, policy_iteration
 
 __all__ = ["RIDGE_FACTORS", "VALUE_SLACK", "bounded_policy_iteration", "value_bounds", "values_within_bounds"]
 
@@ -45,7 +46,7 @@ def values_within_bounds(values: np.ndarray, bounds: tuple[float, float], slack:
 
 def bounded_policy_iteration(system: LSTDQSystem, initial_weights: np.ndarray, max_iterations: int, tol: float,
                              ridge: float, bounded: bool = True) -> tuple[np.ndarray, PolicyIterationInfo]:
-    """:func:`~sb3_hapi.core.lstdq.policy_iteration`, redone from ``initial_weights`` with the next factor of
+    """:func:`~sb3_hapi.core.policy_iteration.policy_iteration`, redone from ``initial_weights`` with the next factor of
     :data:`RIDGE_FACTORS` on ``ridge`` while the values at the system's samples leave the :func:`value_bounds` of
     its rewards (``bounded=False``: solved once, the paper's LSPI).
 

@@ -15,7 +15,8 @@ import numpy as np
 
 from sb3_hapi.core.bounds import bounded_policy_iteration
 from sb3_hapi.core.features import AldDictionary, FeatureMap, KernelFeatures, ald_dictionary
-from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo
+from sb3_hapi.core.lstdq import LSTDQSystem
+from sb3_hapi.core.policy_iteration import PolicyIterationInfo
 from sb3_hapi.core.solver import AldKernelSpec, PolicyIterationSolver, QFunction, SampleBatch
 
 __all__ = ["OnlinePolicyIteration"]

@@ -23,7 +23,8 @@ from sb3_hapi.core.bounds import value_bounds
 from sb3_hapi.core.config import Candidate, HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
 from sb3_hapi.core.goal import COST_FORM_GOAL_STEPS, cost_form_goal_reward, terminal_looks_like_failure, with_goal_reward
-from sb3_hapi.core.lstdq import NumericalError, PolicyIterationInfo
+from sb3_hapi.core.lstdq import NumericalError
+from sb3_hapi.core.policy_iteration import PolicyIterationInfo
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, informative, jittered, predicted_steps
 from sb3_hapi.core.solver import FixedFeatureSpec, PolicyIterationSolver, QFunction, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root, flat_tree

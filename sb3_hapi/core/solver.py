@@ -14,7 +14,8 @@ import numpy as np
 from sb3_hapi.core.bounds import bounded_policy_iteration
 from sb3_hapi.core.config import KernelConfig, SolverConfig
 from sb3_hapi.core.features import FeatureMap, ald_dictionary, as_states, feature_dtype, featurise
-from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, q_values
+from sb3_hapi.core.lstdq import LSTDQSystem, q_values
+from sb3_hapi.core.policy_iteration import PolicyIterationInfo
 
 __all__ = [
     "AldKernelSpec",

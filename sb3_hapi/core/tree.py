@@ -29,7 +29,8 @@ import numpy as np
 
 from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, as_states
-from sb3_hapi.core.lstdq import LSTDQSystem, PolicyIterationInfo, q_values
+from sb3_hapi.core.lstdq import LSTDQSystem, q_values
+from sb3_hapi.core.policy_iteration import PolicyIterationInfo
 from sb3_hapi.core.solver import PolicyIterationSolver, QFunction, SampleBatch
 
 __all__ = [
