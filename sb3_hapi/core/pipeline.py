@@ -97,6 +97,14 @@ class StageResult:
         """Add a warning message about the condition ``kind`` (one of :data:`FitWarning`'s kinds)."""
         self.warnings.append(FitWarning(kind, message))
 
+    def merge(self, stage: StageResult) -> None:
+        """Add a later stage's timings (summed), notes, warnings and logger values to these."""
+        for key, seconds in stage.timings.items():
+            self.timings[key] = self.timings.get(key, 0.0) + seconds
+        self.notes += stage.notes
+        self.warnings += stage.warnings
+        self.diagnostics.update(stage.diagnostics)
+
 
 @dataclass
 class CandidateTrees(StageResult):
@@ -141,12 +149,8 @@ class FitResult(StageResult):
     comparison: Comparison | None = None
 
     def merge(self, stage: StageResult) -> None:
-        """Add a stage's timings (summed), notes, warnings and logger values; a :class:`TreeStage` gives the tree."""
-        for key, seconds in stage.timings.items():
-            self.timings[key] = self.timings.get(key, 0.0) + seconds
-        self.notes += stage.notes
-        self.warnings += stage.warnings
-        self.diagnostics.update(stage.diagnostics)
+        """:meth:`StageResult.merge`; a :class:`TreeStage` also gives the tree, the report and the comparison."""
+        super().merge(stage)
         if isinstance(stage, TreeStage):
             self.tree, self.selection_report, self.comparison = stage.tree, stage.report, stage.comparison
 
@@ -307,9 +311,8 @@ def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationS
         progress(f"choosing among {len(trees)} fits: model rollouts", passing=True)
     ranking = _timed(out.timings, "selection_s", lambda: rank_in_model(compared, trees, config, n_actions, horizon,
                                                                          starts))
-    for stage in (fitted, ranking):
-        _add_timings(out.timings, stage.timings)
-        out.notes += stage.notes
+    out.merge(fitted)
+    out.merge(ranking)
     out.report, out.comparison, chosen = ranking.report, Comparison(compared, trees, horizon), ranking.chosen
     if compared is batch:
         out.tree = trees[chosen]
@@ -363,11 +366,6 @@ def one_tree(batch: SampleBatch, solver: PolicyIterationSolver, rng: np.random.G
         progress(f"tree on {len(batch)} samples: {len(out.tree)} nodes (stopped: {out.tree.stop_reason or 'flat'}), "
                  f"{out.tree.nodes[0].q_function.features.n_features} features")
     return out
-
-
-def _add_timings(into: dict[str, float], timings: dict[str, float]) -> None:
-    for key, seconds in timings.items():
-        into[key] = into.get(key, 0.0) + seconds
 
 
 def fit_tree(
@@ -434,10 +432,8 @@ def fit_tree(
     if on_node is not None:
         for node in result.tree.nodes:
             on_node(node)
-    diagnosis = StageResult()
-    result.merge(_timed(diagnosis.timings, "diagnostics_s", lambda: diagnose(
+    result.merge(_timed(result.timings, "diagnostics_s", lambda: diagnose(
         result.tree, batch, solver.ridge, hierarchical=hierarchy is not None, fallback=undecomposable)))
-    result.merge(diagnosis)
     result.timings["total_s"] = time.perf_counter() - start
     return result
 
