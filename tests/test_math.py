@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from sb3_hapi.core import linalg
 from sb3_hapi.core import lstdq as lstdq_module
+from sb3_hapi.core.bounds import DIVERGED_AFTER, bounded_policy_iteration
 from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import (
     KernelFeatures,
@@ -315,6 +316,45 @@ def test_policy_iteration_is_bounded_and_reports() -> None:
     _, info = policy_iteration(system, rng.normal(size=(2, 4)), max_iterations=3)
     assert info.iterations <= 3
     assert info.stop_reason in {"converged", "weights", "cycled", "max_iterations"}
+
+
+class _Diverging:
+    """A stand-in system whose greedy policy never repeats and whose values stay far above the goal reward unless the
+    ridge reaches ``stable_ridge``."""
+
+    gamma = 0.9
+
+    def __init__(self, stable_ridge: float, n: int = 40):
+        self.rewards, self.absorbing = np.r_[-np.ones(n - 1), 100.0], np.r_[np.zeros(n - 1, dtype=bool), True]
+        self.next_actions = np.zeros(n, dtype=np.int64)
+        self.stable_ridge, self.solves = stable_ridge, []  # the ridge of every solve
+
+    def greedy(self, weights: np.ndarray) -> np.ndarray:
+        count = len(self.solves) + 1
+        return (count >> np.arange(len(self.rewards))) & 1
+
+    def set_policy(self, next_actions: np.ndarray) -> int:
+        self.next_actions = np.asarray(next_actions)
+        return 1
+
+    def solve(self, ridge: float) -> np.ndarray:
+        self.solves.append(ridge)
+        value = 1.0 if ridge >= self.stable_ridge else 1e4
+        return np.full((2, 1), value + 1e-3 * len(self.solves))
+
+    def values(self, weights: np.ndarray) -> np.ndarray:
+        return np.full(len(self.rewards), float(weights.max()))
+
+
+@pytest.mark.parametrize(("stable_ridge", "kept_factor", "solves"), [(0.005, 10.0, [10, 30]), (0.05, 100.0, [10, 10, 30])])
+def test_a_diverged_run_goes_on_to_the_next_ridge_after_diverged_after_iterations(
+        stable_ridge: float, kept_factor: float, solves: list[int]) -> None:
+    """Runs whose values leave the bounds at iteration DIVERGED_AFTER stop there; the last factor's run is kept."""
+    system = _Diverging(stable_ridge)
+    _, info = bounded_policy_iteration(system, np.zeros((2, 1)), 30, 1e-9, 1e-3)  # type: ignore[arg-type]
+    ridges = sorted(set(system.solves))
+    assert [system.solves.count(r) for r in ridges] == solves and solves[0] == DIVERGED_AFTER
+    assert info.ridge_factor == kept_factor and info.stop_reason == "max_iterations"
 
 
 def test_combine_policies_first_node_reaching_threshold_acts() -> None:

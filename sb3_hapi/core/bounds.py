@@ -13,12 +13,16 @@ import numpy as np
 from sb3_hapi.core.lstdq import LSTDQSystem
 from sb3_hapi.core.policy_iteration import PolicyIterationInfo, policy_iteration
 
-__all__ = ["RIDGE_FACTORS", "VALUE_SLACK", "bounded_policy_iteration", "value_bounds", "values_within_bounds"]
+__all__ = ["DIVERGED_AFTER", "RIDGE_FACTORS", "VALUE_SLACK", "bounded_policy_iteration", "value_bounds",
+           "values_within_bounds"]
 
 #: Values may leave :func:`value_bounds` by this fraction of the bounds' range before a fit counts as diverged.
 VALUE_SLACK = 0.25
 #: Factors on the ridge tried in turn while a fit's values leave :func:`value_bounds`.
 RIDGE_FACTORS = (1.0, 10.0, 100.0)
+#: A run whose values still leave the bounds after this many policy iterations has diverged: it goes on to the next
+#: ridge factor at once instead of running on to ``max_iterations`` (such runs rarely come back within the bounds).
+DIVERGED_AFTER = 10
 
 
 def value_bounds(rewards: np.ndarray, terminated: np.ndarray, gamma: float) -> tuple[float, float]:
@@ -51,11 +55,20 @@ def bounded_policy_iteration(system: LSTDQSystem, initial_weights: np.ndarray, m
     its rewards (``bounded=False``: solved once, the paper's LSPI).
 
     The info's ``ridge_factor`` says which factor the kept weights were solved with (the last one is kept whatever
-    its values).
+    its values). A run at a factor before the last whose values leave the bounds at iteration :data:`DIVERGED_AFTER`
+    or later is given up there.
     """
     bounds = value_bounds(system.rewards, system.absorbing, system.gamma) if bounded and len(system.rewards) else None
+
+    def diverged(iteration: int, weights: np.ndarray) -> bool:
+        assert bounds is not None
+        return iteration >= DIVERGED_AFTER and not values_within_bounds(system.values(weights), bounds)
+
     for factor in RIDGE_FACTORS if bounds is not None else RIDGE_FACTORS[:1]:
-        weights, info = policy_iteration(system, initial_weights, max_iterations, tol, ridge * factor)
-        if bounds is None or factor == RIDGE_FACTORS[-1] or values_within_bounds(system.values(weights), bounds):
+        last = bounds is None or factor == RIDGE_FACTORS[-1]
+        weights, info = policy_iteration(system, initial_weights, max_iterations, tol, ridge * factor,
+                                         abandon=None if last else diverged)
+        if bounds is None or last or (info.stop_reason != "abandoned"
+                                      and values_within_bounds(system.values(weights), bounds)):
             break
     return weights, dataclasses.replace(info, ridge_factor=factor)

@@ -86,7 +86,8 @@ class SolverConfig:
     bound_values: bool = hyperparameter(True, """An API solve (a tree node, the flat fit, the online estimate) whose
         values leave the range its rewards allow (a return lies between the worst reward forever and the best terminal
         reward, or the best step reward forever; 25% of that range is tolerated) is redone with a 10 x, then 100 x
-        ridge: LSTDQ can diverge on sparse samples. The node's ``info.ridge_factor`` and the logger's
+        ridge: LSTDQ can diverge on sparse samples. A run still outside that range after 10 policy iterations is
+        redone at once rather than run on to ``max_iterations``. The node's ``info.ridge_factor`` and the logger's
         ``hapi/raised_ridge_nodes`` record it, and a warning names the nodes. ``False`` solves once, as the paper
         does.""")
 

@@ -8,6 +8,7 @@ The loop asks a system only for what :class:`PolicyEvaluator` names, so it runs 
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -23,8 +24,8 @@ class PolicyIterationInfo:
     """Why and when policy iteration stopped.
 
     ``stop_reason`` is ``"converged"`` (greedy policy unchanged on the samples), ``"weights"``
-    (relative weight change below ``tol``), ``"cycled"`` (a greedy policy seen before came back)
-    or ``"max_iterations"``.
+    (relative weight change below ``tol``), ``"cycled"`` (a greedy policy seen before came back),
+    ``"max_iterations"``, or ``"abandoned"`` (the caller's ``abandon`` test gave up on the run).
     """
 
     iterations: int
@@ -57,12 +58,14 @@ def policy_iteration(
     max_iterations: int = SolverConfig.max_iterations,
     tol: float = SolverConfig.tol,
     ridge: float = SolverConfig.ridge,
+    abandon: Callable[[int, np.ndarray], bool] | None = None,
 ) -> tuple[np.ndarray, PolicyIterationInfo]:
     """Least-squares policy iteration, eq. (8), from ``initial_weights`` ``(n_actions, k)``.
 
     Each iteration evaluates the greedy policy of the current weights (only samples whose greedy
     next action changed touch the system). Bounded by ``max_iterations``; a repeated policy is
-    reported as cycling.
+    reported as cycling. ``abandon(iteration, weights)``, asked after each evaluation, ends the run early
+    (``"abandoned"``) when it returns True.
 
     :return: final weights and a :class:`PolicyIterationInfo`.
     """
@@ -88,5 +91,8 @@ def policy_iteration(
         weights = new_weights
         if change < tol:
             reason = "weights"
+            break
+        if abandon is not None and abandon(iterations, weights):
+            reason = "abandoned"
             break
     return weights, PolicyIterationInfo(iterations=iterations, stop_reason=reason, weight_change=change)
