@@ -41,6 +41,7 @@ class _Common(TypedDict, total=False):
     sticky_steps: int | None
     collection_episodes: int
     goal_episodes: int | None
+    success_streak: int
     max_collection_steps: int
     collection_policy: str
     tree_refit_freq: int

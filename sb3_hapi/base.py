@@ -105,6 +105,7 @@ class PolicyIterationAlgorithm(CollectingAlgorithm):
     sticky_steps: int | None = CollectionConfig.sticky_steps
     collection_episodes: int = CollectionConfig.collection_episodes
     goal_episodes: int | None = CollectionConfig.goal_episodes
+    success_streak: int = CollectionConfig.success_streak
     max_collection_steps: int = CollectionConfig.max_collection_steps
     collection_policy: str = CollectionConfig.collection_policy
     tree_refit_freq: int = CollectionConfig.tree_refit_freq
@@ -314,8 +315,9 @@ class PolicyIterationAlgorithm(CollectingAlgorithm):
         get the final tree (``on_tree``) and then every callback its ``on_training_end``.
 
         :param total_timesteps: environment steps to collect; ``None`` (default) collects ``collection_episodes``
-            episodes per environment, and more until ``goal_episodes`` of them reached the goal, for at most
-            ``max_collection_steps`` steps. A warning says when the goal was reached too rarely.
+            episodes per environment, and more until ``goal_episodes`` of them reached the goal and then
+            ``success_streak`` greedy probes in a row reached it, for at most ``max_collection_steps`` steps. A
+            warning says when the goal was reached too rarely.
         """
         if self.env is None:
             raise ValueError(f"this model has no environment: pass env= when loading it ({type(self).__name__}.load(path, "
@@ -327,7 +329,8 @@ class PolicyIterationAlgorithm(CollectingAlgorithm):
         if total_timesteps is None:  # goal_episodes=0: exactly collection_episodes episodes, however long
             total_timesteps = self.max_collection_steps if goal_episodes else \
                 self.collection_episodes * self._horizon() * self.n_envs
-            budget = GoalEpisodeBudget(self.collection_episodes, goal_episodes, f"max_collection_steps={total_timesteps}")
+            budget = GoalEpisodeBudget(self.collection_episodes, goal_episodes, f"max_collection_steps={total_timesteps}",
+                                       streak=self.success_streak if goal_episodes else 0)
         else:  # every one of the user's steps is collected, the goal episodes only counted
             total_timesteps = check_integer("total_timesteps", total_timesteps, hint="pass a number of environment steps, "
                                             "or None (the default) to collect collection_episodes episodes")

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from collections import deque
+from typing import Any
+
+import numpy as np
 from stable_baselines3.common.callbacks import (
     BaseCallback,
     CallbackList,
@@ -58,33 +62,69 @@ class TreeRecorder(HAPICallback):
 
 #: ``learn(total_timesteps=...)`` warns when its samples hold fewer goal episodes than this.
 GOALS_TO_RANK = 5
+#: Greedy probes begin only where at least this share of the last collection episodes reached the goal.
+PROBE_GOAL_RATE = 0.5
 
 
 class GoalEpisodeBudget(BaseCallback):
-    """Stops ``learn()`` once ``episodes`` episodes per env ended and ``goal_episodes`` per env ended at the goal
-    (SB3's ``StopTrainingOnMaxEpisodes`` counts every episode, and on a hard task most end at the time limit);
-    ``episodes=None`` only counts them. ``budget`` names the step budget, for :meth:`shortfall`.
+    """Stops ``learn()`` once ``episodes`` episodes per env ended, ``goal_episodes`` per env ended at the goal
+    (SB3's ``StopTrainingOnMaxEpisodes`` counts every episode, and on a hard task most end at the time limit) and the
+    last ``streak`` greedy probes (all envs together) ended at the goal; ``episodes=None`` only counts them.
+    ``budget`` names the step budget, for :meth:`shortfall`.
+
+    Probes begin once the first two are met, if at least :data:`PROBE_GOAL_RATE` of the last ``episodes`` episodes
+    (per env) reached the goal (else collection stops there: where the env's time limit rarely allows the goal, a
+    greedy probe says nothing): then every other episode of each env is a probe, with the model's exploration off.
+    The probes end at the first episode end after they added as many steps as were collected before them.
 
     An episode reached the goal when its last step is terminal and not a time-limit truncation (or, where the env
-    says it, ``info["is_success"]``). The logger records ``collection/goal_episodes`` and ``collection/episodes``.
+    says it, ``info["is_success"]``). The logger records ``collection/goal_episodes``, ``collection/episodes`` and
+    ``collection/probe_streak``.
     """
 
-    def __init__(self, episodes: int | None, goal_episodes: int, budget: str = "the budget", verbose: int = 0):
+    def __init__(self, episodes: int | None, goal_episodes: int, budget: str = "the budget", verbose: int = 0,
+                 streak: int = 0):
         super().__init__(verbose)
-        self.episodes, self.goal_episodes, self.budget = episodes, goal_episodes, budget
-        self.n_goals = self.n_episodes = 0
+        self.episodes, self.goal_episodes, self.budget, self.streak = episodes, goal_episodes, budget, streak
+        self.n_goals = self.n_episodes = self.run = 0  # run: the probes in a row that ended at the goal
+        self.n_probes = 0
+        self.recent: deque[bool] = deque(maxlen=max(episodes or 1, 1))  # the last episodes' outcomes
+        self.probing: bool | None = None  # decided when the episodes and goal episodes are in
+        self.probing_from = 0  # the step at which the probes began
+        self.capped = False  # the probes reached their step cap
 
     def _on_step(self) -> bool:
-        for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
-            if done:
-                self.n_episodes += 1
-                self.n_goals += bool(info.get("is_success", not info.get("TimeLimit.truncated", False)))
-                self.logger.record("collection/goal_episodes", self.n_goals)
-                self.logger.record("collection/episodes", self.n_episodes)
-        if self.episodes is None:
-            return True
         n_envs = self.training_env.num_envs
-        return self.n_episodes < self.episodes * n_envs or self.n_goals < self.goal_episodes * n_envs
+        explore: Any = getattr(self.model, "_explore", None)  # the algorithms' StickyEpsilonGreedy
+        for index, (done, info) in enumerate(zip(self.locals["dones"], self.locals["infos"], strict=True)):
+            if not done:
+                continue
+            self.n_episodes += 1
+            goal = bool(info.get("is_success", not info.get("TimeLimit.truncated", False)))
+            self.n_goals += goal
+            self.logger.record("collection/goal_episodes", self.n_goals)
+            self.logger.record("collection/episodes", self.n_episodes)
+            if self.probing is None:
+                self.recent.append(goal)
+                if self.episodes is None or not self._counted(n_envs):
+                    continue
+                self.probing = bool(self.streak and explore is not None and np.mean(self.recent) >= PROBE_GOAL_RATE)
+                self.probing_from = self.num_timesteps
+            elif self.probing and explore.greedy_only[index]:  # a probe ended: the next episode of this env explores
+                self.n_probes += 1
+                self.run = self.run + 1 if goal else 0
+                self.logger.record("collection/probe_streak", self.run)
+            if self.probing:
+                explore.greedy_only[index] = not explore.greedy_only[index]
+        if self.probing is None:
+            return True
+        # The step cap ends collection at an episode's end, as the streak does.
+        self.capped = self.capped or (self.num_timesteps >= 2 * self.probing_from and any(self.locals["dones"]))
+        return self.probing and self.run < self.streak and not self.capped
+
+    def _counted(self, n_envs: int) -> bool:
+        """Whether the episodes and goal episodes wanted are in."""
+        return self.n_episodes >= (self.episodes or 0) * n_envs and self.n_goals >= self.goal_episodes * n_envs
 
     def shortfall(self) -> str | None:
         """The warning when collection ended with fewer goal episodes than wanted (``goal_episodes`` per env, or

@@ -40,6 +40,13 @@ class CollectionConfig:
         until this many episodes (per environment) reached the goal, so that a task whose first episodes miss the goal
         still gets samples that can rank policies. ``None``: as many as ``collection_episodes``; ``0`` collects exactly
         ``collection_episodes`` episodes (the paper's protocol).""")
+    success_streak: int = hyperparameter(10, """``learn()`` without ``total_timesteps`` also goes on collecting until
+        this many greedy episodes in a row (all environments together) reached the goal, so that it stops once the
+        policy reaches the goal reliably from the env's starts, not at its first goals. Once ``collection_episodes``
+        and ``goal_episodes`` are met, and if at least half of the last ``collection_episodes`` episodes reached the
+        goal (else collection stops there), every other episode of each env is such a probe, run without exploration
+        (its samples are kept); the probes add at most as many steps as were collected before them. ``0`` turns
+        this off.""")
     max_collection_steps: int = hyperparameter(30_000, """The most environment steps (all environments together)
         ``learn()`` collects while it waits for ``goal_episodes``. When it runs out, a warning says how many episodes
         reached the goal and what to raise.""")
@@ -73,6 +80,8 @@ class CollectionConfig:
             _set(self, "goal_episodes", check_integer("goal_episodes", self.goal_episodes, 0, hint="pass a number of "
                                                       "episodes that must reach the goal, e.g. 10, None (as many as "
                                                       "collection_episodes) or 0 (the paper's protocol)"))
+        _set(self, "success_streak", check_integer("success_streak", self.success_streak, 0, hint="pass a number of "
+                                                   "episodes in a row that must reach the goal, e.g. 10, or 0 (off)"))
         _set(self, "max_collection_steps", check_integer("max_collection_steps", self.max_collection_steps,
                                                          hint="pass a number of environment steps, e.g. 30_000"))
         check_choice("collection_policy", self.collection_policy, ("online", "tree"),
@@ -113,6 +122,8 @@ class StickyEpsilonGreedy:
         self.n_actions, self.rate, self.sticky_steps, self.rng = n_actions, rate, sticky_steps, rng
         self.left = np.zeros(n_envs, dtype=np.int64)
         self.action = np.zeros(n_envs, dtype=np.int64)
+        #: Envs whose current episode is greedy (a probe of the policy: no exploration).
+        self.greedy_only = np.zeros(n_envs, dtype=bool)
 
     def reset(self, index: int | None = None) -> None:
         """Drop env ``index``'s held action at its episode's end (``None``: every env's)."""
@@ -126,7 +137,8 @@ class StickyEpsilonGreedy:
         n_envs = len(obs)
         # Without an estimate (nothing informative solved yet) every step explores, with held actions: held random
         # actions travel much further than uniformly random ones (they reach the goal of the 3-D car at all).
-        explore = self.rng.random(n_envs) < self.rate if greedy is not None else np.ones(n_envs, dtype=bool)
+        explore = (self.rng.random(n_envs) < self.rate) & ~self.greedy_only if greedy is not None else \
+            np.ones(n_envs, dtype=bool)
         random_actions = self.rng.integers(0, self.n_actions, n_envs)
         new = explore & (self.left == 0)
         self.action[new] = random_actions[new]

@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3.common.callbacks import BaseCallback
 
 from benchmarks.suite import references as ref
 from benchmarks.suite.envs import register_suite_envs
 from sb3_hapi import HKLSPI, KLSPI, HAPIWarning
+from sb3_hapi.callbacks import GoalEpisodeBudget
 from sb3_hapi.core.bounds import value_bounds, values_within_bounds
 from sb3_hapi.core.goal import cost_form_goal_reward
 from sb3_hapi.evaluation import goal_rollout
@@ -61,12 +65,71 @@ def test_diverged_nodes_are_resolved_with_a_larger_ridge_and_stay_within_the_rew
 
 
 def test_learn_collects_until_enough_episodes_reached_the_goal() -> None:
-    model = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=2, goal_episodes=3, selection=None)
+    model = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=2, goal_episodes=3, success_streak=0,
+                   selection=None)
     model.learn()
     buffer = model.replay_buffer
     assert buffer is not None
     goals = buffer.dones[: buffer.pos] * (1 - buffer.timeouts[: buffer.pos])
     assert goals.sum() == 3 and goals[buffer.pos - 1] == 1  # stopped at the third goal, its transition kept
+
+
+class _ProbeLog(BaseCallback):
+    """Records, at each step, whether the env's episode is a greedy probe and whether a random action is held."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.steps: list[tuple[bool, int]] = []
+
+    def _on_step(self) -> bool:
+        explore: Any = self.model._explore  # type: ignore[attr-defined]
+        self.steps.append((bool(explore.greedy_only[0]), int(explore.left[0])))
+        return True
+
+
+def test_success_streak_collects_until_greedy_probes_reach_the_goal_in_a_row() -> None:
+    """After collection_episodes and goal_episodes, every other episode is a greedy probe; learn() stops at the
+    success_streak-th probe in a row that reached the goal (here before the probes doubled the steps)."""
+    plain = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=4, goal_episodes=4, success_streak=0,
+                   selection=None).learn()
+    model = HKLSPI("MountainCar-HAPI-v0", seed=0, collection_episodes=4, goal_episodes=4, success_streak=3,
+                   selection=None)
+    log = _ProbeLog()
+    model.learn(callback=log)
+    buffer = model.replay_buffer
+    assert buffer is not None and model.num_timesteps > plain.num_timesteps
+    done = buffer.dones[: buffer.pos, 0].astype(bool)
+    goal = done & ~buffer.timeouts[: buffer.pos, 0].astype(bool)
+    ends = np.flatnonzero(done)
+    starts = np.r_[0, ends[:-1] + 1]
+    probe = np.array([log.steps[first][0] for first in starts])  # the flag set when the episode began
+    first_probe = int(np.argmax(probe))
+    assert first_probe >= 4 and goal[ends[:first_probe]].sum() >= 4  # probes begin once 4 episodes reached the goal
+    assert probe[first_probe::2].all() and not probe[first_probe + 1 :: 2].any()  # ... and alternate from there
+    assert goal[ends[probe]][-3:].all() and ends[-1] == buffer.pos - 1 and probe[-1]  # stopped at the third probe
+    for first, last, is_probe in zip(starts, ends, probe, strict=True):
+        if is_probe:  # a probe never holds (nor takes) an exploratory action
+            assert all(left == 0 for _, left in log.steps[first : last + 1])
+
+
+def test_probes_that_never_reach_the_goal_end_once_they_doubled_the_steps() -> None:
+    """A task whose goal the time limit rarely allows never makes the streak: the probes stop at twice the steps."""
+    model: Any = SimpleNamespace(num_timesteps=0, logger=SimpleNamespace(record=lambda *args: None),
+                                 _explore=SimpleNamespace(greedy_only=np.zeros(1, dtype=bool)))
+    model.get_env = lambda: SimpleNamespace(num_envs=1)
+    budget = GoalEpisodeBudget(episodes=2, goal_episodes=1, streak=5)
+    budget.init_callback(model)
+    going, probes = [], []
+    for episode in range(12):
+        model.num_timesteps += 10
+        budget.update_locals({"dones": [True], "infos": [{"TimeLimit.truncated": episode != 1}]})
+        probes.append(bool(model._explore.greedy_only[0]))
+        going.append(budget.on_step())
+        if not going[-1]:
+            break
+    # two episodes (the second reached the goal) by step 20, then probes alternate, and it stops at step 40
+    assert model.num_timesteps == 40 and going == [True, True, True, False] and probes == [False, False, True, False]
+    assert budget.n_probes == 1 and budget.run == 0
 
 
 class _Unreachable(gym.Env):

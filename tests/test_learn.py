@@ -35,14 +35,15 @@ def test_hklspi_reaches_the_goal_for_most_seeds(mountain_car_models) -> None:
     assert sum(r.success for r in rollouts.values()) >= 4
 
 
-def test_default_budget_is_collection_episodes(mountain_car_models) -> None:
+def test_default_budget_is_collection_episodes_then_greedy_probes(mountain_car_models) -> None:
     model = mountain_car_models[0]
-    assert model.collection_episodes == 25 and model._episode_num == 25
-    lengths = [info["l"] for info in model.ep_info_buffer]
+    assert model.collection_episodes == 25 and model.success_streak == 10 and model._episode_num > 25
     buffer = model.replay_buffer
-    assert len(lengths) == 25 and buffer.size() == sum(lengths) == model.num_timesteps
-    assert buffer.dones[: buffer.size(), 0].sum() == 25
-    assert buffer.dones[buffer.size() - 1, 0] == 1.0  # the last transition of the last episode is in
+    assert buffer.size() == model.num_timesteps <= 2 * 30_000
+    ends = np.flatnonzero(buffer.dones[: buffer.size(), 0])
+    assert len(ends) == model._episode_num and buffer.size() - 1 in ends  # whole episodes, the last one's end kept
+    goals = ends[buffer.timeouts[ends, 0] == 0]
+    assert len(goals) >= 25 + 10 or buffer.size() >= 2 * (ends[24] + 1)  # the streak, or the probes' step cap
     assert model.tree is not None and len(model.tree) > 1
 
 
