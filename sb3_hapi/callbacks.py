@@ -88,14 +88,21 @@ class GoalEpisodeBudget(BaseCallback):
         self.episodes, self.goal_episodes, self.budget, self.streak = episodes, goal_episodes, budget, streak
         self.n_goals = self.n_episodes = self.run = 0  # run: the probes in a row that ended at the goal
         self.n_probes = 0
-        self.recent: deque[bool] = deque(maxlen=max(episodes or 1, 1))  # the last episodes' outcomes
+        self.recent: deque[bool] = deque()  # the last episodes' outcomes (all envs), sized at the start
         self.probing: bool | None = None  # decided when the episodes and goal episodes are in
         self.probing_from = 0  # the step at which the probes began
         self.capped = False  # the probes reached their step cap
+        self._explore: Any = None  # the model's StickyEpsilonGreedy, whose greedy_only flags make the probes
+
+    def _init_callback(self) -> None:
+        self.recent = deque(maxlen=max(self.episodes or 1, 1) * self.training_env.num_envs)
+        self._explore = getattr(self.model, "_explore", None)
+        if self._explore is not None:
+            self._explore.greedy_only[:] = False  # a probe an earlier learn() ended in does not carry over
 
     def _on_step(self) -> bool:
         n_envs = self.training_env.num_envs
-        explore: Any = getattr(self.model, "_explore", None)  # the algorithms' StickyEpsilonGreedy
+        explore = self._explore
         for index, (done, info) in enumerate(zip(self.locals["dones"], self.locals["infos"], strict=True)):
             if not done:
                 continue
@@ -124,7 +131,8 @@ class GoalEpisodeBudget(BaseCallback):
 
     def _counted(self, n_envs: int) -> bool:
         """Whether the episodes and goal episodes wanted are in."""
-        return self.n_episodes >= (self.episodes or 0) * n_envs and self.n_goals >= self.goal_episodes * n_envs
+        assert self.episodes is not None
+        return self.n_episodes >= self.episodes * n_envs and self.n_goals >= self.goal_episodes * n_envs
 
     def shortfall(self) -> str | None:
         """The warning when collection ended with fewer goal episodes than wanted (``goal_episodes`` per env, or

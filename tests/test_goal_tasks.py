@@ -118,7 +118,9 @@ def test_probes_that_never_reach_the_goal_end_once_they_doubled_the_steps() -> N
                                  _explore=SimpleNamespace(greedy_only=np.zeros(1, dtype=bool)))
     model.get_env = lambda: SimpleNamespace(num_envs=1)
     budget = GoalEpisodeBudget(episodes=2, goal_episodes=1, streak=5)
+    model._explore.greedy_only[0] = True  # left by an earlier learn() that ended in a probe
     budget.init_callback(model)
+    assert not model._explore.greedy_only[0] and budget.recent.maxlen == 2
     going, probes = [], []
     for episode in range(12):
         model.num_timesteps += 10
