@@ -32,7 +32,7 @@ MAX_SEED = 2**32 - 1
 
 
 class _Common(TypedDict, total=False):
-    gamma: float
+    gamma: float | str
     ridge: float
     max_iterations: int
     tol: float

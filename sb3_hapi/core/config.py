@@ -75,7 +75,12 @@ def config_fields(config_class: type) -> tuple[str, ...]:
 class SolverConfig:
     """Policy iteration over LSTDQ (eq. 8): discount, relative ridge, iteration cap and weight tolerance."""
 
-    gamma: float = hyperparameter(0.9, "Discount factor (the paper: 0.9).")
+    gamma: float | str = hyperparameter(0.9, """Discount factor (the paper: 0.9). ``"auto"`` takes it from the
+        horizon of the samples at every solve (the online estimate's and the final fit's): ``0.01 ** (1 / H)`` within
+        ``[0.9, 0.97]``, ``H`` the median steps of the collected episodes that reached the goal, so that a goal ``H``
+        steps away keeps 1% of its reward (:func:`~sb3_hapi.core.horizon.horizon_gamma`); 0.9 while no episode
+        reached the goal, and where the goals lie within about 45 steps. ``hapi/gamma`` logs the final fit's
+        discount.""")
     ridge: float = hyperparameter(1e-3, """Relative ridge of every LSTDQ solve: ``ridge * mean(diag(Phi^T Phi))`` is
         added to the diagonal. A solve that still gives non-finite weights raises
         :class:`~sb3_hapi.core.lstdq.NumericalError`.""")
@@ -92,8 +97,9 @@ class SolverConfig:
         does.""")
 
     def __post_init__(self) -> None:
-        _set(self, "gamma", check_real("gamma", self.gamma, 0.0, 1.0, hint="pass a discount factor such as gamma=0.9 "
-                                       "(the paper's)"))
+        if self.gamma != "auto":
+            _set(self, "gamma", check_real("gamma", self.gamma, 0.0, 1.0, hint="pass a discount factor such as "
+                                           "gamma=0.9 (the paper's), or 'auto' (from the samples' horizon)"))
         _set(self, "ridge", check_real("ridge", self.ridge, 0.0, closed_low=True,
                                        hint="pass a small relative ridge such as ridge=1e-3 (in YAML: 1.0e-3)"))
         _set(self, "max_iterations", check_integer("max_iterations", self.max_iterations,
@@ -106,9 +112,11 @@ class SolverConfig:
 
     def solver(self, feature_spec: FeatureSpec, n_actions: int) -> PolicyIterationSolver:
         """The API solver with these settings over ``feature_spec``."""
+        from sb3_hapi.core.horizon import MIN_AUTO_GAMMA
         from sb3_hapi.core.solver import PolicyIterationSolver
-        return PolicyIterationSolver(feature_spec, n_actions, self.gamma, self.ridge, self.max_iterations, self.tol,
-                         bound_values=self.bound_values)
+        auto = self.gamma == "auto"
+        return PolicyIterationSolver(feature_spec, n_actions, MIN_AUTO_GAMMA if auto else float(self.gamma), self.ridge,
+                                     self.max_iterations, self.tol, bound_values=self.bound_values, auto_gamma=auto)
 
 
 @dataclass(frozen=True)

@@ -173,7 +173,7 @@ class PolicyIterationSolver:
 
     :param feature_spec: how the state features are built.
     :param n_actions: number of discrete actions.
-    :param gamma: discount factor.
+    :param gamma: discount factor (the paper's 0.9 by default).
     :param ridge: relative ridge of the LSTDQ solve.
     :param max_iterations: cap on policy iterations.
     :param tol: relative weight-change tolerance.
@@ -182,6 +182,9 @@ class PolicyIterationSolver:
     :param bound_values: redo a solve whose values leave what its rewards allow with a larger ridge
         (:func:`~sb3_hapi.core.bounds.bounded_policy_iteration`); ``False`` solves once (the paper's LSPI), as the
         torch backend always does.
+    :param auto_gamma: ``gamma="auto"``: the fits that take their discount from the batch's horizon
+        (:func:`~sb3_hapi.core.pipeline.fit_goal_task`, the online estimate) replace ``gamma`` with
+        :func:`~sb3_hapi.core.horizon.horizon_gamma`; ``solve`` itself uses ``gamma``.
 
     The defaults are the configs' (:class:`~sb3_hapi.core.config.SolverConfig`,
     :class:`~sb3_hapi.core.config.KernelConfig`).
@@ -189,13 +192,14 @@ class PolicyIterationSolver:
 
     feature_spec: FeatureSpec
     n_actions: int
-    gamma: float = SolverConfig.gamma
+    gamma: float = 0.9
     ridge: float = SolverConfig.ridge
     max_iterations: int = SolverConfig.max_iterations
     tol: float = SolverConfig.tol
     backend: str = "numpy"
     device: str = "cpu"
     bound_values: bool = SolverConfig.bound_values
+    auto_gamma: bool = False
 
     def solve(
         self,

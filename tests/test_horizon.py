@@ -1,0 +1,109 @@
+"""``gamma="auto"``: the discount from the collected episodes' steps to the goal (sb3_hapi.core.horizon)."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from sb3_hapi import HKLSPI, KLSPI, HAPIWarning
+from sb3_hapi.core.horizon import GOAL_SHARE, MAX_AUTO_GAMMA, MIN_AUTO_GAMMA, goal_episode_lengths, horizon_gamma
+from sb3_hapi.core.online import OnlinePolicyIteration
+from sb3_hapi.core.solver import SampleBatch
+
+
+def episode(start: float, steps: int, goal: bool) -> list[tuple[float, float, bool]]:
+    """``(x, x', terminated)`` rows of a 1-D walk of ``steps`` steps of 0.01 from ``start``."""
+    xs = start + 0.01 * np.arange(steps + 1)
+    return [(xs[i], xs[i + 1], goal and i == steps - 1) for i in range(steps)]
+
+
+def batch_of(rows: list[tuple[float, float, bool]]) -> SampleBatch:
+    x, x2, done = (np.asarray(c) for c in zip(*rows, strict=True))
+    return SampleBatch.from_arrays(x[:, None], np.zeros(len(x), dtype=np.int64), -np.ones(len(x)), x2[:, None], done)
+
+
+def test_goal_episode_lengths_follow_each_episode_to_its_goal_also_when_envs_interleave() -> None:
+    first, second, cut = episode(0.0, 3, True), episode(1.0, 5, True), episode(2.0, 4, False)  # cut: truncated
+    assert list(goal_episode_lengths(batch_of(first + cut + second))) == [3, 5]
+    interleaved = [row for pair in zip(second, first + cut[:2], strict=True) for row in pair]
+    assert sorted(goal_episode_lengths(batch_of(interleaved))) == [3, 5]
+    # two episodes from the same start state, one sample after the other (a fixed start, as MountainCar-HAPI's)
+    assert list(goal_episode_lengths(batch_of(episode(0.0, 4, True) + [(0.0, 0.5, False), (0.5, 0.6, True)]))) == [4, 2]
+
+
+def test_without_episodes_or_goals_there_is_no_horizon_and_the_paper_discount() -> None:
+    states = np.array([0.0, 1.0, 2.0, 1.0, 0.0, 2.0])  # one-step samples of a cycle: every state is a successor
+    chain = SampleBatch.from_arrays(states[:, None], np.zeros(6, dtype=np.int64), np.zeros(6), np.roll(states, -1)[:, None],
+                                    np.array([False] * 5 + [True]))
+    assert len(goal_episode_lengths(chain)) == 0 and horizon_gamma(chain) == MIN_AUTO_GAMMA
+    assert len(goal_episode_lengths(batch_of(episode(0.0, 30, False)))) == 0
+
+
+@pytest.mark.parametrize("steps, expected", [(10, MIN_AUTO_GAMMA), (100, GOAL_SHARE ** (1 / 100)), (1000, MAX_AUTO_GAMMA)])
+def test_horizon_gamma_keeps_one_percent_of_the_goal_at_the_median_steps(steps: int, expected: float) -> None:
+    rows = episode(0.0, steps, True) + episode(100.0, steps // 2, True) + episode(200.0, 2 * steps, True)
+    assert horizon_gamma(batch_of(rows)) == pytest.approx(expected)
+    assert MIN_AUTO_GAMMA <= expected <= MAX_AUTO_GAMMA
+
+
+def test_auto_gamma_fits_with_the_horizon_and_an_explicit_gamma_is_kept() -> None:
+    rows = [row for k in range(12) for row in episode(10.0 * k, 150, True)]
+    batch = batch_of(rows)
+    expected = horizon_gamma(batch)
+    assert expected == pytest.approx(GOAL_SHARE ** (1 / 150))
+    import gymnasium as gym
+
+    env = gym.make("MountainCar-HAPI-v0")
+    obs = np.c_[batch.obs * 0.01 - 1.0, np.zeros(len(batch))]
+    nxt = np.c_[batch.next_obs * 0.01 - 1.0, np.zeros(len(batch))]
+    data = SampleBatch.from_arrays(obs, np.arange(len(batch)) % 2, np.where(batch.terminated, 1.0, 0.0), nxt,
+                                   batch.terminated)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HAPIWarning)
+        auto = KLSPI(env, seed=0, gamma="auto")
+        auto.fit_batch(data)
+        fixed = KLSPI(env, seed=0)  # the default: the paper's 0.9
+        fixed.fit_batch(data)
+    assert auto.gamma == "auto" and auto.last_fit is not None and fixed.last_fit is not None
+    assert auto.last_fit.diagnostics["hapi/gamma"] == pytest.approx(expected)
+    assert fixed.last_fit.diagnostics["hapi/gamma"] == 0.9
+
+
+def test_the_online_estimate_solves_with_the_horizon_of_its_samples() -> None:
+    env_model = KLSPI("MountainCar-HAPI-v0", seed=0, gamma="auto")
+    online = OnlinePolicyIteration(env_model.solver, np.random.default_rng(0))
+    rows = [row for k in range(6) for row in episode(0.1 * k, 120, True)]
+    batch = batch_of(rows)
+    obs = np.c_[batch.obs * 0.005 - 1.0, np.zeros(len(batch))]
+    nxt = np.c_[batch.next_obs * 0.005 - 1.0, np.zeros(len(batch))]
+    online.add(SampleBatch.from_arrays(obs, np.arange(len(batch)) % 2, np.where(batch.terminated, 1.0, 0.0), nxt,
+                                       batch.terminated))
+    assert online.solve() is not None and online.system is not None
+    assert online.system.gamma == pytest.approx(GOAL_SHARE ** (1 / 120))
+
+
+def test_gamma_accepts_auto_or_a_discount_and_names_both() -> None:
+    with pytest.raises(TypeError, match=r"gamma must be a real number, got str.*'auto'"):
+        HKLSPI("MountainCar-HAPI-v0", gamma="long")
+    assert HKLSPI("MountainCar-HAPI-v0", gamma="auto").gamma == "auto" and HKLSPI("MountainCar-HAPI-v0").gamma == 0.9
+
+
+def test_a_collecting_tree_is_refitted_at_the_horizon_of_its_batch(monkeypatch: pytest.MonkeyPatch) -> None:
+    from sb3_hapi import rollouts
+
+    seen: list[tuple[float, float]] = []
+
+    def recording(batch: SampleBatch, solver: object, *args: object, **kwargs: object) -> object:
+        seen.append((solver.gamma, horizon_gamma(batch)))  # type: ignore[attr-defined]
+        return original(batch, solver, *args, **kwargs)
+
+    original = rollouts.decompose
+    monkeypatch.setattr(rollouts, "decompose", recording)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HAPIWarning)
+        HKLSPI("MountainCar-HAPI-v0", seed=0, gamma="auto", collection_policy="tree", tree_refit_freq=200,
+               selection=None).learn(total_timesteps=4000)
+    assert seen and all(used == horizon for used, horizon in seen)
+    assert any(used > MIN_AUTO_GAMMA for used, _ in seen)  # the refits ran at the batch's horizon, not at 0.9
