@@ -7,7 +7,6 @@ stored before the callbacks run (``collect_rollouts``), and the estimate re-solv
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from contextlib import AbstractContextManager, nullcontext
 from typing import Any, ClassVar
@@ -27,7 +26,6 @@ from sb3_hapi.buffers import newest_rows
 from sb3_hapi.collection import OnlineCollection, StickyEpsilonGreedy
 from sb3_hapi.core import streams
 from sb3_hapi.core.config import HierarchyConfig
-from sb3_hapi.core.horizon import horizon_gamma
 from sb3_hapi.core.solver import PolicyIterationSolver, SampleBatch
 from sb3_hapi.core.tree import DecompositionTree, decompose
 from sb3_hapi.core.validation import warn_at_caller
@@ -185,10 +183,7 @@ class CollectingAlgorithm(OffPolicyAlgorithm):
             if self.collection_policy == "tree" and self.hierarchical:
                 def refit(batch: SampleBatch) -> DecompositionTree:
                     assert self.hierarchy is not None
-                    solver = self.solver  # gamma="auto": the collecting tree takes the batch's horizon too
-                    if solver.auto_gamma:
-                        solver = dataclasses.replace(solver, gamma=horizon_gamma(batch), auto_gamma=False)
-                    return decompose(batch, solver, self._fit_rng, self.hierarchy)
+                    return decompose(batch, self.solver, self._fit_rng, self.hierarchy)
             self._collector = OnlineCollection(self.solver, streams.online(self._rng_seed), self.resolve_growth,
                                                refit, self.tree_refit_freq)
         for key, value in self._collector.update(self._new_samples(), self.num_timesteps).items():

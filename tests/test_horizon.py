@@ -9,7 +9,6 @@ import pytest
 
 from sb3_hapi import HKLSPI, KLSPI, HAPIWarning
 from sb3_hapi.core.horizon import GOAL_SHARE, MAX_AUTO_GAMMA, MIN_AUTO_GAMMA, goal_episode_lengths, horizon_gamma
-from sb3_hapi.core.online import OnlinePolicyIteration
 from sb3_hapi.core.solver import SampleBatch
 
 
@@ -71,39 +70,22 @@ def test_auto_gamma_fits_with_the_horizon_and_an_explicit_gamma_is_kept() -> Non
     assert fixed.last_fit.diagnostics["hapi/gamma"] == 0.9
 
 
-def test_the_online_estimate_solves_with_the_horizon_of_its_samples() -> None:
-    env_model = KLSPI("MountainCar-HAPI-v0", seed=0, gamma="auto")
-    online = OnlinePolicyIteration(env_model.solver, np.random.default_rng(0))
-    rows = [row for k in range(6) for row in episode(0.1 * k, 120, True)]
-    batch = batch_of(rows)
-    obs = np.c_[batch.obs * 0.005 - 1.0, np.zeros(len(batch))]
-    nxt = np.c_[batch.next_obs * 0.005 - 1.0, np.zeros(len(batch))]
-    online.add(SampleBatch.from_arrays(obs, np.arange(len(batch)) % 2, np.where(batch.terminated, 1.0, 0.0), nxt,
-                                       batch.terminated))
-    assert online.solve() is not None and online.system is not None
-    assert online.system.gamma == pytest.approx(GOAL_SHARE ** (1 / 120))
+def test_auto_gamma_collects_the_same_samples_and_keeps_the_paper_discount_as_a_candidate() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HAPIWarning)
+        auto = HKLSPI("MountainCar-HAPI-v0", seed=0, gamma="auto").learn(total_timesteps=3000)
+        paper = HKLSPI("MountainCar-HAPI-v0", seed=0).learn(total_timesteps=3000)
+    rows = auto.replay_buffer.pos
+    assert rows == paper.replay_buffer.pos == 3000
+    np.testing.assert_array_equal(auto.replay_buffer.observations[:rows], paper.replay_buffer.observations[:rows])
+    assert auto.last_fit is not None and auto.selection_report is not None and paper.selection_report is not None
+    gamma = auto.last_fit.diagnostics["hapi/gamma"]
+    assert gamma > MIN_AUTO_GAMMA  # the car's goal episodes are long
+    # the model's candidates at the horizon's discount, then the paper's, then the flat fit
+    assert [row["gamma"] for row in auto.selection_report] == [None] * (len(paper.selection_report) - 1) + [0.9, None]
 
 
 def test_gamma_accepts_auto_or_a_discount_and_names_both() -> None:
     with pytest.raises(TypeError, match=r"gamma must be a real number, got str.*'auto'"):
         HKLSPI("MountainCar-HAPI-v0", gamma="long")
     assert HKLSPI("MountainCar-HAPI-v0", gamma="auto").gamma == "auto" and HKLSPI("MountainCar-HAPI-v0").gamma == 0.9
-
-
-def test_a_collecting_tree_is_refitted_at_the_horizon_of_its_batch(monkeypatch: pytest.MonkeyPatch) -> None:
-    from sb3_hapi import rollouts
-
-    seen: list[tuple[float, float]] = []
-
-    def recording(batch: SampleBatch, solver: object, *args: object, **kwargs: object) -> object:
-        seen.append((solver.gamma, horizon_gamma(batch)))  # type: ignore[attr-defined]
-        return original(batch, solver, *args, **kwargs)
-
-    original = rollouts.decompose
-    monkeypatch.setattr(rollouts, "decompose", recording)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", HAPIWarning)
-        HKLSPI("MountainCar-HAPI-v0", seed=0, gamma="auto", collection_policy="tree", tree_refit_freq=200,
-               selection=None).learn(total_timesteps=4000)
-    assert seen and all(used == horizon for used, horizon in seen)
-    assert any(used > MIN_AUTO_GAMMA for used, _ in seen)  # the refits ran at the batch's horizon, not at 0.9

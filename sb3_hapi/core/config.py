@@ -75,11 +75,12 @@ def config_fields(config_class: type) -> tuple[str, ...]:
 class SolverConfig:
     """Policy iteration over LSTDQ (eq. 8): discount, relative ridge, iteration cap and weight tolerance."""
 
-    gamma: float | str = hyperparameter(0.9, """Discount factor (the paper: 0.9). ``"auto"`` takes it from the
-        horizon of the samples at every solve (the online estimate's and the final fit's): ``0.01 ** (1 / H)`` within
-        ``[0.9, 0.97]``, ``H`` the median steps of the collected episodes that reached the goal, so that a goal ``H``
-        steps away keeps 1% of its reward (:func:`~sb3_hapi.core.horizon.horizon_gamma`); 0.9 while no episode
-        reached the goal, and where the goals lie within about 45 steps. ``hapi/gamma`` logs the final fit's
+    gamma: float | str = hyperparameter(0.9, """Discount factor (the paper: 0.9). ``"auto"`` fits the final tree
+        with the discount the samples' horizon implies: ``0.01 ** (1 / H)`` within ``[0.9, 0.97]``, ``H`` the median
+        steps of the collected episodes that reached the goal, so that a goal ``H`` steps away keeps 1% of its reward
+        (:func:`~sb3_hapi.core.horizon.horizon_gamma`; 0.9 where no episode reached the goal, or where the goals lie
+        within about 45 steps). The model-based choice then also fits the paper's 0.9 as a candidate. Collection (the
+        online estimate) keeps 0.9, so the samples are those of ``gamma=0.9``. ``hapi/gamma`` logs the fit's
         discount.""")
     ridge: float = hyperparameter(1e-3, """Relative ridge of every LSTDQ solve: ``ridge * mean(diag(Phi^T Phi))`` is
         added to the diagonal. A solve that still gives non-finite weights raises

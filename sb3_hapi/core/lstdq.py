@@ -428,10 +428,6 @@ class LSTDQSystem:
         self.next_actions[:] = next_actions
         return int(changed.size)
 
-    def set_gamma(self, gamma: float) -> None:  # the blocks do not depend on gamma; a factorisation does
-        if float(gamma) != self.gamma:
-            self.gamma, self._factored = float(gamma), None
-
     def matrix(self) -> np.ndarray:
         """The dense ``A = Phi^T (Phi - gamma Phi')``, ``(n_actions * k, n_actions * k)``."""
         self._sync()

@@ -15,7 +15,6 @@ import numpy as np
 
 from sb3_hapi.core.bounds import bounded_policy_iteration
 from sb3_hapi.core.features import AldDictionary, FeatureMap, KernelFeatures, ald_dictionary
-from sb3_hapi.core.horizon import horizon_gamma
 from sb3_hapi.core.lstdq import LSTDQSystem
 from sb3_hapi.core.policy_iteration import PolicyIterationInfo
 from sb3_hapi.core.solver import AldKernelSpec, PolicyIterationSolver, QFunction, SampleBatch
@@ -110,9 +109,6 @@ class OnlinePolicyIteration:
                 self.system.add_samples(features, new.actions, new.rewards, next_features, absorbing=new.terminated)
         if self.system is None or self.feature_map is None:
             return None
-        if self.solver.auto_gamma:
-            assert self.batch is not None
-            self.system.set_gamma(horizon_gamma(self.batch))
         shape = (self.solver.n_actions, self.feature_map.n_features)
         if self.weights is None:
             self.weights = self.rng.standard_normal(shape)

@@ -23,7 +23,7 @@ from sb3_hapi.core.bounds import value_bounds
 from sb3_hapi.core.config import Candidate, HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
 from sb3_hapi.core.goal import COST_FORM_GOAL_STEPS, cost_form_goal_reward, terminal_looks_like_failure, with_goal_reward
-from sb3_hapi.core.horizon import horizon_gamma
+from sb3_hapi.core.horizon import MIN_AUTO_GAMMA, horizon_gamma
 from sb3_hapi.core.lstdq import NumericalError
 from sb3_hapi.core.policy_iteration import PolicyIterationInfo
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, informative, jittered, predicted_steps
@@ -443,7 +443,8 @@ def fit_goal_task(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: 
                   rng: np.random.Generator, **options: Any) -> FitResult:
     """:func:`fit_tree` on ``batch`` in goal form: a cost-form batch first gets its goal reward
     (:func:`~sb3_hapi.core.goal.cost_form_goal_reward`), and a solver with ``auto_gamma`` its discount from the
-    batch's horizon (:func:`~sb3_hapi.core.horizon.horizon_gamma`). The result's notes and diagnostics
+    batch's horizon (:func:`~sb3_hapi.core.horizon.horizon_gamma`), with the paper's 0.9 as one more candidate of
+    the model-based choice where that discount is longer. The result's notes and diagnostics
     (``hapi/gamma``, ``hapi/goal_reward``, ``hapi/raised_ridge_nodes``) and warnings say what was done, also where a
     node's values left what the rewards allow and it was re-solved with a larger ridge (``solver.bound_values``).
 
@@ -457,6 +458,9 @@ def fit_goal_task(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: 
             gamma = solver.gamma
             options = {**options, "width_solver": lambda scale: replace(width_solver(scale), gamma=gamma,
                                                                          auto_gamma=False)}
+        if hierarchy is not None and hierarchy.selection == "model" and solver.gamma > MIN_AUTO_GAMMA:
+            # the paper's discount stays a candidate: where the model can rank the trees, it may keep it
+            hierarchy = replace(hierarchy, candidates=(*hierarchy.candidates, (hierarchy.beta, 1.0, MIN_AUTO_GAMMA)))
     result, extra = fit_tree(batch, solver, hierarchy, rng, **options), StageResult()
     extra.diagnostics["hapi/gamma"] = solver.gamma
     raised = {i: node.info.ridge_factor for i, node in enumerate(result.tree.nodes) if node.info.ridge_factor != 1.0}

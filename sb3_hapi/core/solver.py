@@ -182,9 +182,9 @@ class PolicyIterationSolver:
     :param bound_values: redo a solve whose values leave what its rewards allow with a larger ridge
         (:func:`~sb3_hapi.core.bounds.bounded_policy_iteration`); ``False`` solves once (the paper's LSPI), as the
         torch backend always does.
-    :param auto_gamma: ``gamma="auto"``: the fits that take their discount from the batch's horizon
-        (:func:`~sb3_hapi.core.pipeline.fit_goal_task`, the online estimate) replace ``gamma`` with
-        :func:`~sb3_hapi.core.horizon.horizon_gamma`; ``solve`` itself uses ``gamma``.
+    :param auto_gamma: ``gamma="auto"``: the final fit (:func:`~sb3_hapi.core.pipeline.fit_goal_task`) replaces
+        ``gamma`` with :func:`~sb3_hapi.core.horizon.horizon_gamma` of its batch; ``solve`` itself, and so the online
+        estimate, uses ``gamma``.
 
     The defaults are the configs' (:class:`~sb3_hapi.core.config.SolverConfig`,
     :class:`~sb3_hapi.core.config.KernelConfig`).
