@@ -19,8 +19,11 @@ from sb3_hapi.core.validation import check_choice, check_integer, check_real
 if TYPE_CHECKING:  # the solver module takes its defaults from these configs
     from sb3_hapi.core.solver import FeatureSpec, PolicyIterationSolver
 
-__all__ = ["Candidate", "HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig", "config_fields",
-           "hyperparameter"]
+__all__ = ["PAPER_GAMMA", "Candidate", "HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig",
+           "config_fields", "hyperparameter"]
+
+#: The paper's discount factor.
+PAPER_GAMMA = 0.9
 
 #: Default Gaussian width per state dimension as a fraction of the observation range in up to 2 dimensions:
 #: (0.2, 0.014) on mountain car. See :func:`default_width_fraction` for more dimensions.
@@ -75,7 +78,7 @@ def config_fields(config_class: type) -> tuple[str, ...]:
 class SolverConfig:
     """Policy iteration over LSTDQ (eq. 8): discount, relative ridge, iteration cap and weight tolerance."""
 
-    gamma: float | str = hyperparameter(0.9, """Discount factor (the paper: 0.9). ``"auto"`` fits the final tree
+    gamma: float | str = hyperparameter(PAPER_GAMMA, """Discount factor (the paper: 0.9). ``"auto"`` fits the final tree
         with the discount the samples' horizon implies: ``0.01 ** (1 / H)`` within ``[0.9, 0.97]``, ``H`` the median
         steps of the collected episodes that reached the goal, so that a goal ``H`` steps away keeps 1% of its reward
         (:func:`~sb3_hapi.core.horizon.horizon_gamma`; 0.9 where no episode reached the goal, or where the goals lie
@@ -113,10 +116,9 @@ class SolverConfig:
 
     def solver(self, feature_spec: FeatureSpec, n_actions: int) -> PolicyIterationSolver:
         """The API solver with these settings over ``feature_spec``."""
-        from sb3_hapi.core.horizon import MIN_AUTO_GAMMA
         from sb3_hapi.core.solver import PolicyIterationSolver
         auto = self.gamma == "auto"
-        return PolicyIterationSolver(feature_spec, n_actions, MIN_AUTO_GAMMA if auto else float(self.gamma), self.ridge,
+        return PolicyIterationSolver(feature_spec, n_actions, PAPER_GAMMA if auto else float(self.gamma), self.ridge,
                                      self.max_iterations, self.tol, bound_values=self.bound_values, auto_gamma=auto)
 
 

@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from sb3_hapi.core.config import PAPER_GAMMA
 from sb3_hapi.core.selection import row_ids
 from sb3_hapi.core.solver import SampleBatch
 
 __all__ = ["GOAL_SHARE", "MAX_AUTO_GAMMA", "MIN_AUTO_GAMMA", "goal_episode_lengths", "horizon_gamma"]
 
 #: ``gamma="auto"`` never goes below the paper's discount.
-MIN_AUTO_GAMMA = 0.9
+MIN_AUTO_GAMMA = PAPER_GAMMA
 #: ... nor above this one: LSTDQ's error grows like ``1 / (1 - gamma)``.
 MAX_AUTO_GAMMA = 0.97
 #: The share of the goal reward that a start at the typical number of steps from the goal keeps after discounting:
@@ -51,7 +52,6 @@ def goal_episode_lengths(batch: SampleBatch) -> np.ndarray:
         current = np.where(walking, nxt, current)
         steps += walking
     return steps[batch.terminated[current] & ~walking]
-
 
 
 def horizon_gamma(batch: SampleBatch, low: float = MIN_AUTO_GAMMA, high: float = MAX_AUTO_GAMMA) -> float:

@@ -20,10 +20,10 @@ import numpy as np
 
 from sb3_hapi.core import streams
 from sb3_hapi.core.bounds import value_bounds
-from sb3_hapi.core.config import Candidate, HierarchyConfig
+from sb3_hapi.core.config import PAPER_GAMMA, Candidate, HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
 from sb3_hapi.core.goal import COST_FORM_GOAL_STEPS, cost_form_goal_reward, terminal_looks_like_failure, with_goal_reward
-from sb3_hapi.core.horizon import MIN_AUTO_GAMMA, horizon_gamma
+from sb3_hapi.core.horizon import horizon_gamma
 from sb3_hapi.core.lstdq import NumericalError
 from sb3_hapi.core.policy_iteration import PolicyIterationInfo
 from sb3_hapi.core.selection import TransitionModel, choose, episode_starts, informative, jittered, predicted_steps
@@ -31,8 +31,8 @@ from sb3_hapi.core.solver import FixedFeatureSpec, PolicyIterationSolver, QFunct
 from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, fit_root, flat_tree
 
 __all__ = ["SELECTION_HORIZON", "CandidateTrees", "Comparison", "FitProgress", "FitResult", "FitWarning",
-           "NoTerminalSamples", "Ranking", "StageResult", "TreeStage", "diagnose", "fit_and_choose", "fit_candidates",
-           "fit_goal_task", "fit_tree", "flat_fit", "one_tree", "rank_in_model"]
+           "NoTerminalSamples", "Ranking", "StageResult", "TreeStage", "at_horizon", "diagnose", "fit_and_choose",
+           "fit_candidates", "fit_goal_task", "fit_tree", "flat_fit", "one_tree", "rank_in_model"]
 
 
 class FitProgress(Protocol):
@@ -369,6 +369,28 @@ def one_tree(batch: SampleBatch, solver: PolicyIterationSolver, rng: np.random.G
     return out
 
 
+def at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: HierarchyConfig | None,
+               width_solver: Callable[[float], PolicyIterationSolver] | None) -> tuple[
+                   PolicyIterationSolver, HierarchyConfig | None, Callable[[float], PolicyIterationSolver] | None]:
+    """A fit's solver, hierarchy and width solver with ``solver.auto_gamma`` (``gamma="auto"``): every solver at the
+    discount of ``batch``'s horizon (:func:`~sb3_hapi.core.horizon.horizon_gamma`), and, where that is longer than
+    the paper's, the paper's discount as one more candidate of the model-based choice. Otherwise they are returned
+    as they are."""
+    if not solver.auto_gamma:
+        return solver, hierarchy, width_solver
+    gamma = horizon_gamma(batch)
+    solver = replace(solver, gamma=gamma, auto_gamma=False)
+    scaled = width_solver
+
+    def width_solver_at_horizon(scale: float) -> PolicyIterationSolver:
+        assert scaled is not None
+        return replace(scaled(scale), gamma=gamma, auto_gamma=False)
+
+    if hierarchy is not None and hierarchy.selection == "model" and gamma > PAPER_GAMMA:
+        hierarchy = replace(hierarchy, candidates=(*hierarchy.candidates, (hierarchy.beta, 1.0, PAPER_GAMMA)))
+    return solver, hierarchy, None if scaled is None else width_solver_at_horizon
+
+
 def fit_tree(
     batch: SampleBatch,
     solver: PolicyIterationSolver,
@@ -385,7 +407,8 @@ def fit_tree(
     """Fit the final tree on ``batch``: HAPI's decomposition when ``hierarchy`` is given, else one flat API fit.
 
     The stages (:func:`flat_fit`, :func:`one_tree` or :func:`fit_and_choose`, then :func:`diagnose`) return what
-    they report; :meth:`FitResult.merge` gathers it.
+    they report; :meth:`FitResult.merge` gathers it. A solver with ``auto_gamma`` fits at the batch's horizon
+    (:func:`at_horizon`); ``hapi/gamma`` records the discount of the fit.
 
     :param width_solver: the solver of a candidate whose kernel widths are scaled by a factor (model-based choice).
     :param seed: seeds the generators of the candidates after the first (the first draws from ``rng``).
@@ -398,7 +421,9 @@ def fit_tree(
     start = time.perf_counter()
     if len(batch) == 0:
         raise ValueError("no samples to fit: collect some (learn) or pass a non-empty replay buffer")
+    solver, hierarchy, width_solver = at_horizon(batch, solver, hierarchy, width_solver)
     result = FitResult()
+    result.diagnostics["hapi/gamma"] = solver.gamma
     undecomposable = hierarchy is not None and isinstance(hierarchy.terminal_reward, str) and not batch.terminated.any()
     if undecomposable and not flat_fallback:
         raise NoTerminalSamples(
@@ -442,9 +467,7 @@ def fit_tree(
 def fit_goal_task(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: HierarchyConfig | None,
                   rng: np.random.Generator, **options: Any) -> FitResult:
     """:func:`fit_tree` on ``batch`` in goal form: a cost-form batch first gets its goal reward
-    (:func:`~sb3_hapi.core.goal.cost_form_goal_reward`), and a solver with ``auto_gamma`` its discount from the
-    batch's horizon (:func:`~sb3_hapi.core.horizon.horizon_gamma`), with the paper's 0.9 as one more candidate of
-    the model-based choice where that discount is longer. The result's notes and diagnostics
+    (:func:`~sb3_hapi.core.goal.cost_form_goal_reward`). The result's notes and diagnostics
     (``hapi/gamma``, ``hapi/goal_reward``, ``hapi/raised_ridge_nodes``) and warnings say what was done, also where a
     node's values left what the rewards allow and it was re-solved with a larger ridge (``solver.bound_values``).
 
@@ -452,21 +475,11 @@ def fit_goal_task(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: 
     """
     goal_reward = cost_form_goal_reward(batch.rewards, batch.terminated)
     batch = with_goal_reward(batch, goal_reward)
-    if solver.auto_gamma:  # gamma="auto": every solver of this fit (the candidates' too) takes the batch's horizon
-        solver = replace(solver, gamma=horizon_gamma(batch), auto_gamma=False)
-        if (width_solver := options.get("width_solver")) is not None:
-            gamma = solver.gamma
-            options = {**options, "width_solver": lambda scale: replace(width_solver(scale), gamma=gamma,
-                                                                         auto_gamma=False)}
-        if hierarchy is not None and hierarchy.selection == "model" and solver.gamma > MIN_AUTO_GAMMA:
-            # the paper's discount stays a candidate: where the model can rank the trees, it may keep it
-            hierarchy = replace(hierarchy, candidates=(*hierarchy.candidates, (hierarchy.beta, 1.0, MIN_AUTO_GAMMA)))
     result, extra = fit_tree(batch, solver, hierarchy, rng, **options), StageResult()
-    extra.diagnostics["hapi/gamma"] = solver.gamma
     raised = {i: node.info.ridge_factor for i, node in enumerate(result.tree.nodes) if node.info.ridge_factor != 1.0}
     extra.diagnostics["hapi/raised_ridge_nodes"] = len(raised)
     if raised:
-        low, high = value_bounds(batch.rewards, batch.terminated, solver.gamma)
+        low, high = value_bounds(batch.rewards, batch.terminated, float(result.diagnostics["hapi/gamma"]))
         nodes = ", ".join(f"node {i}: {factor:g} x" for i, factor in raised.items())
         extra.warn("raised_ridge",
             f"the values of some nodes left the range the rewards allow, [{low:.4g}, {high:.4g}] (LSTDQ diverged on "

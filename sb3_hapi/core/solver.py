@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from sb3_hapi.core.bounds import bounded_policy_iteration
-from sb3_hapi.core.config import KernelConfig, SolverConfig
+from sb3_hapi.core.config import PAPER_GAMMA, KernelConfig, SolverConfig
 from sb3_hapi.core.features import FeatureMap, ald_dictionary, as_states, feature_dtype, featurise
 from sb3_hapi.core.lstdq import LSTDQSystem, q_values
 from sb3_hapi.core.policy_iteration import PolicyIterationInfo
@@ -182,7 +182,7 @@ class PolicyIterationSolver:
     :param bound_values: redo a solve whose values leave what its rewards allow with a larger ridge
         (:func:`~sb3_hapi.core.bounds.bounded_policy_iteration`); ``False`` solves once (the paper's LSPI), as the
         torch backend always does.
-    :param auto_gamma: ``gamma="auto"``: the final fit (:func:`~sb3_hapi.core.pipeline.fit_goal_task`) replaces
+    :param auto_gamma: ``gamma="auto"``: the final fit (:func:`~sb3_hapi.core.pipeline.at_horizon`) replaces
         ``gamma`` with :func:`~sb3_hapi.core.horizon.horizon_gamma` of its batch; ``solve`` itself, and so the online
         estimate, uses ``gamma``.
 
@@ -192,7 +192,7 @@ class PolicyIterationSolver:
 
     feature_spec: FeatureSpec
     n_actions: int
-    gamma: float = 0.9
+    gamma: float = PAPER_GAMMA
     ridge: float = SolverConfig.ridge
     max_iterations: int = SolverConfig.max_iterations
     tol: float = SolverConfig.tol
