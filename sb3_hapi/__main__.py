@@ -46,6 +46,10 @@ def main(argv: list[str] | None = None) -> None:
         mean = "n/a" if c["predicted_steps"] is None else f"{c['predicted_steps']:.1f}"
         label = (f"flat ({flat_name} on the same samples)" if c.get("flat")
                  else candidate_label((c["beta"], c["width_scale"], c.get("gamma"))))
+        if c.get("horizon_refit"):  # gamma="auto" where the model could rank none of the candidates above
+            print(f"candidate {i}: the first candidate refitted at the horizon's discount ({label}) nodes={c['nodes']}"
+                  f"{'  <- kept' if c['chosen'] else ''}")
+            continue
         print(f"candidate {i}: {label} nodes={c['nodes']} predicted steps: "
               f"from the start {first}{'' if c['first_start_exact'] else ' (at least)'}, over the displaced "
               f"starts {mean}{'' if c['exact'] else ' (at least)'}, failures {c['predicted_failures']}"

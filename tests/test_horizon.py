@@ -1,4 +1,5 @@
-"""``gamma="auto"``: the discount from the collected episodes' steps to the goal (sb3_hapi.core.horizon)."""
+"""The discount from the collected episodes' steps to the goal (sb3_hapi.core.horizon): ``gamma="horizon"``, and
+``gamma="auto"`` (the default), which refits at it only where the model-based choice cannot rank its candidates."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 from sb3_hapi import HKLSPI, KLSPI, HAPIWarning
+from sb3_hapi.core import selection
 from sb3_hapi.core.horizon import GOAL_SHARE, MAX_AUTO_GAMMA, MIN_AUTO_GAMMA, goal_episode_lengths, horizon_gamma
 from sb3_hapi.core.solver import SampleBatch
 
@@ -47,7 +49,7 @@ def test_horizon_gamma_keeps_one_percent_of_the_goal_at_the_median_steps(steps: 
     assert MIN_AUTO_GAMMA <= expected <= MAX_AUTO_GAMMA
 
 
-def test_auto_gamma_fits_with_the_horizon_and_an_explicit_gamma_is_kept() -> None:
+def test_horizon_gamma_fits_with_the_horizon_and_an_explicit_gamma_is_kept() -> None:
     rows = [row for k in range(12) for row in episode(10.0 * k, 150, True)]
     batch = batch_of(rows)
     expected = horizon_gamma(batch)
@@ -61,31 +63,72 @@ def test_auto_gamma_fits_with_the_horizon_and_an_explicit_gamma_is_kept() -> Non
                                    batch.terminated)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", HAPIWarning)
-        auto = KLSPI(env, seed=0, gamma="auto")
-        auto.fit_batch(data)
-        fixed = KLSPI(env, seed=0)  # the default: the paper's 0.9
+        horizon = KLSPI(env, seed=0, gamma="horizon")
+        horizon.fit_batch(data)
+        fixed = KLSPI(env, seed=0, gamma=0.9)
         fixed.fit_batch(data)
-    assert auto.gamma == "auto" and auto.last_fit is not None and fixed.last_fit is not None
-    assert auto.last_fit.diagnostics["hapi/gamma"] == pytest.approx(expected)
+        default = KLSPI(env, seed=0)  # "auto": a flat fit has no model-based choice, so the paper's 0.9
+        default.fit_batch(data)
+    assert horizon.gamma == "horizon" and horizon.last_fit is not None and fixed.last_fit is not None
+    assert horizon.last_fit.diagnostics["hapi/gamma"] == pytest.approx(expected)
     assert fixed.last_fit.diagnostics["hapi/gamma"] == 0.9
+    assert default.gamma == "auto" and default.last_fit is not None and default.last_fit.diagnostics["hapi/gamma"] == 0.9
 
 
-def test_auto_gamma_collects_the_same_samples_and_keeps_the_paper_discount_as_a_candidate() -> None:
+@pytest.fixture(scope="module")
+def car_runs() -> dict[str, HKLSPI]:
+    """``learn(total_timesteps=3000)`` on MountainCar-HAPI-v0 with ``gamma`` "horizon", 0.9 and the default."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", HAPIWarning)
-        auto = HKLSPI("MountainCar-HAPI-v0", seed=0, gamma="auto").learn(total_timesteps=3000)
-        paper = HKLSPI("MountainCar-HAPI-v0", seed=0).learn(total_timesteps=3000)
-    rows = auto.replay_buffer.pos
+        return {str(g): HKLSPI("MountainCar-HAPI-v0", seed=0, **({} if g is None else {"gamma": g})).learn(3000)
+                for g in ("horizon", 0.9, None)}
+
+
+def test_horizon_gamma_collects_the_same_samples_and_keeps_the_paper_discount_as_a_candidate(
+        car_runs: dict[str, HKLSPI]) -> None:
+    horizon, paper = car_runs["horizon"], car_runs["0.9"]
+    rows = horizon.replay_buffer.pos
     assert rows == paper.replay_buffer.pos == 3000
-    np.testing.assert_array_equal(auto.replay_buffer.observations[:rows], paper.replay_buffer.observations[:rows])
-    assert auto.last_fit is not None and auto.selection_report is not None and paper.selection_report is not None
-    gamma = auto.last_fit.diagnostics["hapi/gamma"]
+    np.testing.assert_array_equal(horizon.replay_buffer.observations[:rows], paper.replay_buffer.observations[:rows])
+    assert horizon.last_fit is not None and horizon.selection_report is not None and paper.selection_report is not None
+    gamma = horizon.last_fit.diagnostics["hapi/gamma"]
     assert gamma > MIN_AUTO_GAMMA  # the car's goal episodes are long
     # the model's candidates at the horizon's discount, then the paper's, then the flat fit
-    assert [row["gamma"] for row in auto.selection_report] == [None] * (len(paper.selection_report) - 1) + [0.9, None]
+    assert [row["gamma"] for row in horizon.selection_report] == [None] * (len(paper.selection_report) - 1) + [0.9, None]
 
 
-def test_gamma_accepts_auto_or_a_discount_and_names_both() -> None:
-    with pytest.raises(TypeError, match=r"gamma must be a real number, got str.*'auto'"):
+def test_auto_gamma_is_the_paper_discount_where_the_model_ranks_the_candidates(car_runs: dict[str, HKLSPI]) -> None:
+    auto, paper = car_runs["None"], car_runs["0.9"]
+    assert auto.gamma == "auto" and auto.last_fit is not None and paper.last_fit is not None
+    assert auto.selection_report == paper.selection_report and auto.selection_report is not None
+    assert auto.selection_report[0]["informative_model"] and auto.last_fit.diagnostics["hapi/gamma"] == 0.9
+    obs = auto.replay_buffer.observations[:3000, 0]
+    np.testing.assert_array_equal(auto.tree.predict(obs), paper.tree.predict(obs))
+
+
+def test_auto_gamma_refits_the_first_candidate_at_the_horizon_where_the_model_cannot_rank(
+        car_runs: dict[str, HKLSPI], monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(selection, "UNINFORMATIVE_FAILURES", -1.0)  # no model ranks: every candidate "fails"
+    buffer = car_runs["0.9"].replay_buffer
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HAPIWarning)
+        auto, horizon = HKLSPI("MountainCar-HAPI-v0", seed=0), HKLSPI("MountainCar-HAPI-v0", seed=0, gamma="horizon")
+        auto.fit(buffer)
+        horizon.fit(buffer)
+    assert auto.last_fit is not None and auto.selection_report is not None and horizon.last_fit is not None
+    kept = [row for row in auto.selection_report if row["chosen"]]
+    assert len(kept) == 1 and kept[0] is auto.selection_report[-1] and kept[0]["horizon_refit"]
+    gamma = auto.last_fit.diagnostics["hapi/gamma"]
+    assert gamma == horizon.last_fit.diagnostics["hapi/gamma"] > MIN_AUTO_GAMMA and kept[0]["gamma"] == gamma
+    assert any("refitted at the horizon's" in note for note in auto.last_fit.notes)
+    # the tree "horizon" keeps when its model cannot rank either: its first candidate, at the same discount
+    assert horizon.selection_report is not None and horizon.selection_report[0]["chosen"]
+    obs = buffer.observations[:3000, 0]
+    np.testing.assert_array_equal(auto.tree.predict(obs), horizon.tree.predict(obs))
+
+
+def test_gamma_accepts_a_rule_or_a_discount_and_names_them() -> None:
+    with pytest.raises(TypeError, match=r"gamma must be a real number, got str.*'auto'.*'horizon'"):
         HKLSPI("MountainCar-HAPI-v0", gamma="long")
-    assert HKLSPI("MountainCar-HAPI-v0", gamma="auto").gamma == "auto" and HKLSPI("MountainCar-HAPI-v0").gamma == 0.9
+    assert HKLSPI("MountainCar-HAPI-v0", gamma="horizon").gamma == "horizon"
+    assert HKLSPI("MountainCar-HAPI-v0").gamma == "auto" and HKLSPI("MountainCar-HAPI-v0", gamma=0.9).gamma == 0.9

@@ -46,7 +46,7 @@ def test_constructor_forms(algo) -> None:
 @pytest.mark.parametrize("algo", [LSPI, KLSPI, HLSPI, HKLSPI])
 def test_help_lists_every_hyperparameter_with_its_default(algo) -> None:
     parameters = inspect.signature(algo).parameters
-    assert parameters["gamma"].default == 0.9 and parameters["exploration_rate"].default == 0.1
+    assert parameters["gamma"].default == "auto" and parameters["exploration_rate"].default == 0.1
     assert ("beta" in parameters) == algo.hierarchical
     assert ("kernel_widths" in parameters) == (algo in (KLSPI, HKLSPI))
     assert "kwargs" not in parameters

@@ -19,11 +19,13 @@ from sb3_hapi.core.validation import check_choice, check_integer, check_real
 if TYPE_CHECKING:  # the solver module takes its defaults from these configs
     from sb3_hapi.core.solver import FeatureSpec, PolicyIterationSolver
 
-__all__ = ["PAPER_GAMMA", "Candidate", "HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig",
+__all__ = ["GAMMA_RULES", "PAPER_GAMMA", "Candidate", "HierarchyConfig", "KernelConfig", "PolynomialConfig", "SolverConfig",
            "config_fields", "hyperparameter"]
 
 #: The paper's discount factor.
 PAPER_GAMMA = 0.9
+#: The ``gamma`` values that name a rule instead of a discount (:class:`SolverConfig`).
+GAMMA_RULES = ("auto", "horizon")
 
 #: Default Gaussian width per state dimension as a fraction of the observation range in up to 2 dimensions:
 #: (0.2, 0.014) on mountain car. See :func:`default_width_fraction` for more dimensions.
@@ -78,13 +80,15 @@ def config_fields(config_class: type) -> tuple[str, ...]:
 class SolverConfig:
     """Policy iteration over LSTDQ (eq. 8): discount, relative ridge, iteration cap and weight tolerance."""
 
-    gamma: float | str = hyperparameter(PAPER_GAMMA, """Discount factor (the paper: 0.9). ``"auto"`` fits the final tree
-        with the discount the samples' horizon implies: ``0.01 ** (1 / H)`` within ``[0.9, 0.97]``, ``H`` the median
-        steps of the collected episodes that reached the goal, so that a goal ``H`` steps away keeps 1% of its reward
-        (:func:`~sb3_hapi.core.horizon.horizon_gamma`; 0.9 where no episode reached the goal, or where the goals lie
-        within about 45 steps). The model-based choice then also fits the paper's 0.9 as a candidate. Collection (the
-        online estimate) keeps 0.9, so the samples are those of ``gamma=0.9``. ``hapi/gamma`` logs the fit's
-        discount.""")
+    gamma: float | str = hyperparameter("auto", """Discount factor. ``"auto"`` (the default) is the paper's 0.9, except
+        where the model-based choice (HLSPI, HKLSPI) finds that every candidate fails from most of the collected starts
+        in its model of the samples: the discount is then too short for the task, and the final tree is the first
+        candidate refitted at the discount of the samples' horizon, ``0.01 ** (1 / H)`` within ``[0.9, 0.97]``, ``H``
+        the median steps of the collected episodes that reached the goal (a goal ``H`` steps away keeps 1% of its
+        reward; :func:`~sb3_hapi.core.horizon.horizon_gamma`). A flat algorithm (LSPI, KLSPI) has no model-based
+        choice and fits at 0.9. ``"horizon"`` fits every candidate at the horizon's discount, with the paper's 0.9 as
+        one more candidate; a float is that discount everywhere. Collection (the online estimate) uses 0.9 unless a
+        float is given. ``hapi/gamma`` logs the fit's discount.""")
     ridge: float = hyperparameter(1e-3, """Relative ridge of every LSTDQ solve: ``ridge * mean(diag(Phi^T Phi))`` is
         added to the diagonal. A solve that still gives non-finite weights raises
         :class:`~sb3_hapi.core.lstdq.NumericalError`.""")
@@ -101,9 +105,9 @@ class SolverConfig:
         does.""")
 
     def __post_init__(self) -> None:
-        if self.gamma != "auto":
+        if not (isinstance(self.gamma, str) and self.gamma in GAMMA_RULES):
             _set(self, "gamma", check_real("gamma", self.gamma, 0.0, 1.0, hint="pass a discount factor such as "
-                                           "gamma=0.9 (the paper's), or 'auto' (from the samples' horizon)"))
+                                           "gamma=0.9 (the paper's), 'auto' (the default) or 'horizon'"))
         _set(self, "ridge", check_real("ridge", self.ridge, 0.0, closed_low=True,
                                        hint="pass a small relative ridge such as ridge=1e-3 (in YAML: 1.0e-3)"))
         _set(self, "max_iterations", check_integer("max_iterations", self.max_iterations,
@@ -117,9 +121,9 @@ class SolverConfig:
     def solver(self, feature_spec: FeatureSpec, n_actions: int) -> PolicyIterationSolver:
         """The API solver with these settings over ``feature_spec``."""
         from sb3_hapi.core.solver import PolicyIterationSolver
-        auto = self.gamma == "auto"
-        return PolicyIterationSolver(feature_spec, n_actions, PAPER_GAMMA if auto else float(self.gamma), self.ridge,
-                                     self.max_iterations, self.tol, bound_values=self.bound_values, auto_gamma=auto)
+        rule = self.gamma if isinstance(self.gamma, str) else None
+        return PolicyIterationSolver(feature_spec, n_actions, PAPER_GAMMA if rule else float(self.gamma), self.ridge,
+                                     self.max_iterations, self.tol, bound_values=self.bound_values, gamma_rule=rule)
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ messages in :attr:`FitResult.warnings`, for the caller to warn with.
 
 from __future__ import annotations
 
+import copy
 import os
 import threading
 import time
@@ -32,7 +33,7 @@ from sb3_hapi.core.tree import DecompositionTree, RootFit, TreeNode, decompose, 
 
 __all__ = ["SELECTION_HORIZON", "CandidateTrees", "Comparison", "FitProgress", "FitResult", "FitWarning",
            "NoTerminalSamples", "Ranking", "StageResult", "TreeStage", "at_horizon", "diagnose", "fit_and_choose",
-           "fit_candidates", "fit_goal_task", "fit_tree", "flat_fit", "one_tree", "rank_in_model"]
+           "fit_candidates", "refit_at_horizon", "fit_goal_task", "fit_tree", "flat_fit", "one_tree", "rank_in_model"]
 
 
 class FitProgress(Protocol):
@@ -372,23 +373,61 @@ def one_tree(batch: SampleBatch, solver: PolicyIterationSolver, rng: np.random.G
 def at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: HierarchyConfig | None,
                width_solver: Callable[[float], PolicyIterationSolver] | None) -> tuple[
                    PolicyIterationSolver, HierarchyConfig | None, Callable[[float], PolicyIterationSolver] | None]:
-    """A fit's solver, hierarchy and width solver with ``solver.auto_gamma`` (``gamma="auto"``): every solver at the
-    discount of ``batch``'s horizon (:func:`~sb3_hapi.core.horizon.horizon_gamma`), and, where that is longer than
-    the paper's, the paper's discount as one more candidate of the model-based choice. Otherwise they are returned
-    as they are."""
-    if not solver.auto_gamma:
+    """A fit's solver, hierarchy and width solver with ``gamma="horizon"``: every solver at the discount of
+    ``batch``'s horizon (:func:`~sb3_hapi.core.horizon.horizon_gamma`), and, where that is longer than the paper's,
+    the paper's discount as one more candidate of the model-based choice. Otherwise they are returned as they are."""
+    if solver.gamma_rule != "horizon":
         return solver, hierarchy, width_solver
     gamma = horizon_gamma(batch)
-    solver = replace(solver, gamma=gamma, auto_gamma=False)
+    solver = replace(solver, gamma=gamma, gamma_rule=None)
     scaled = width_solver
 
     def width_solver_at_horizon(scale: float) -> PolicyIterationSolver:
         assert scaled is not None
-        return replace(scaled(scale), gamma=gamma, auto_gamma=False)
+        return replace(scaled(scale), gamma=gamma, gamma_rule=None)
 
     if hierarchy is not None and hierarchy.selection == "model" and gamma > PAPER_GAMMA:
         hierarchy = replace(hierarchy, candidates=(*hierarchy.candidates, (hierarchy.beta, 1.0, PAPER_GAMMA)))
     return solver, hierarchy, None if scaled is None else width_solver_at_horizon
+
+
+def refit_at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: HierarchyConfig,
+                     width_solver: Callable[[float], PolicyIterationSolver] | None, chosen: FitResult,
+                     rng: np.random.Generator, progress: FitProgress | None = None) -> TreeStage | None:
+    """``gamma="auto"``: where the model-based choice of ``chosen`` could not rank its candidates (every one fails
+    from most starts in the model, :func:`~sb3_hapi.core.selection.informative`), the first candidate refitted on
+    ``batch`` at the discount of the batch's horizon (:func:`~sb3_hapi.core.horizon.horizon_gamma`), with the
+    features (ALD dictionary) of its compared fit and from ``rng`` (the generator the first candidate drew from).
+
+    ``None`` where the model could rank the candidates, the horizon's discount is not longer than ``solver``'s, or
+    the first candidate sets its own discount. The stage's report and comparison are ``chosen``'s with the refitted
+    tree added last (timed as ``horizon_s``).
+    """
+    report, comparison = chosen.selection_report, chosen.comparison
+    beta, scale, own_gamma = hierarchy.candidates[0]
+    if not report or comparison is None or report[0]["informative_model"] or own_gamma is not None:
+        return None
+    gamma = horizon_gamma(batch)
+    if gamma <= solver.gamma:
+        return None
+    if progress is not None:
+        progress(f"every candidate fails from most starts in the model: refitting at the horizon's gamma={gamma:.3f}",
+                 passing=True)
+    features = comparison.trees[0].nodes[0].q_function.features
+    refit = replace(candidate_solver(solver, scale, None, width_solver), gamma=gamma, gamma_rule=None,
+                    feature_spec=FixedFeatureSpec(features))
+    out = TreeStage()
+    out.tree = _timed(out.timings, "horizon_s", lambda: decompose(batch, refit, rng, hierarchy, beta))
+    out.report = [{**row, "chosen": False} for row in report] + [{
+        "beta": beta, "width_scale": scale, "gamma": gamma, "flat": False, "nodes": len(out.tree), "chosen": True,
+        "informative_model": False, "horizon_refit": True, "predicted_failures": None, "exact": False,
+        "predicted_steps": None, "first_start_steps": None, "first_start_exact": False}]
+    out.comparison = Comparison(comparison.batch, [*comparison.trees, out.tree], comparison.horizon)
+    out.diagnostics["hapi/gamma"] = gamma
+    out.notes.append(f"every candidate failed from most starts in the model of the samples at gamma={solver.gamma:g}, "
+                     f"a discount too short for goals this far: the first candidate was refitted at the horizon's "
+                     f"gamma={gamma:.3f} (gamma='auto')")
+    return out
 
 
 def fit_tree(
@@ -407,8 +446,9 @@ def fit_tree(
     """Fit the final tree on ``batch``: HAPI's decomposition when ``hierarchy`` is given, else one flat API fit.
 
     The stages (:func:`flat_fit`, :func:`one_tree` or :func:`fit_and_choose`, then :func:`diagnose`) return what
-    they report; :meth:`FitResult.merge` gathers it. A solver with ``auto_gamma`` fits at the batch's horizon
-    (:func:`at_horizon`); ``hapi/gamma`` records the discount of the fit.
+    they report; :meth:`FitResult.merge` gathers it. A solver with ``gamma_rule="horizon"`` fits at the batch's
+    horizon (:func:`at_horizon`); with ``gamma_rule="auto"`` a model-based choice that cannot rank its candidates is
+    followed by :func:`refit_at_horizon`. ``hapi/gamma`` records the discount of the fit.
 
     :param width_solver: the solver of a candidate whose kernel widths are scaled by a factor (model-based choice).
     :param seed: seeds the generators of the candidates after the first (the first draws from ``rng``).
@@ -422,6 +462,7 @@ def fit_tree(
     if len(batch) == 0:
         raise ValueError("no samples to fit: collect some (learn) or pass a non-empty replay buffer")
     solver, hierarchy, width_solver = at_horizon(batch, solver, hierarchy, width_solver)
+    first_rng = copy.deepcopy(rng) if solver.gamma_rule == "auto" else None  # what the first candidate draws from
     result = FitResult()
     result.diagnostics["hapi/gamma"] = solver.gamma
     undecomposable = hierarchy is not None and isinstance(hierarchy.terminal_reward, str) and not batch.terminated.any()
@@ -448,11 +489,15 @@ def fit_tree(
         if progress is not None:
             progress(f"fitting {len(hierarchy.candidates)} candidate trees and the flat fit on {len(batch)} samples")
         result.merge(fit_and_choose(batch, solvers, hierarchy, rng, starts, seed, horizon, progress))
+        at_long_horizon = None if first_rng is None else \
+            refit_at_horizon(batch, solver, hierarchy, width_solver, result, first_rng, progress)
+        if at_long_horizon is not None:
+            result.merge(at_long_horizon)
         kept = next(c for c in result.selection_report or [] if c["chosen"])
         label = "the flat fit" if kept["flat"] else candidate_label((kept["beta"], kept["width_scale"], kept["gamma"]))
+        failures = "not ranked" if kept["predicted_failures"] is None else f"{kept['predicted_failures']} predicted failures"
         if progress is not None:
-            progress(f"kept {label}: {len(result.tree)} nodes (stopped: {result.tree.stop_reason or 'flat'}), "
-                     f"{kept['predicted_failures']} predicted failures")
+            progress(f"kept {label}: {len(result.tree)} nodes (stopped: {result.tree.stop_reason or 'flat'}), {failures}")
     else:  # one tree, or nothing to choose between (no start or goal to count steps between)
         result.merge(one_tree(batch, solver, rng, hierarchy, progress))
     if on_node is not None:

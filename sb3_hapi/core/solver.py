@@ -182,9 +182,10 @@ class PolicyIterationSolver:
     :param bound_values: redo a solve whose values leave what its rewards allow with a larger ridge
         (:func:`~sb3_hapi.core.bounds.bounded_policy_iteration`); ``False`` solves once (the paper's LSPI), as the
         torch backend always does.
-    :param auto_gamma: ``gamma="auto"``: the final fit (:func:`~sb3_hapi.core.pipeline.at_horizon`) replaces
-        ``gamma`` with :func:`~sb3_hapi.core.horizon.horizon_gamma` of its batch; ``solve`` itself, and so the online
-        estimate, uses ``gamma``.
+    :param gamma_rule: ``"auto"`` or ``"horizon"`` (the ``gamma`` hyperparameter): how the final fit
+        (:func:`~sb3_hapi.core.pipeline.fit_tree`) may replace ``gamma`` with the discount of its batch's horizon
+        (:func:`~sb3_hapi.core.horizon.horizon_gamma`); ``None``: it keeps ``gamma``. ``solve`` itself, and so the
+        online estimate, uses ``gamma``.
 
     The defaults are the configs' (:class:`~sb3_hapi.core.config.SolverConfig`,
     :class:`~sb3_hapi.core.config.KernelConfig`).
@@ -199,7 +200,7 @@ class PolicyIterationSolver:
     backend: str = "numpy"
     device: str = "cpu"
     bound_values: bool = SolverConfig.bound_values
-    auto_gamma: bool = False
+    gamma_rule: str | None = None
 
     def solve(
         self,
