@@ -207,6 +207,22 @@ def test_the_suite_runs_what_ifs_beside_the_defaults(tmp_path) -> None:  # type:
     assert 'HKLSPI(env, seed=s, **{"gamma": 0.97, "selection": null}).learn()' in out.read_text()
 
 
+def test_the_suite_tables_quality_against_budgets(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from benchmarks.suite import budgets
+    from benchmarks.suite.__main__ import main
+
+    files = []
+    for budget in (1500, 3000):
+        files.append(tmp_path / f"b{budget}.jsonl")
+        main(["--quick", "--tasks", "point2d", "--starts", "2", "--budget", str(budget), "--records", str(files[-1]),
+              "--out", str(tmp_path / f"b{budget}.md"), "--workers", "1"])
+    out = tmp_path / "budgets.md"
+    budgets.main([*map(str, files), "--out", str(out)])
+    rows = [line for line in out.read_text().splitlines() if line.startswith("| point2d |")]
+    assert [row.split(" | ")[2:4] for row in rows] == [["1,500", "1,500"], ["3,000", "3,000"]]
+    assert "| split | 1,500 | 3,000 |" in out.read_text()
+
+
 def test_the_mountain_car_grid_optima_are_the_searched_ones() -> None:
     """sb3_hapi's known per-start optima come from benchmarks/suite/optima.py (one start checked here)."""
     from benchmarks.suite.optima import RESOLUTIONS, mountain_car_optima
