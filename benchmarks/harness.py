@@ -31,7 +31,7 @@ import numpy as np
 from hapi_envs import register_envs
 from sb3_hapi import HKLSPI, KLSPI, GoalReward, HierarchyConfig, batch_from_buffer
 from sb3_hapi.core.config import config_fields
-from sb3_hapi.core.pipeline import Comparison
+from sb3_hapi.core.stages import Comparison
 from sb3_hapi.core.tree import DecompositionTree
 from sb3_hapi.experiments.compare import load_config, make_eval_env
 from sb3_hapi.experiments.configs import config_dir

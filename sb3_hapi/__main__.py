@@ -11,7 +11,7 @@ import time
 
 from hapi_envs import ENV_IDS
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI
-from sb3_hapi.core.pipeline import candidate_label
+from sb3_hapi.core.choice import candidate_label
 from sb3_hapi.evaluation import goal_rollout
 from sb3_hapi.save_util import check_writable
 

@@ -44,8 +44,9 @@ from sb3_hapi.callbacks import (
 from sb3_hapi.collection import DEFAULT_STICKY_STEPS, CollectionConfig, OnlineCollection, StickyEpsilonGreedy
 from sb3_hapi.core import streams
 from sb3_hapi.core.config import HierarchyConfig, KernelConfig, SolverConfig, config_fields
-from sb3_hapi.core.pipeline import SELECTION_HORIZON, FitResult, fit_goal_task
+from sb3_hapi.core.pipeline import SELECTION_HORIZON, fit_goal_task
 from sb3_hapi.core.solver import FeatureSpec, PolicyIterationSolver, SampleBatch
+from sb3_hapi.core.stages import FitResult
 from sb3_hapi.core.tree import DecompositionTree
 from sb3_hapi.core.validation import check_integer, warn_at_caller
 from sb3_hapi.env_util import (

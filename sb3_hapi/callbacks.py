@@ -17,7 +17,7 @@ from stable_baselines3.common.callbacks import (
 )
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_hapi.core.pipeline import FitProgress, FitResult
+from sb3_hapi.core.stages import FitProgress, FitResult
 from sb3_hapi.core.tree import DecompositionTree, TreeNode
 
 __all__ = ["FitProgressBar", "GoalEpisodeBudget", "HAPICallback", "RefreshForSB3Tools", "TrainingEndAfterFit",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from stable_baselines3.common.logger import Logger
 
-from sb3_hapi.core.pipeline import FitResult
+from sb3_hapi.core.stages import FitResult
 
 __all__ = ["record_fit"]
 

@@ -220,13 +220,14 @@ def test_row_ids_are_numpy_unique_inverse() -> None:
 def test_large_batches_compare_candidates_on_a_subsample(monkeypatch: pytest.MonkeyPatch) -> None:
     """Above SELECTION_MAX_SAMPLES the candidates are compared on a subsample and the chosen one refitted on all."""
     import sb3_hapi.core.pipeline as pipeline
+    from sb3_hapi.core import choice
 
     model = HKLSPI(MC, seed=1, collection_episodes=3)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model.learn()
     batch = batch_from_buffer(model.replay_buffer)
-    monkeypatch.setattr(pipeline, "SELECTION_MAX_SAMPLES", len(batch) // 2)
+    monkeypatch.setattr(choice, "SELECTION_MAX_SAMPLES", len(batch) // 2)
     result = pipeline.fit_tree(batch, model.solver, model.hierarchy, np.random.default_rng(0), width_solver=model._solver,
                                seed=1, horizon=1000)
     assert result.selection_report is not None and "refit_s" in result.timings
@@ -235,7 +236,7 @@ def test_large_batches_compare_candidates_on_a_subsample(monkeypatch: pytest.Mon
         assert len(result.tree) == 1 and result.tree.nodes[0].n_samples == len(batch)
         return
     beta, scale, gamma = model.hierarchy.candidates[chosen]
-    solver = pipeline.candidate_solver(model.solver, scale, gamma, model._solver)
+    solver = choice.candidate_solver(model.solver, scale, gamma, model._solver)
     # the refit keeps the compared fit's dictionary (an ALD pass over a random half of the batch), not its own
     dictionary = result.tree.nodes[0].q_function.features
     rows = np.sort(np.random.default_rng([1, 6]).choice(len(batch), len(batch) // 2, replace=False))  # the compared ones
@@ -251,7 +252,7 @@ def test_large_batches_compare_candidates_on_a_subsample(monkeypatch: pytest.Mon
 
 
 def test_a_gamma_candidate_is_fitted_with_its_own_discount(collected: HKLSPI) -> None:
-    from sb3_hapi.core import pipeline
+    from sb3_hapi.core import choice
 
     buffer = collected.replay_buffer
     with warnings.catch_warnings():
@@ -260,14 +261,14 @@ def test_a_gamma_candidate_is_fitted_with_its_own_discount(collected: HKLSPI) ->
     assert model.hierarchy.candidates == ((0.3, 1.0, None), (0.3, 1.0, 0.97), (0.3, 1.25, 0.97))
     report = model.selection_report
     assert report is not None and [c["gamma"] for c in report] == [None, 0.97, 0.97, None]
-    solver = pipeline.candidate_solver(model.solver, 1.25, 0.97, model._solver)
+    solver = choice.candidate_solver(model.solver, 1.25, 0.97, model._solver)
     assert solver.gamma == 0.97 and model.solver.gamma == 0.9
     assert np.allclose(solver.feature_spec.widths, 1.25 * np.asarray(model.solver.feature_spec.widths))  # type: ignore[attr-defined]
-    assert pipeline.candidate_solver(model.solver, 1.0, None, model._solver) is model.solver
+    assert choice.candidate_solver(model.solver, 1.0, None, model._solver) is model.solver
     # same features, another discount: the roots' values differ (a goal's worth decays more slowly at 0.97)
     batch = batch_from_buffer(buffer)
-    solvers = {key[1:]: pipeline.candidate_solver(model.solver, key[1], key[2], model._solver)
+    solvers = {key[1:]: choice.candidate_solver(model.solver, key[1], key[2], model._solver)
                for key in model.hierarchy.candidates}
-    trees = pipeline.fit_candidates(batch, solvers, model.hierarchy, [np.random.default_rng(i) for i in range(3)]).trees
+    trees = choice.fit_candidates(batch, solvers, model.hierarchy, [np.random.default_rng(i) for i in range(3)]).trees
     values = [tree.nodes[0].q_function.value(batch.obs) for tree in trees]
     assert values[1].mean() > values[0].mean() + 1.0  # gamma 0.97 values the far-off goal more than 0.9 does
