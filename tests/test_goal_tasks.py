@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -13,7 +14,7 @@ import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 
 from benchmarks.suite import references as ref
-from benchmarks.suite.envs import register_suite_envs
+from benchmarks.suite.envs import SUITE_ENVS, register_suite_envs
 from sb3_hapi import HKLSPI, KLSPI, HAPIWarning
 from sb3_hapi.callbacks import GoalEpisodeBudget
 from sb3_hapi.core.bounds import value_bounds, values_within_bounds
@@ -170,6 +171,29 @@ def test_the_plan_search_is_exact_on_the_point_lattice() -> None:
         ok, controller_steps = ref.rollout_controller(env, ref.point_controller(base.goal), seed)
         # the axis-greedy rule is optimal on an obstacle-free lattice, so both give the same steps
         assert ok and steps == controller_steps
+
+
+@pytest.mark.parametrize("env_id", sorted(SUITE_ENVS))
+def test_the_suite_envs_pass_gymnasiums_checker(env_id: str) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # the checker's notes on float32 bounds and render modes
+        check_env(gym.make(env_id).unwrapped, skip_render_check=True)
+
+
+def test_the_unicycle_plan_is_the_same_at_a_finer_grid() -> None:
+    """The reference search merges states by grid cell; halving the cells changes none of these starts' steps."""
+    env = gym.make("SuiteUnicycle3D-v0")
+    base = env.unwrapped
+    for seed in range(4):
+        env.reset(seed=seed)
+        coarse, fine = (ref.plan_steps(base.transition, base.state.copy(), 3, base.low, base.high, cells, 200)
+                        for cells in ((200, 200, 72), (400, 400, 144)))
+        assert coarse is not None and coarse == fine
+        heading = base.state[2]
+        nxt, _ = base.transition(base.state[None], np.array([2]))
+        assert np.isclose(nxt[0, 2], (heading + 0.25 + np.pi) % (2 * np.pi) - np.pi)  # action 2 turns left
 
 
 def test_the_mountain_car_dynamics_of_the_search_are_gymnasiums() -> None:

@@ -182,6 +182,30 @@ def test_callbacks_see_the_chosen_tree(collected: HKLSPI) -> None:
     assert recorder.nodes == model.tree.nodes  # one event per node of the kept tree, none for the others
 
 
+def test_a_time_limit_shorter_than_the_way_to_the_goal_ranks_by_longer_model_rollouts(collected: HKLSPI) -> None:
+    """Within a 30-step limit no candidate reaches the car's goal (75-100 steps) in the model: with a fixed
+    discount the candidates are ranked by rollouts of up to SELECTION_HORIZON steps, as an env without the short
+    limit ranks them; with gamma="auto" the first candidate is refitted at the horizon's discount instead."""
+    from sb3_hapi.core.pipeline import SELECTION_HORIZON
+
+    def fitted(env: gym.Env, **kwargs: object) -> HKLSPI:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", HAPIWarning)
+            return HKLSPI(env, seed=0, **kwargs).fit(collected.replay_buffer)
+
+    short = fitted(gym.make(MC, max_episode_steps=30), gamma=0.9)
+    unlimited = fitted(gym.make(MC, max_episode_steps=SELECTION_HORIZON), gamma=0.9)
+    assert short.selection_report is not None and short.last_fit is not None
+    assert {row["model_horizon"] for row in short.selection_report} == {SELECTION_HORIZON}
+    assert any("within 30 steps (the env's time limit)" in note for note in short.last_fit.notes)
+    assert short.selection_report == unlimited.selection_report
+    for a, b in zip(weights_of(short), weights_of(unlimited), strict=True):
+        np.testing.assert_array_equal(a, b)
+    auto = fitted(gym.make(MC, max_episode_steps=30))
+    assert auto.selection_report is not None
+    assert auto.selection_report[0]["model_horizon"] == 30 and auto.selection_report[-1]["horizon_refit"]
+
+
 def test_save_load_keeps_the_choice(collected: HKLSPI, tmp_path: Path) -> None:
     collected.save(tmp_path / "model.zip")
     loaded = HKLSPI.load(tmp_path / "model.zip")

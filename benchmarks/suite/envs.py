@@ -12,7 +12,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["PointEnv", "PointMassEnv", "register_suite_envs"]
+__all__ = ["PointEnv", "PointMassEnv", "UnicycleEnv", "register_suite_envs"]
 
 GOAL_RADIUS = 0.15
 
@@ -139,6 +139,35 @@ class PointMassEnv(_GoalEnv):
                 return np.concatenate([pos, np.zeros(self.dims)])
 
 
+class UnicycleEnv(_GoalEnv):
+    """A car-like robot in ``[-1, 1]^2`` driving at a constant ``speed``, steering left, straight or right by
+    ``turn`` rad per step (a turning radius of ``speed / turn``). The state is ``(x, y, heading)``, the heading in
+    ``[-pi, pi)``; the walls stop the motion across them, not the turning. The goal is the disc of radius 0.15 at
+    the origin (any heading). Starts: position uniform outside the goal, heading uniform.
+    """
+
+    def __init__(self, speed: float = 0.05, turn: float = 0.25) -> None:
+        self.low, self.high = np.array([-1.0, -1.0, -np.pi]), np.array([1.0, 1.0, np.pi])
+        self.speed, self.turn = float(speed), float(turn)
+        self.observation_space = gym.spaces.Box(self.low.astype(np.float32), self.high.astype(np.float32), (3,),
+                                                np.float32)
+        self.action_space = gym.spaces.Discrete(3)
+        super().__init__()
+
+    def transition(self, states: np.ndarray, actions: np.ndarray,
+                   rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+        heading = states[:, 2] + self.turn * (np.asarray(actions) - 1)
+        heading = (heading + np.pi) % (2 * np.pi) - np.pi
+        pos = np.clip(states[:, :2] + self.speed * np.stack([np.cos(heading), np.sin(heading)], axis=1), -1.0, 1.0)
+        return np.column_stack([pos, heading]), np.linalg.norm(pos, axis=1) < GOAL_RADIUS
+
+    def sample_start(self) -> np.ndarray:
+        while True:
+            state = self.np_random.uniform(self.low, self.high)
+            if np.linalg.norm(state[:2]) >= GOAL_RADIUS:
+                return state
+
+
 #: id -> (constructor keyword arguments, time limit)
 SUITE_ENVS: dict[str, tuple[type[_GoalEnv], dict[str, Any], int]] = {
     "SuitePoint2D-v0": (PointEnv, {}, 200),
@@ -149,6 +178,7 @@ SUITE_ENVS: dict[str, tuple[type[_GoalEnv], dict[str, Any], int]] = {
     # A wall across the middle, the goal above it, starts below it: the way round is to either side.
     "SuiteObstacle4D-v0": (PointMassEnv, {"goal": (0.0, 0.7), "obstacle": ((-0.6, 0.05), (0.6, 0.25)),
                                           "start_low": (-1.0, -1.0), "start_high": (1.0, -0.4)}, 300),
+    "SuiteUnicycle3D-v0": (UnicycleEnv, {}, 200),
 }
 
 

@@ -70,6 +70,9 @@ TASKS: dict[str, Task] = {task.key: task for task in [
          "uniform position, zero velocity", "controller", controller=lambda env: ref.point_mass_controller(env)),
     Task("obstacle4d", "SuiteObstacle4D-v0", "held-out", "4-D point mass round a wall to a goal above it, 300 steps",
          "positions ~ U[-1, 1] x U[-1, -0.4], zero velocity", "plan", plan={"cells": (100, 100, 40, 40)}),
+    Task("unicycle3d", "SuiteUnicycle3D-v0", "held-out", "car-like robot (x, y, heading), constant speed, 3 steering "
+         "actions, 200 steps", "uniform position outside the goal, uniform heading", "plan",
+         plan={"cells": (400, 400, 144)}),
     Task("pointmass6d", "SuitePointMass6D-v0", "held-out", "6-D point mass (3-D position, velocity), 7 thrusts, 300 steps",
          "uniform position, zero velocity", "controller", controller=lambda env: ref.point_mass_controller(env)),
     Task("mountaincar3d", "MountainCar3D-HAPI-v0", "held-out", "3-D mountain car (4-D state, 5 actions), 2000 steps",

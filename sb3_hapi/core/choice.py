@@ -25,7 +25,7 @@ from sb3_hapi.core.tree import DecompositionTree, RootFit, decompose, fit_root
 
 __all__ = ["PARALLEL_GROUPS_MAX_SAMPLES", "SELECTION_MAX_SAMPLES", "CandidateTrees", "Ranking", "SolverKey",
            "at_horizon", "candidate_label", "candidate_solver", "fit_and_choose", "fit_candidates", "rank_in_model",
-           "refit_at_horizon"]
+           "refit_at_horizon", "refits_at_horizon"]
 
 #: Batches above this many samples compare the candidates on a random subsample of this size (the trees and the k-NN
 #: model), then refit the chosen candidate on the whole batch: the choice's cost stops growing with the batch.
@@ -143,7 +143,8 @@ def rank_in_model(batch: SampleBatch, trees: list[DecompositionTree], config: Hi
     # predicted_steps: mean over the (jittered) starts that reach the goal in the model; a lower bound where not exact
     out.report = [
         {"beta": beta, "width_scale": scale, "gamma": gamma, "flat": beta is None, "nodes": len(tree),
-         "chosen": i == out.chosen, "informative_model": ranked, "predicted_failures": int((row > horizon).sum()),
+         "chosen": i == out.chosen, "informative_model": ranked, "model_horizon": horizon,
+         "predicted_failures": int((row > horizon).sum()),
          "exact": bool(ok.all()), "predicted_steps": float(row[row <= horizon].mean()) if (row <= horizon).any() else None,
          "first_start_steps": int(row[0]) if row[0] <= horizon else None, "first_start_exact": bool(ok[0])}
         for i, ((beta, scale, gamma), tree, row, ok) in enumerate(zip(labels, trees, steps, exact, strict=True))
@@ -156,9 +157,14 @@ def rank_in_model(batch: SampleBatch, trees: list[DecompositionTree], config: Hi
 
 def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationSolver], config: HierarchyConfig,
                    rng: np.random.Generator, starts: np.ndarray, seed: int, horizon: int,
-                   progress: FitProgress | None = None) -> TreeStage:
+                   progress: FitProgress | None = None, long_horizon: int | None = None) -> TreeStage:
     """The model-based choice (beyond the paper): fit every candidate (:func:`fit_candidates`), rank them in a model
     of the samples (:func:`rank_in_model`), keep the one with the fewest predicted steps.
+
+    Where the model cannot rank the candidates within ``horizon`` steps (every one fails from most starts) and
+    ``long_horizon`` is longer, they are ranked again by rollouts of up to ``long_horizon`` steps, and that ranking
+    is kept where it can rank them: the env's time limit (``horizon``) can be shorter than the way to the goal, as
+    the paper's 10-step collection episodes on the P3-AT tracker are.
 
     Above :data:`SELECTION_MAX_SAMPLES` samples the candidates are compared on a random subsample of that size (from
     their own generators) and the chosen one is refitted on ``batch`` from the generator a whole-batch fit uses, with
@@ -182,6 +188,18 @@ def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationS
         progress(f"choosing among {len(trees)} fits: model rollouts", passing=True)
     ranking = timed(out.timings, "selection_s", lambda: rank_in_model(compared, trees, config, n_actions, horizon,
                                                                          starts))
+    if long_horizon is not None and long_horizon > horizon and not ranking.report[0]["informative_model"]:
+        if progress is not None:
+            progress(f"every fit fails from most starts within {horizon} steps in the model: rollouts of up to "
+                     f"{long_horizon} steps", passing=True)
+        longer = timed(out.timings, "selection_s", lambda: rank_in_model(compared, trees, config, n_actions,
+                                                                          long_horizon, starts))
+        if longer.report[0]["informative_model"]:
+            out.merge(StageResult(timings=ranking.timings))  # the short rollouts' cost
+            longer.notes.insert(0, f"every candidate fails from most starts within {horizon} steps (the env's time "
+                                   f"limit) in the model of the samples, so they were ranked by model rollouts of up "
+                                   f"to {long_horizon} steps")
+            ranking, horizon = longer, long_horizon
     out.merge(fitted)
     out.merge(ranking)
     out.report, out.comparison, chosen = ranking.report, Comparison(compared, trees, horizon), ranking.chosen
@@ -230,6 +248,12 @@ def at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: Hie
     return solver, hierarchy, None if scaled is None else width_solver_at_horizon
 
 
+def refits_at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: HierarchyConfig) -> bool:
+    """Whether :func:`refit_at_horizon` refits where the model cannot rank the candidates: ``gamma="auto"``, a first
+    candidate that keeps the model's discount, and a horizon whose discount is longer than ``solver``'s."""
+    return solver.gamma_rule == "auto" and hierarchy.candidates[0][2] is None and horizon_gamma(batch) > solver.gamma
+
+
 def refit_at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: HierarchyConfig,
                      width_solver: Callable[[float], PolicyIterationSolver] | None, chosen: FitResult,
                      rng: np.random.Generator, progress: FitProgress | None = None) -> TreeStage | None:
@@ -243,12 +267,11 @@ def refit_at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarch
     tree added last (timed as ``horizon_s``).
     """
     report, comparison = chosen.selection_report, chosen.comparison
-    beta, scale, own_gamma = hierarchy.candidates[0]
-    if not report or comparison is None or report[0]["informative_model"] or own_gamma is not None:
+    beta, scale, _ = hierarchy.candidates[0]
+    if not report or comparison is None or report[0]["informative_model"] or not refits_at_horizon(batch, solver,
+                                                                                                   hierarchy):
         return None
     gamma = horizon_gamma(batch)
-    if gamma <= solver.gamma:
-        return None
     if progress is not None:
         progress(f"every candidate fails from most starts in the model: refitting at the horizon's gamma={gamma:.3f}",
                  passing=True)
@@ -259,8 +282,9 @@ def refit_at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarch
     out.tree = timed(out.timings, "horizon_s", lambda: decompose(batch, refit, rng, hierarchy, beta))
     out.report = [{**row, "chosen": False} for row in report] + [{
         "beta": beta, "width_scale": scale, "gamma": gamma, "flat": False, "nodes": len(out.tree), "chosen": True,
-        "informative_model": False, "horizon_refit": True, "predicted_failures": None, "exact": False,
-        "predicted_steps": None, "first_start_steps": None, "first_start_exact": False}]
+        "informative_model": False, "model_horizon": comparison.horizon, "horizon_refit": True,
+        "predicted_failures": None, "exact": False, "predicted_steps": None, "first_start_steps": None,
+        "first_start_exact": False}]
     out.comparison = Comparison(comparison.batch, [*comparison.trees, out.tree], comparison.horizon)
     out.diagnostics["hapi/gamma"] = gamma
     out.notes.append(f"every candidate failed from most starts in the model of the samples at gamma={solver.gamma:g}, "

@@ -15,7 +15,14 @@ from typing import Any
 import numpy as np
 
 from sb3_hapi.core.bounds import value_bounds
-from sb3_hapi.core.choice import at_horizon, candidate_label, candidate_solver, fit_and_choose, refit_at_horizon
+from sb3_hapi.core.choice import (
+    at_horizon,
+    candidate_label,
+    candidate_solver,
+    fit_and_choose,
+    refit_at_horizon,
+    refits_at_horizon,
+)
 from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
 from sb3_hapi.core.goal import COST_FORM_GOAL_STEPS, cost_form_goal_reward, terminal_looks_like_failure, with_goal_reward
@@ -92,11 +99,12 @@ def fit_tree(
     :func:`diagnose`) return what they report; :meth:`FitResult.merge` gathers it. A solver with
     ``gamma_rule="horizon"`` fits at the batch's horizon (:func:`~sb3_hapi.core.choice.at_horizon`); with
     ``gamma_rule="auto"`` a model-based choice that cannot rank its candidates is followed by
-    :func:`~sb3_hapi.core.choice.refit_at_horizon`. ``hapi/gamma`` records the discount of the fit.
+    :func:`~sb3_hapi.core.choice.refit_at_horizon`, else by rollouts of up to :data:`SELECTION_HORIZON` steps
+    (``long_horizon``). ``hapi/gamma`` records the discount of the fit.
 
     :param width_solver: the solver of a candidate whose kernel widths are scaled by a factor (model-based choice).
     :param seed: seeds the generators of the candidates after the first (the first draws from ``rng``).
-    :param horizon: the longest model rollout of the model-based choice.
+    :param horizon: the longest model rollout of the model-based choice (``learn`` passes the env's time limit).
     :param on_node: called with each node of the returned tree, in order.
     :param flat_fallback: without a terminal sample, fit one flat node (with a warning) instead of raising
         :class:`NoTerminalSamples`.
@@ -132,7 +140,8 @@ def fit_tree(
                    for _, scale, gamma in hierarchy.candidates}
         if progress is not None:
             progress(f"fitting {len(hierarchy.candidates)} candidate trees and the flat fit on {len(batch)} samples")
-        result.merge(fit_and_choose(batch, solvers, hierarchy, rng, starts, seed, horizon, progress))
+        long_horizon = None if refits_at_horizon(batch, solver, hierarchy) else SELECTION_HORIZON
+        result.merge(fit_and_choose(batch, solvers, hierarchy, rng, starts, seed, horizon, progress, long_horizon))
         at_long_horizon = None if first_rng is None else \
             refit_at_horizon(batch, solver, hierarchy, width_solver, result, first_rng, progress)
         if at_long_horizon is not None:
