@@ -11,6 +11,7 @@ import tempfile
 from pathlib import Path
 
 from sb3_hapi import HKLSPI
+from sb3_hapi.core.choice import candidate_label
 from sb3_hapi.evaluation import goal_rollout
 
 
@@ -31,8 +32,10 @@ def main(argv: list[str] | None = None) -> None:
         print(f"node {node.index}: acts {acts}; {node.n_samples} samples; stopped after {node.info.iterations} "
               f"iterations ({node.info.stop_reason})")
     for candidate in model.selection_report or []:  # the model-based choice among trees
-        name = "flat" if candidate["flat"] else f"beta={candidate['beta']:g}, width_scale={candidate['width_scale']:g}"
-        print(f"candidate {name}: {candidate['nodes']} nodes{'  <- kept' if candidate['chosen'] else ''}")
+        name = "flat" if candidate["flat"] else candidate_label((candidate["beta"], candidate["width_scale"],
+                                                                 candidate["gamma"]))
+        refit = " (refitted at the horizon's discount)" if candidate.get("horizon_refit") else ""
+        print(f"candidate {name}{refit}: {candidate['nodes']} nodes{'  <- kept' if candidate['chosen'] else ''}")
     print(goal_rollout(model, "MountainCar-HAPI-v0", seed=0))
     print(f"{model.num_timesteps} samples; collection {model.collection_time:.1f} s, fitting {model.fit_time:.1f} s")
 

@@ -216,6 +216,13 @@ def test_the_suite_runs_in_quick_mode(tmp_path) -> None:  # type: ignore[no-unty
     main(["--quick", "--tasks", "point2d", "--starts", "3", "--records", str(records), "--out", str(out), "--workers", "1"])
     text = out.read_text()
     assert "| point2d | tune |" in text and "KLSPI (same samples)" in text
+    import json
+
+    hapi = [json.loads(line) for line in records.read_text().splitlines() if '"hklspi"' in line]
+    assert hapi and all(r["choice"] in ("ranked", "ranked beyond the time limit", "refit at the horizon", "unranked",
+                                        "single") for r in hapi)
+    assert all(r["gamma"] >= 0.9 for r in hapi if r["choice"] != "single")
+    assert "HKLSPI's final tree, per seed: " in text
 
 
 def test_the_suite_runs_what_ifs_beside_the_defaults(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -164,6 +164,11 @@ def report(records: Sequence[dict[str, Any]], command: str) -> str:
             sections.append("| " + " | ".join([label, str(len(group)), cell["success"], cell["steps"], cell["ratio"],
                                                _fmt(float(np.mean([r["env_steps"] for r in group])), ",.0f"),
                                                _fmt(float(np.mean(learn))), *extra]) + " |")
+        choices = [r["choice"] for r in hapi if "choice" in r]
+        if choices:
+            counts = ", ".join(f"{name} on {choices.count(name)}" for name in sorted(set(choices)))
+            gammas = sorted({round(float(r["gamma"]), 3) for r in hapi if r.get("gamma") is not None})
+            sections += ["", f"HKLSPI's final tree, per seed: {counts} (gamma {', '.join(f'{g:g}' for g in gammas)})."]
         warned = sorted({w for r in hapi for w in r.get("warnings", [])})
         if warned:
             sections += ["", "HKLSPI's warnings: " + "; ".join(f"*{w}...*" for w in warned[:3])]

@@ -89,6 +89,8 @@ def _hapi(task: Task, seed: int, budget: int | None, n_starts: int, kwargs: dict
     record: dict[str, Any] = {"env_steps": int(model.num_timesteps), "learn_s": learn_s, "nodes": len(model.tree or []),
                               "goal_transitions": int(goals.sum()),
                               "warnings": sorted({str(w.message)[:160] for w in caught if "HAPI" in type(w.message).__name__})}
+    spec = make_env(task).spec
+    record.update(choice_record(model, spec.max_episode_steps if spec is not None else None))
     record.update(evaluate(model, task, n_starts))
     flat, fit_s = paired_klspi(model, lambda: make_env(task), seed, **flat_kwargs(kwargs))
     start = time.perf_counter()
@@ -96,6 +98,27 @@ def _hapi(task: Task, seed: int, budget: int | None, n_starts: int, kwargs: dict
     record.update({"klspi_fit_s": fit_s + time.perf_counter() - start, "klspi_success": flat_result["success"],
                    "klspi_steps": flat_result["steps"], "klspi_per_start": flat_result["per_start"]})
     return record
+
+
+def choice_record(model: Any, time_limit: int | None) -> dict[str, Any]:
+    """How the final fit got its tree: ``choice`` (``"ranked"`` by the model-based choice, ``"ranked beyond the time
+    limit"`` by its longer rollouts, ``"refit at the horizon"``, ``"unranked"``: the first candidate kept, ``"single"``:
+    one tree fitted), the fit's discount ``gamma`` (``hapi/gamma``) and the model rollouts' length."""
+    report = model.selection_report or []
+    kept = next((row for row in report if row["chosen"]), None)
+    if kept is None:
+        choice = "single"
+    elif kept.get("horizon_refit"):
+        choice = "refit at the horizon"
+    elif not kept["informative_model"]:
+        choice = "unranked"
+    elif time_limit is not None and kept["model_horizon"] > time_limit:
+        choice = "ranked beyond the time limit"
+    else:
+        choice = "ranked"
+    diagnostics = model.last_fit.diagnostics if model.last_fit is not None else {}
+    return {"choice": choice, "gamma": diagnostics.get("hapi/gamma"),
+            "model_horizon": None if kept is None else kept.get("model_horizon")}
 
 
 def _deep(algo: str, task: Task, seed: int, budget: int, n_starts: int) -> dict[str, Any]:

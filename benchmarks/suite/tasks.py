@@ -77,7 +77,7 @@ TASKS: dict[str, Task] = {task.key: task for task in [
          "uniform position, zero velocity", "controller", controller=lambda env: ref.point_mass_controller(env)),
     Task("mountaincar3d", "MountainCar3D-HAPI-v0", "held-out", "3-D mountain car (4-D state, 5 actions), 2000 steps",
          "x, y ~ U[-0.6, -0.4], zero velocity", "controller", controller=lambda env: ref.mountain_car3d_pumping),
-    Task("p3at", "P3ATTracker-HAPI-v0", "held-out", "P3-AT path tracking (3 PD gains), paper's reward",
+    Task("p3at", "P3ATTracker-HAPI-v0", "tune", "P3-AT path tracking (3 PD gains), paper's reward",
          "the paper's collection starts (evaluated noise-free, 400 steps)", "best fixed action", needs=("highway_env",)),
 ]}
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from sb3_hapi.core.config import PAPER_GAMMA
-from sb3_hapi.core.selection import row_ids
+from sb3_hapi.core.selection import episode_start_rows, state_ids
 from sb3_hapi.core.solver import SampleBatch
 
 __all__ = ["GOAL_SHARE", "MAX_AUTO_GAMMA", "MIN_AUTO_GAMMA", "goal_episode_lengths", "horizon_gamma"]
@@ -32,16 +32,15 @@ def goal_episode_lengths(batch: SampleBatch) -> np.ndarray:
     n = len(batch)
     if n == 0 or not batch.terminated.any():
         return np.zeros(0, dtype=np.int64)
-    ids = row_ids(np.concatenate([batch.obs, batch.next_obs]))
-    own, successor = ids[:n], ids[n:]
-    first = np.full(int(ids.max()) + 1, -1, dtype=np.int64)
+    own, successor = state_ids(batch)
+    first = np.full(int(max(own.max(), successor.max())) + 1, -1, dtype=np.int64)
     distinct, index = np.unique(own, return_index=True)
     first[distinct] = index  # the first sample from each state
     following = first[successor]  # the sample from the successor (-1: none) ...
     in_order = np.flatnonzero(successor[:-1] == own[1:])
     following[in_order] = in_order + 1  # ... the next one where it is (one env's episode, in order)
     following[batch.terminated] = -1
-    current = np.flatnonzero(~np.isin(own, successor))  # every episode's first sample
+    current = episode_start_rows(own, successor)  # every episode's first sample
     steps = np.ones(len(current), dtype=np.int64)
     walking = np.ones(len(current), dtype=bool)
     for _ in range(n):  # a walk that takes more steps than there are samples is a loop: it stops there

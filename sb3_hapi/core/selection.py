@@ -33,12 +33,14 @@ __all__ = [
     "START_JITTER",
     "TransitionModel",
     "choose",
+    "episode_start_rows",
     "episode_starts",
     "informative",
     "jittered",
     "local_linear_predict",
     "predicted_steps",
     "row_ids",
+    "state_ids",
 ]
 
 #: Ridge of the local affine fits of the step (in scaled coordinates), so that collinear neighbours stay solvable.
@@ -144,6 +146,17 @@ def row_ids(rows: np.ndarray) -> np.ndarray:
     return ids
 
 
+def state_ids(batch: SampleBatch) -> tuple[np.ndarray, np.ndarray]:
+    """An id per sample's state and per sample's successor ``(m,)`` each, equal for equal states (:func:`row_ids`)."""
+    ids = row_ids(np.concatenate([batch.obs, batch.next_obs]))
+    return ids[: len(batch)], ids[len(batch) :]
+
+
+def episode_start_rows(own: np.ndarray, successor: np.ndarray) -> np.ndarray:
+    """The samples whose state is no sample's successor (:func:`state_ids`): each collected episode's first sample."""
+    return np.flatnonzero(~np.isin(own, successor))
+
+
 def episode_starts(batch: SampleBatch, limit: int = 16) -> np.ndarray:
     """States that are no sample's successor: the collected episodes' starts (first ``limit``, in sample order).
 
@@ -152,9 +165,8 @@ def episode_starts(batch: SampleBatch, limit: int = 16) -> np.ndarray:
     """
     if len(batch) == 0:
         return batch.obs[:0]
-    ids = row_ids(np.concatenate([batch.obs, batch.next_obs]))
-    own, successor = ids[: len(batch)], ids[len(batch) :]
-    starts = np.flatnonzero(~np.isin(own, successor))
+    own, successor = state_ids(batch)
+    starts = episode_start_rows(own, successor)
     first = np.unique(own[starts], return_index=True)[1]  # one row per distinct start state
     return batch.obs[starts[np.sort(first)]][:limit]
 
