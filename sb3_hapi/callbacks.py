@@ -96,7 +96,7 @@ class GoalEpisodeBudget(BaseCallback):
 
     def _init_callback(self) -> None:
         self.recent = deque(maxlen=max(self.episodes or 1, 1) * self.training_env.num_envs)
-        self._explore = getattr(self.model, "_explore", None)
+        self._explore = getattr(self.model, "exploration", None)
         if self._explore is not None:
             self._explore.greedy_only[:] = False  # a probe an earlier learn() ended in does not carry over
 

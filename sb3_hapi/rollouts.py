@@ -63,6 +63,12 @@ class CollectingAlgorithm(OffPolicyAlgorithm):
         return threadpool_limits(limits=self.blas_threads, user_api="blas")
 
     @property
+    def exploration(self) -> StickyEpsilonGreedy:
+        """The rule that picks the collection actions (sticky epsilon-greedy); its ``greedy_only`` flags make an env's
+        current episode a greedy probe (:class:`~sb3_hapi.callbacks.GoalEpisodeBudget`)."""
+        return self._explore
+
+    @property
     def collection_time(self) -> float:
         """Seconds spent stepping the env and choosing actions in ``learn()`` (``timings["collection_s"]``)."""
         return self.timings.get("collection_s", 0.0)

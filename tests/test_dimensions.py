@@ -62,7 +62,7 @@ def test_a_task_with_unbounded_observations_in_its_own_units_is_learned() -> Non
 
 
 def test_exploratory_holds_are_geometric_before_a_policy_acts_and_sticky_steps_after() -> None:
-    assert KLSPI(CAR3D, seed=0)._explore.sticky_steps == KLSPI("MountainCar-HAPI-v0", seed=0)._explore.sticky_steps == 10
+    assert KLSPI(CAR3D, seed=0).exploration.sticky_steps == KLSPI("MountainCar-HAPI-v0", seed=0).exploration.sticky_steps == 10
     explore = StickyEpsilonGreedy(1, 4, 1.0, 10, np.random.default_rng(0))
     actions = np.array([explore(np.zeros((1, 2)), None)[0] for _ in range(20_000)])
     changes = np.flatnonzero(np.diff(actions)) + 1

@@ -83,7 +83,7 @@ class _ProbeLog(BaseCallback):
         self.steps: list[tuple[bool, int]] = []
 
     def _on_step(self) -> bool:
-        explore: Any = self.model._explore  # type: ignore[attr-defined]
+        explore: Any = self.model.exploration  # type: ignore[attr-defined]
         self.steps.append((bool(explore.greedy_only[0]), int(explore.left[0])))
         return True
 
@@ -116,17 +116,17 @@ def test_success_streak_collects_until_greedy_probes_reach_the_goal_in_a_row() -
 def test_probes_that_never_reach_the_goal_end_once_they_doubled_the_steps() -> None:
     """A task whose goal the time limit rarely allows never makes the streak: the probes stop at twice the steps."""
     model: Any = SimpleNamespace(num_timesteps=0, logger=SimpleNamespace(record=lambda *args: None),
-                                 _explore=SimpleNamespace(greedy_only=np.zeros(1, dtype=bool)))
+                                 exploration=SimpleNamespace(greedy_only=np.zeros(1, dtype=bool)))
     model.get_env = lambda: SimpleNamespace(num_envs=1)
     budget = GoalEpisodeBudget(episodes=2, goal_episodes=1, streak=5)
-    model._explore.greedy_only[0] = True  # left by an earlier learn() that ended in a probe
+    model.exploration.greedy_only[0] = True  # left by an earlier learn() that ended in a probe
     budget.init_callback(model)
-    assert not model._explore.greedy_only[0] and budget.recent.maxlen == 2
+    assert not model.exploration.greedy_only[0] and budget.recent.maxlen == 2
     going, probes = [], []
     for episode in range(12):
         model.num_timesteps += 10
         budget.update_locals({"dones": [True], "infos": [{"TimeLimit.truncated": episode != 1}]})
-        probes.append(bool(model._explore.greedy_only[0]))
+        probes.append(bool(model.exploration.greedy_only[0]))
         going.append(budget.on_step())
         if not going[-1]:
             break
