@@ -89,8 +89,7 @@ def _hapi(task: Task, seed: int, budget: int | None, n_starts: int, kwargs: dict
     record: dict[str, Any] = {"env_steps": int(model.num_timesteps), "learn_s": learn_s, "nodes": len(model.tree or []),
                               "goal_transitions": int(goals.sum()),
                               "warnings": sorted({str(w.message)[:160] for w in caught if "HAPI" in type(w.message).__name__})}
-    spec = make_env(task).spec
-    record.update(choice_record(model, spec.max_episode_steps if spec is not None else None))
+    record.update(choice_record(model, gym.spec(task.env_id).max_episode_steps))
     record.update(evaluate(model, task, n_starts))
     flat, fit_s = paired_klspi(model, lambda: make_env(task), seed, **flat_kwargs(kwargs))
     start = time.perf_counter()

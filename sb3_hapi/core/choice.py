@@ -25,7 +25,7 @@ from sb3_hapi.core.tree import DecompositionTree, RootFit, decompose, fit_root
 
 __all__ = ["PARALLEL_GROUPS_MAX_SAMPLES", "SELECTION_MAX_SAMPLES", "CandidateTrees", "Ranking", "SolverKey",
            "at_horizon", "candidate_label", "candidate_solver", "fit_and_choose", "fit_candidates", "rank_in_model",
-           "refit_at_horizon", "refits_at_horizon"]
+           "horizon_refit_gamma", "refit_at_horizon"]
 
 #: Batches above this many samples compare the candidates on a random subsample of this size (the trees and the k-NN
 #: model), then refit the chosen candidate on the whole batch: the choice's cost stops growing with the batch.
@@ -195,11 +195,11 @@ def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationS
         longer = timed(out.timings, "selection_s", lambda: rank_in_model(compared, trees, config, n_actions,
                                                                           long_horizon, starts))
         if longer.report[0]["informative_model"]:
-            out.merge(StageResult(timings=ranking.timings))  # the short rollouts' cost
             longer.notes.insert(0, f"every candidate fails from most starts within {horizon} steps (the env's time "
                                    f"limit) in the model of the samples, so they were ranked by model rollouts of up "
                                    f"to {long_horizon} steps")
-            ranking, horizon = longer, long_horizon
+            ranking, longer, horizon = longer, ranking, long_horizon
+        out.merge(StageResult(timings=longer.timings))  # the discarded ranking's cost
     out.merge(fitted)
     out.merge(ranking)
     out.report, out.comparison, chosen = ranking.report, Comparison(compared, trees, horizon), ranking.chosen
@@ -248,30 +248,31 @@ def at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: Hie
     return solver, hierarchy, None if scaled is None else width_solver_at_horizon
 
 
-def refits_at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: HierarchyConfig) -> bool:
-    """Whether :func:`refit_at_horizon` refits where the model cannot rank the candidates: ``gamma="auto"``, a first
-    candidate that keeps the model's discount, and a horizon whose discount is longer than ``solver``'s."""
-    return solver.gamma_rule == "auto" and hierarchy.candidates[0][2] is None and horizon_gamma(batch) > solver.gamma
+def horizon_refit_gamma(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: HierarchyConfig) -> float | None:
+    """The discount :func:`refit_at_horizon` refits at where the model cannot rank the candidates: the horizon's
+    (:func:`~sb3_hapi.core.horizon.horizon_gamma`) with ``gamma="auto"``, a first candidate that keeps the model's
+    discount and a horizon longer than ``solver``'s; else ``None`` (no refit)."""
+    if solver.gamma_rule != "auto" or hierarchy.candidates[0][2] is not None:
+        return None
+    gamma = horizon_gamma(batch)
+    return gamma if gamma > solver.gamma else None
 
 
 def refit_at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarchy: HierarchyConfig,
                      width_solver: Callable[[float], PolicyIterationSolver] | None, chosen: FitResult,
-                     rng: np.random.Generator, progress: FitProgress | None = None) -> TreeStage | None:
+                     rng: np.random.Generator, gamma: float, progress: FitProgress | None = None) -> TreeStage | None:
     """``gamma="auto"``: where the model-based choice of ``chosen`` could not rank its candidates (every one fails
     from most starts in the model, :func:`~sb3_hapi.core.selection.informative`), the first candidate refitted on
-    ``batch`` at the discount of the batch's horizon (:func:`~sb3_hapi.core.horizon.horizon_gamma`), with the
-    features (ALD dictionary) of its compared fit and from ``rng`` (the generator the first candidate drew from).
+    ``batch`` at ``gamma`` (the horizon's, :func:`horizon_refit_gamma`), with the features (ALD dictionary) of its
+    compared fit and from ``rng`` (the generator the first candidate drew from).
 
-    ``None`` where the model could rank the candidates, the horizon's discount is not longer than ``solver``'s, or
-    the first candidate sets its own discount. The stage's report and comparison are ``chosen``'s with the refitted
-    tree added last (timed as ``horizon_s``).
+    ``None`` where the model could rank the candidates. The stage's report and comparison are ``chosen``'s with the
+    refitted tree added last (timed as ``horizon_s``).
     """
     report, comparison = chosen.selection_report, chosen.comparison
     beta, scale, _ = hierarchy.candidates[0]
-    if not report or comparison is None or report[0]["informative_model"] or not refits_at_horizon(batch, solver,
-                                                                                                   hierarchy):
+    if not report or comparison is None or report[0]["informative_model"]:
         return None
-    gamma = horizon_gamma(batch)
     if progress is not None:
         progress(f"every candidate fails from most starts in the model: refitting at the horizon's gamma={gamma:.3f}",
                  passing=True)

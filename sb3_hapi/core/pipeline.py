@@ -20,8 +20,8 @@ from sb3_hapi.core.choice import (
     candidate_label,
     candidate_solver,
     fit_and_choose,
+    horizon_refit_gamma,
     refit_at_horizon,
-    refits_at_horizon,
 )
 from sb3_hapi.core.config import HierarchyConfig
 from sb3_hapi.core.features import FeatureMap, KernelFeatures, gaussian_kernel
@@ -140,11 +140,11 @@ def fit_tree(
                    for _, scale, gamma in hierarchy.candidates}
         if progress is not None:
             progress(f"fitting {len(hierarchy.candidates)} candidate trees and the flat fit on {len(batch)} samples")
-        long_horizon = None if refits_at_horizon(batch, solver, hierarchy) else SELECTION_HORIZON
-        result.merge(fit_and_choose(batch, solvers, hierarchy, rng, starts, seed, horizon, progress, long_horizon))
-        at_long_horizon = None if first_rng is None else \
-            refit_at_horizon(batch, solver, hierarchy, width_solver, result, first_rng, progress)
-        if at_long_horizon is not None:
+        refit_gamma = horizon_refit_gamma(batch, solver, hierarchy)  # None: longer model rollouts instead
+        result.merge(fit_and_choose(batch, solvers, hierarchy, rng, starts, seed, horizon, progress,
+                                    SELECTION_HORIZON if refit_gamma is None else None))
+        if refit_gamma is not None and first_rng is not None and (at_long_horizon := refit_at_horizon(
+                batch, solver, hierarchy, width_solver, result, first_rng, refit_gamma, progress)) is not None:
             result.merge(at_long_horizon)
         kept = next(c for c in result.selection_report or [] if c["chosen"])
         label = "the flat fit" if kept["flat"] else candidate_label((kept["beta"], kept["width_scale"], kept["gamma"]))
