@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sb3_hapi import HKLSPI, KLSPI, HAPIWarning
-from sb3_hapi.core import selection
+from sb3_hapi.core import pipeline, selection
 from sb3_hapi.core.horizon import GOAL_SHARE, MAX_AUTO_GAMMA, MIN_AUTO_GAMMA, goal_episode_lengths, horizon_gamma
 from sb3_hapi.core.solver import SampleBatch
 
@@ -125,6 +125,31 @@ def test_auto_gamma_refits_the_first_candidate_at_the_horizon_where_the_model_ca
     assert horizon.selection_report is not None and horizon.selection_report[0]["chosen"]
     obs = buffer.observations[:3000, 0]
     np.testing.assert_array_equal(auto.tree.predict(obs), horizon.tree.predict(obs))
+
+
+def test_auto_gamma_fits_only_the_first_candidate_where_it_and_the_flat_fit_cannot_be_ranked(
+        car_runs: dict[str, HKLSPI], monkeypatch: pytest.MonkeyPatch) -> None:
+    """The refit at the horizon needs none of the other candidates: where the first and the flat fit fail in the model,
+    they are not fitted, and the final tree is the one fitting every candidate gives."""
+    monkeypatch.setattr(selection, "UNINFORMATIVE_FAILURES", -1.0)
+    buffer = car_runs["0.9"].replay_buffer
+    every = pipeline.fit_and_choose
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", HAPIWarning)
+        probed, full = HKLSPI("MountainCar-HAPI-v0", seed=0), HKLSPI("MountainCar-HAPI-v0", seed=0)
+        probed.fit(buffer)
+        monkeypatch.setattr(pipeline, "fit_and_choose", lambda *args, **kwargs: every(*args, **{**kwargs,
+                                                                                          "first_alone": False}))
+        full.fit(buffer)
+    assert probed.selection_report is not None and full.selection_report is not None and probed.last_fit is not None
+    assert [(row["beta"], row["flat"]) for row in probed.selection_report] == [(0.3, False), (None, True), (0.3, False)]
+    assert len(full.selection_report) == len(full.hierarchy.candidates) + 2  # every candidate, the flat fit, the refit
+    assert probed.selection_report[0] == full.selection_report[0] and probed.selection_report[1] == full.selection_report[-2]
+    assert probed.selection_report[-1] == full.selection_report[-1] and probed.selection_report[-1]["horizon_refit"]
+    assert any("were not fitted" in note for note in probed.last_fit.notes)
+    assert "fit_candidate_1_s" not in probed.timings and "fit_candidate_1_s" in full.timings
+    for mine, theirs in zip(probed.tree.nodes, full.tree.nodes, strict=True):
+        np.testing.assert_array_equal(mine.q_function.weights, theirs.q_function.weights)
 
 
 def test_gamma_accepts_a_rule_or_a_discount_and_names_them() -> None:

@@ -24,6 +24,7 @@ from sb3_hapi.core.selection import (
     informative,
     jittered,
     local_linear_predict,
+    periodic_dimensions,
     predicted_steps,
 )
 from sb3_hapi.core.solver import FixedFeatureSpec, SampleBatch
@@ -83,6 +84,43 @@ def test_model_predicts_mountain_car_steps(collected: HKLSPI) -> None:
     assert known.all()
     error = np.abs(predicted - np.asarray(truth)) / span
     assert np.median(error) < 1e-4 and np.quantile(error, 0.95) < 1e-3
+
+
+def turning_batch(n: int = 4000, seed: int = 0) -> SampleBatch:
+    """A heading kept in [-pi, pi) that turns by -0.2, 0 or +0.2 per step (actions 0-2) beside a position that moves
+    by the heading's cosine and stops at the walls of [-1, 1]; a heading near 0 at x >= 0.9 is terminal."""
+    rng = np.random.default_rng(seed)
+    obs = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(-np.pi, np.pi, n)])
+    actions = rng.integers(0, 3, n)
+    heading = (obs[:, 1] + 0.2 * (actions - 1) + np.pi) % (2 * np.pi) - np.pi
+    nxt = np.column_stack([np.clip(obs[:, 0] + 0.05 * np.cos(heading), -1, 1), heading])
+    return SampleBatch(obs, actions, -np.ones(n), nxt, (nxt[:, 0] >= 0.9) & (np.abs(heading) < 0.5))
+
+
+def test_periodic_dimensions() -> None:
+    batch = turning_batch()
+    period, low = periodic_dimensions(batch.obs, batch.next_obs)
+    assert period[0] == 0.0 and period[1] == pytest.approx(2 * np.pi, rel=1e-2) and low[1] == pytest.approx(-np.pi, abs=1e-2)
+    # Not periodic: mountain car's velocity (reset to 0 at the wall), a cosine that moves by half its range per step
+    # (Acrobot's), a velocity reflected at the walls.
+    x = np.linspace(-1.0, 1.0, 401)
+    assert not periodic_dimensions(np.cos(x)[:, None], np.cos(x + 2.0)[:, None])[0].any()
+    velocity = np.linspace(-0.07, 0.07, 101)[:, None]
+    assert not periodic_dimensions(velocity, np.where(np.abs(velocity) > 0.06, 0.0, velocity + 0.001))[0].any()
+    assert not periodic_dimensions(velocity, np.where(np.abs(velocity) > 0.05, -0.5 * velocity, velocity))[0].any()
+
+
+def test_model_steps_across_a_wrapped_heading() -> None:
+    """Near the wrap at +-pi the model turns the heading on through it, as the env does (one step is about exact)."""
+    batch = turning_batch()
+    model = TransitionModel.fit(batch, 3, 1.0 / (batch.obs.max(axis=0) - batch.obs.min(axis=0)))
+    states = np.column_stack([np.linspace(-0.5, 0.5, 20), np.r_[np.full(10, np.pi - 0.05), np.full(10, -np.pi + 0.05)]])
+    actions = np.r_[np.full(10, 2), np.full(10, 0)]  # turning across the wrap, one way and the other
+    predicted, _, known = model.step(states, actions)
+    truth = (states[:, 1] + 0.2 * (actions - 1) + np.pi) % (2 * np.pi) - np.pi
+    assert known.all()
+    np.testing.assert_allclose(predicted[:, 1], truth, atol=0.02)
+    np.testing.assert_allclose(model.wrap(np.array([[0.0, np.pi + 0.1]]))[0], [0.0, -np.pi + 0.1], atol=0.01)
 
 
 def test_episode_starts() -> None:

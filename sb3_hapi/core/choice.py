@@ -35,12 +35,18 @@ SELECTION_MAX_SAMPLES = 50_000
 PARALLEL_GROUPS_MAX_SAMPLES = 100_000
 
 
+#: A candidate's solver: ``(width_scale, gamma)``, ``gamma=None`` for the model's own discount.
+SolverKey = tuple[float, float | None]
+
+
 @dataclass
 class CandidateTrees(StageResult):
-    """:func:`fit_candidates`: one tree per candidate, and the flat fit of the first candidate's root."""
+    """:func:`fit_candidates`: one tree per candidate, and the flat fit of the first candidate's root; with
+    ``first=``, also the roots fitted, for a later call that grows the other candidates (``prior=``)."""
 
     trees: list[DecompositionTree] = field(default_factory=list)
     flat: DecompositionTree | None = None
+    roots: dict[SolverKey, RootFit | None] = field(default_factory=dict)
 
 
 @dataclass
@@ -51,8 +57,6 @@ class Ranking(StageResult):
     report: list[dict[str, Any]] = field(default_factory=list)
 
 
-#: A candidate's solver: ``(width_scale, gamma)``, ``gamma=None`` for the model's own discount.
-SolverKey = tuple[float, float | None]
 
 
 def candidate_label(candidate: Candidate) -> str:
@@ -70,7 +74,8 @@ def candidate_solver(solver: PolicyIterationSolver, width_scale: float, gamma: f
 
 
 def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationSolver], config: HierarchyConfig,
-                   rngs: list[np.random.Generator], progress: FitProgress | None = None) -> CandidateTrees:
+                   rngs: list[np.random.Generator], progress: FitProgress | None = None, first: int | None = None,
+                   prior: CandidateTrees | None = None) -> CandidateTrees:
     """One tree per ``(beta, width_scale, gamma)`` candidate of ``config`` on ``batch``, and the flat fit.
 
     Candidates with the same solver (kernel widths and discount) share one root fit
@@ -78,16 +83,27 @@ def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationS
     so it is the tree ``selection=None`` gives. The timings are ``root_s`` (the roots) and ``candidate_<i>_s`` (each
     tree's growth after its root). The flat fit is the one-node tree of the first candidate's root: flat API (KLSPI)
     on the same samples.
+
+    :param first: fit only the first ``first`` candidates (and the flat fit), keeping their roots in the result.
+    :param prior: such a result: its trees, flat fit and roots are reused, and only the other candidates are fitted
+        (the trees are those of one call for every candidate).
     """
     out = CandidateTrees()
     candidates = list(config.candidates)
+    wanted = range(len(candidates) if first is None else min(first, len(candidates)))
     groups: dict[SolverKey, list[int]] = {}
     for i, (_, scale, gamma) in enumerate(candidates):
         groups.setdefault((scale, gamma), []).append(i)
     threads = config.selection_threads or min(len(candidates), os.cpu_count() or 1)
     trees: list[DecompositionTree | None] = [None] * len(candidates)
+    known: dict[SolverKey, RootFit | None] = {}
+    if prior is not None:
+        trees[: len(prior.trees)] = prior.trees
+        out.flat, known = prior.flat, prior.roots
 
     def root_of(key: SolverKey) -> RootFit | None:
+        if key in known:
+            return known[key]
         if not config.shared_features:
             return None
         return timed(out.timings, "root_s", lambda: fit_root(batch, solvers[key], rngs[groups[key][0]]))
@@ -103,19 +119,23 @@ def fit_candidates(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationS
                      f"{tree.nodes[0].q_function.features.n_features} features, {out.timings[f'candidate_{i}_s']:.1f} s")
         return tree
 
+    todo = {key: [i for i in members if i in wanted and trees[i] is None] for key, members in groups.items()}
+    todo = {key: members for key, members in todo.items() if members}
     # Large batches: one width group at a time, its system released before the next group's is built.
-    batches = [list(groups)] if len(batch) <= PARALLEL_GROUPS_MAX_SAMPLES else [[scale] for scale in groups]
+    batches = [list(todo)] if len(batch) <= PARALLEL_GROUPS_MAX_SAMPLES else [[key] for key in todo]
     with ThreadPoolExecutor(max_workers=threads) if threads > 1 else nullcontext() as pool:
         run: Callable[..., Any] = pool.map if pool is not None else map
         for scales in batches:
             roots = dict(zip(scales, run(root_of, scales), strict=True))
-            first = roots.get(candidates[0][1:])
-            if out.flat is None and first is not None:  # the root of the model's own widths is the flat fit
-                out.flat = flat_fit_tree(first.q_function, first.info, first.values, batch)
-            members = [i for scale in scales for i in groups[scale]]
+            first_root = roots.get(candidates[0][1:])
+            if out.flat is None and first_root is not None:  # the root of the model's own widths is the flat fit
+                out.flat = flat_fit_tree(first_root.q_function, first_root.info, first_root.values, batch)
+            members = [i for scale in scales for i in todo[scale]]
             grown = run(lambda i, roots=roots: grow(i, roots[candidates[i][1:]]), members)
             for i, tree in zip(members, grown, strict=True):
                 trees[i] = tree
+            if first is not None:
+                out.roots.update(roots)
             del roots, grown
     out.trees = [tree for tree in trees if tree is not None]
     return out
@@ -137,7 +157,7 @@ def rank_in_model(batch: SampleBatch, trees: list[DecompositionTree], config: Hi
     model = TransitionModel.fit(batch, n_actions, 1.0 / span, config.model_neighbours)
     out.timings["model_s"] = time.perf_counter() - start
     steps, exact = timed(out.timings, "rollouts_s", lambda: predicted_steps(
-        model, [tree.predict for tree in trees], jittered(starts, span), horizon))
+        model, [tree.predict for tree in trees], model.wrap(jittered(starts, span)), horizon))
     out.chosen, ranked = choose(steps, horizon), informative(steps, horizon)
     labels = [*config.candidates, *[(None, 1.0, None)] * (len(trees) - len(config.candidates))]  # then the flat fit
     # predicted_steps: mean over the (jittered) starts that reach the goal in the model; a lower bound where not exact
@@ -155,9 +175,42 @@ def rank_in_model(batch: SampleBatch, trees: list[DecompositionTree], config: Hi
     return out
 
 
+def _fit_and_rank(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationSolver], config: HierarchyConfig,
+                  rngs: list[np.random.Generator], starts: np.ndarray, horizon: int, out: StageResult,
+                  progress: FitProgress | None, first_alone: bool) -> tuple[CandidateTrees, list[DecompositionTree],
+                                                                            Ranking]:
+    """:func:`fit_and_choose`'s candidates and their ranking within ``horizon`` steps (timed into ``out``); with
+    ``first_alone``, the first candidate and the flat fit alone where neither can be ranked."""
+    n_actions = next(iter(solvers.values())).n_actions
+    prior = None
+    if first_alone and len(config.candidates) > 1:
+        alone = replace(config, candidates=config.candidates[:1])
+        prior = timed(out.timings, "candidates_s", lambda: fit_candidates(batch, solvers, config, rngs, progress, first=1))
+        probed = [*prior.trees, *([prior.flat] if prior.flat is not None else [])]
+        if progress is not None:
+            progress("the first candidate and the flat fit: model rollouts", passing=True)
+        probe = timed(out.timings, "selection_s", lambda: rank_in_model(batch, probed, alone, n_actions, horizon, starts))
+        if not probe.report[0]["informative_model"]:
+            probe.notes.insert(0, "the first candidate and the flat fit fail from most starts in the model of the "
+                                  f"samples, so the other {len(config.candidates) - 1} candidates were not fitted")
+            return prior, probed, probe
+        # the probe's cost; every candidate is ranked below, the first one's tree and root reused
+        out.merge(StageResult(timings=prior.timings))
+        out.merge(StageResult(timings=probe.timings))
+    fitted = timed(out.timings, "candidates_s", lambda: fit_candidates(batch, solvers, config, rngs, progress,
+                                                                       prior=prior))
+    # The flat fit is a candidate too (last: a tie keeps a tree), so the choice never predicts worse than KLSPI.
+    trees = [*fitted.trees, *([fitted.flat] if fitted.flat is not None else [])]
+    if progress is not None:
+        progress(f"choosing among {len(trees)} fits: model rollouts", passing=True)
+    ranking = timed(out.timings, "selection_s", lambda: rank_in_model(batch, trees, config, n_actions, horizon, starts))
+    return fitted, trees, ranking
+
+
 def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationSolver], config: HierarchyConfig,
                    rng: np.random.Generator, starts: np.ndarray, seed: int, horizon: int,
-                   progress: FitProgress | None = None, long_horizon: int | None = None) -> TreeStage:
+                   progress: FitProgress | None = None, long_horizon: int | None = None,
+                   first_alone: bool = False) -> TreeStage:
     """The model-based choice (beyond the paper): fit every candidate (:func:`fit_candidates`), rank them in a model
     of the samples (:func:`rank_in_model`), keep the one with the fewest predicted steps.
 
@@ -171,6 +224,10 @@ def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationS
     the features (ALD dictionary) of its compared fit: a dictionary over a random subsample of that size covers the
     visited states as one over every sample does, without an ALD pass over the whole batch. The choice then costs a
     bounded amount beside one whole-batch tree.
+
+    With ``first_alone`` (a refit at the horizon follows where the model cannot rank: ``gamma="auto"``), the first
+    candidate and the flat fit are fitted and ranked first; where both fail from most starts in the model, the other
+    candidates are not fitted (the refit needs none of them), else they are, and all are ranked as without it.
     """
     n_actions = next(iter(solvers.values())).n_actions
     rngs = [rng] + [streams.candidate(seed, i) for i in range(1, len(config.candidates))]
@@ -181,13 +238,8 @@ def fit_and_choose(batch: SampleBatch, solvers: dict[SolverKey, PolicyIterationS
             compared = batch.subset(rows)
             compare_rngs = [streams.compared_candidate(seed, i) for i in range(len(config.candidates))]
     out = TreeStage()
-    fitted = timed(out.timings, "candidates_s", lambda: fit_candidates(compared, solvers, config, compare_rngs, progress))
-    # The flat fit is a candidate too (last: a tie keeps a tree), so the choice never predicts worse than KLSPI.
-    trees = [*fitted.trees, *([fitted.flat] if fitted.flat is not None else [])]
-    if progress is not None:
-        progress(f"choosing among {len(trees)} fits: model rollouts", passing=True)
-    ranking = timed(out.timings, "selection_s", lambda: rank_in_model(compared, trees, config, n_actions, horizon,
-                                                                         starts))
+    fitted, trees, ranking = _fit_and_rank(compared, solvers, config, compare_rngs, starts, horizon, out, progress,
+                                           first_alone)
     if long_horizon is not None and long_horizon > horizon and not ranking.report[0]["informative_model"]:
         if progress is not None:
             progress(f"every fit fails from most starts within {horizon} steps in the model: rollouts of up to "

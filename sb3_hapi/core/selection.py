@@ -38,6 +38,7 @@ __all__ = [
     "informative",
     "jittered",
     "local_linear_predict",
+    "periodic_dimensions",
     "predicted_steps",
     "row_ids",
     "state_ids",
@@ -57,6 +58,45 @@ START_JITTER = 0.03
 #: A model in which every candidate fails from more than this fraction of the starts cannot follow the dynamics well
 #: enough to rank them (its rollouts drift off the data, as on the 4-D car): the first candidate is then kept.
 UNINFORMATIVE_FAILURES = 0.5
+#: A dimension is periodic when its ordinary steps stay within this fraction of its observed range and every step
+#: across more than half the range lands, taken modulo the range, within the ordinary steps (times
+#: :data:`WRAP_TOLERANCE`): it wrapped around.
+WRAP_STEP_FRACTION = 0.1
+WRAP_TOLERANCE = 1.25
+
+
+def periodic_dimensions(obs: np.ndarray, next_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(period, low)`` per state dimension ``(d,)`` each: the observed range and its lower end where the dimension
+    wraps around (an angle kept in ``[-pi, pi)``), a period of 0 where it does not.
+
+    A wrap is a step across more than half the observed range that, taken modulo the range, is as short as the
+    dimension's ordinary steps, and those are short (:data:`WRAP_STEP_FRACTION` of the range). A velocity reflected
+    at its limit can look alike; that only changes how the model (which ranks candidates) follows it.
+    """
+    low = np.minimum(obs.min(axis=0), next_obs.min(axis=0)) if len(obs) else np.zeros(obs.shape[1])
+    span = (np.maximum(obs.max(axis=0), next_obs.max(axis=0)) - low) if len(obs) else np.zeros(obs.shape[1])
+    steps = np.abs(next_obs - obs)
+    period = np.zeros(obs.shape[1])
+    for j in np.flatnonzero(span > 0):
+        jump = steps[:, j] > span[j] / 2
+        if not jump.any() or jump.all():
+            continue
+        ordinary = float(steps[~jump, j].max())
+        wrapped = float(np.abs(steps[jump, j] - span[j]).max())
+        if ordinary <= WRAP_STEP_FRACTION * span[j] and wrapped <= WRAP_TOLERANCE * ordinary:
+            period[j] = span[j]
+    return period, low
+
+
+def _wrapped(difference: np.ndarray, period: np.ndarray) -> np.ndarray:
+    """Differences of states ``(..., d)`` taken into ``[-period / 2, period / 2)`` along the periodic dimensions."""
+    periodic = period > 0
+    if not periodic.any():
+        return difference
+    out = difference.copy()
+    half = period[periodic] / 2
+    out[..., periodic] = (out[..., periodic] + half) % period[periodic] - half
+    return out
 
 
 def local_linear_predict(query: np.ndarray, inputs: np.ndarray, targets: np.ndarray, ridge: float = LOCAL_RIDGE) -> np.ndarray:
@@ -81,26 +121,79 @@ class TransitionModel:
 
     scale: np.ndarray  # (d,) state scale: 1 / observation range
     neighbours: int
-    per_action: tuple[tuple[cKDTree, np.ndarray, np.ndarray] | None, ...]  # (tree, scaled states, steps) per action
+    per_action: tuple[tuple[cKDTree, np.ndarray] | None, ...]  # (tree over the scaled states, their steps) per action
     successors: cKDTree  # over the scaled observed successors
     terminated: np.ndarray  # (m,) whether each observed successor was terminal
+    period: np.ndarray | None = None  # (d,) scaled period of each periodic dimension, 0 elsewhere (None: none)
+    low: np.ndarray | None = None  # (d,) scaled lower end of each periodic dimension's range
 
     @classmethod
     def fit(cls, batch: SampleBatch, n_actions: int, scale: np.ndarray, neighbours: int = 8) -> TransitionModel:
         scale = np.asarray(scale, dtype=np.float64)
-        per_action: list[tuple[cKDTree, np.ndarray, np.ndarray] | None] = []
+        found, lowest = periodic_dimensions(batch.obs, batch.next_obs)
+        period, low = (found * scale, lowest * scale) if found.any() else (None, None)
+        torus = cls._torus_of(period, low)
+        per_action: list[tuple[cKDTree, np.ndarray] | None] = []
         for a in range(n_actions):
             sel = batch.actions == a
             if not sel.any():
                 per_action.append(None)
                 continue
             states = batch.obs[sel] * scale
-            per_action.append((cKDTree(states), states, (batch.next_obs[sel] - batch.obs[sel]) * scale))
-        return cls(scale, int(neighbours), tuple(per_action), cKDTree(batch.next_obs * scale), batch.terminated.copy())
+            steps = (batch.next_obs[sel] - batch.obs[sel]) * scale
+            if period is not None:
+                steps = _wrapped(steps, period)
+            per_action.append((torus(states), steps))
+        return cls(scale, int(neighbours), tuple(per_action), torus(batch.next_obs * scale), batch.terminated.copy(),
+                   period, low)
+
+    @staticmethod
+    def _torus_of(period: np.ndarray | None, low: np.ndarray | None) -> Callable[[np.ndarray], cKDTree]:
+        """A k-d tree over scaled states, periodic along the periodic dimensions (:meth:`_on_torus` coordinates)."""
+        if period is None or low is None:
+            return cKDTree
+        return lambda states: cKDTree(TransitionModel._on_torus(states, period, low), boxsize=period)
+
+    @staticmethod
+    def _on_torus(states: np.ndarray, period: np.ndarray | None, low: np.ndarray | None) -> np.ndarray:
+        """Scaled states with each periodic dimension taken into ``[0, period)`` from its ``low`` (the k-d trees')."""
+        if period is None or low is None:
+            return states
+        periodic = period > 0
+        out = states.copy()
+        out[:, periodic] = (out[:, periodic] - low[periodic]) % period[periodic]
+        out[:, periodic] = np.where(out[:, periodic] >= period[periodic], 0.0, out[:, periodic])  # rounding at the top
+        return out
+
+    def _in_range(self, scaled: np.ndarray) -> np.ndarray:
+        """Scaled states with each periodic dimension taken into its range ``[low, low + period)``."""
+        if self.period is None or self.low is None:
+            return scaled
+        periodic = self.period > 0
+        out = self._on_torus(scaled, self.period, self.low)
+        out[:, periodic] += self.low[periodic]
+        return out
+
+    def wrap(self, states: np.ndarray) -> np.ndarray:
+        """``states`` (unscaled) with each periodic dimension taken into its observed range."""
+        if self.period is None:
+            return states
+        return np.where(self.period > 0, self._in_range(states * self.scale) / self.scale, states)
+
+    def _near(self, query: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Neighbours ``(n, k, d)`` of queries ``(n, d)`` moved to the queries' side of each periodic wrap."""
+        if self.period is None:
+            return points
+        return query[:, None, :] + _wrapped(points - query[:, None, :], self.period)
 
     def step(self, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Predicted ``(next_states, terminated, known)``; ``known`` is False where the action has no sample."""
+        """Predicted ``(next_states, terminated, known)``; ``known`` is False where the action has no sample.
+
+        Neighbours and local fits are taken in torus coordinates (:meth:`_on_torus`), the same as the scaled states
+        where no dimension is periodic.
+        """
         scaled = states * self.scale
+        queries = self._on_torus(scaled, self.period, self.low)
         out = scaled.copy()
         known = np.ones(len(states), dtype=bool)
         for a in np.unique(actions):
@@ -109,20 +202,23 @@ class TransitionModel:
             if entry is None:
                 known[idx] = False
                 continue
-            tree, inputs, steps = entry
-            k = min(self.neighbours, len(inputs))
-            _, nn = tree.query(scaled[idx], k=k)
+            tree, steps = entry
+            k = min(self.neighbours, tree.n)
+            _, nn = tree.query(queries[idx], k=k)
             nn = nn.reshape(len(idx), k)
             if k > states.shape[1]:
-                out[idx] += local_linear_predict(scaled[idx], inputs[nn], steps[nn])
+                out[idx] += local_linear_predict(queries[idx], self._near(queries[idx], tree.data[nn]), steps[nn])
             else:  # too few samples for an affine fit: their mean step
                 out[idx] += steps[nn].mean(axis=1)
+        out = self._in_range(out)
+        successors = self._on_torus(out, self.period, self.low)
         k = min(TERMINAL_NEIGHBOURS, len(self.terminated))
-        _, nn = self.successors.query(out, k=k)
+        _, nn = self.successors.query(successors, k=k)
         nn = nn.reshape(len(out), k)
         flags = self.terminated[nn].astype(np.float64)[:, :, None]
         if k > states.shape[1]:
-            terminal = local_linear_predict(out, self.successors.data[nn], flags, TERMINAL_RIDGE)[:, 0] > TERMINAL_LEVEL
+            near = self._near(successors, self.successors.data[nn])
+            terminal = local_linear_predict(successors, near, flags, TERMINAL_RIDGE)[:, 0] > TERMINAL_LEVEL
         else:
             terminal = flags[:, :, 0].mean(axis=1) > TERMINAL_LEVEL
         return out / self.scale, terminal & known, known
