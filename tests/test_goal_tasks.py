@@ -196,6 +196,26 @@ def test_the_unicycle_plan_is_the_same_at_a_finer_grid() -> None:
         assert np.isclose(nxt[0, 2], (heading + 0.25 + np.pi) % (2 * np.pi) - np.pi)  # action 2 turns left
 
 
+def test_the_pendulum_is_gymnasiums_with_three_torques_and_its_plan_holds_at_a_finer_grid() -> None:
+    env, theirs = gym.make("SuitePendulum2D-v0"), gym.make("Pendulum-v1").unwrapped
+    base = env.unwrapped
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        state, action = np.array([rng.uniform(-np.pi, np.pi), rng.uniform(-8, 8)]), int(rng.integers(3))
+        theirs.reset(seed=0)
+        theirs.state = state.copy()
+        theirs.step(np.array([2.0 * (action - 1)], dtype=np.float32))
+        mine, _ = base.transition(state[None], np.array([action]))
+        np.testing.assert_allclose(mine[0, 1], theirs.state[1], atol=1e-5)  # float32 torque there
+        assert np.isclose(mine[0, 0], (theirs.state[0] + np.pi) % (2 * np.pi) - np.pi, atol=1e-6)
+    env.reset(seed=10_000)
+    start = base.state.copy()
+    assert abs(start[0]) > np.pi - 0.5  # hanging down
+    coarse, fine = (ref.plan_steps(base.transition, start, 3, base.low, base.high, cells, 200)
+                    for cells in ((720, 640), (1440, 1280)))
+    assert coarse is not None and coarse == fine
+
+
 def test_the_mountain_car_dynamics_of_the_search_are_gymnasiums() -> None:
     env = gym.make("MountainCar-v0")
     env.reset(seed=3)

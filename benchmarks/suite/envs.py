@@ -12,7 +12,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["PointEnv", "PointMassEnv", "UnicycleEnv", "register_suite_envs"]
+__all__ = ["PendulumEnv", "PointEnv", "PointMassEnv", "UnicycleEnv", "register_suite_envs"]
 
 GOAL_RADIUS = 0.15
 
@@ -168,6 +168,34 @@ class UnicycleEnv(_GoalEnv):
                 return state
 
 
+class PendulumEnv(_GoalEnv):
+    """Gymnasium's pendulum (``g = 10``, ``m = l = 1``, ``dt = 0.05``, speeds clipped to 8 rad/s) swung up with three
+    torques ``(-2, 0, 2)``, too weak to lift it directly: state ``(angle, angular velocity)``, the angle from upright
+    kept in ``[-pi, pi)``, as users write it. The goal is the pendulum near upright and slow, ``|angle| < 0.2`` and
+    ``|velocity| < 1``. Starts: hanging down, ``angle = pi + U[-0.5, 0.5]`` (wrapped), ``velocity ~ U[-0.5, 0.5]``.
+    """
+
+    TORQUES = np.array([-2.0, 0.0, 2.0])
+
+    def __init__(self) -> None:
+        self.low, self.high = np.array([-np.pi, -8.0]), np.array([np.pi, 8.0])
+        self.observation_space = gym.spaces.Box(self.low.astype(np.float32), self.high.astype(np.float32), (2,),
+                                                np.float32)
+        self.action_space = gym.spaces.Discrete(3)
+        super().__init__()
+
+    def transition(self, states: np.ndarray, actions: np.ndarray,
+                   rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+        angle, speed = states[:, 0], states[:, 1]
+        speed = np.clip(speed + (15.0 * np.sin(angle) + 3.0 * self.TORQUES[np.asarray(actions)]) * 0.05, -8.0, 8.0)
+        angle = (angle + speed * 0.05 + np.pi) % (2 * np.pi) - np.pi
+        return np.column_stack([angle, speed]), (np.abs(angle) < 0.2) & (np.abs(speed) < 1.0)
+
+    def sample_start(self) -> np.ndarray:
+        angle = (np.pi + self.np_random.uniform(-0.5, 0.5) + np.pi) % (2 * np.pi) - np.pi
+        return np.array([angle, self.np_random.uniform(-0.5, 0.5)])
+
+
 #: id -> (constructor keyword arguments, time limit)
 SUITE_ENVS: dict[str, tuple[type[_GoalEnv], dict[str, Any], int]] = {
     "SuitePoint2D-v0": (PointEnv, {}, 200),
@@ -179,6 +207,7 @@ SUITE_ENVS: dict[str, tuple[type[_GoalEnv], dict[str, Any], int]] = {
     "SuiteObstacle4D-v0": (PointMassEnv, {"goal": (0.0, 0.7), "obstacle": ((-0.6, 0.05), (0.6, 0.25)),
                                           "start_low": (-1.0, -1.0), "start_high": (1.0, -0.4)}, 300),
     "SuiteUnicycle3D-v0": (UnicycleEnv, {}, 200),
+    "SuitePendulum2D-v0": (PendulumEnv, {}, 200),
 }
 
 

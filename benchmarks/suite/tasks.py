@@ -73,6 +73,9 @@ TASKS: dict[str, Task] = {task.key: task for task in [
     Task("unicycle3d", "SuiteUnicycle3D-v0", "held-out", "car-like robot (x, y, heading), constant speed, 3 steering "
          "actions, 200 steps", "uniform position outside the goal, uniform heading", "plan",
          plan={"cells": (400, 400, 144)}),
+    Task("pendulum2d", "SuitePendulum2D-v0", "held-out", "pendulum swing-up (angle in [-pi, pi), velocity), 3 "
+         "torques too weak to lift it directly, 200 steps", "hanging down: angle pi + U[-0.5, 0.5], velocity "
+         "U[-0.5, 0.5]", "plan", plan={"cells": (720, 640)}),
     Task("pointmass6d", "SuitePointMass6D-v0", "held-out", "6-D point mass (3-D position, velocity), 7 thrusts, 300 steps",
          "uniform position, zero velocity", "controller", controller=lambda env: ref.point_mass_controller(env)),
     Task("mountaincar3d", "MountainCar3D-HAPI-v0", "held-out", "3-D mountain car (4-D state, 5 actions), 2000 steps",
