@@ -57,8 +57,6 @@ class Ranking(StageResult):
     report: list[dict[str, Any]] = field(default_factory=list)
 
 
-
-
 def candidate_label(candidate: Candidate) -> str:
     """``beta=0.3, width_scale=1`` and, where the candidate sets one, ``gamma=0.9``."""
     beta, scale, gamma = candidate
