@@ -24,8 +24,12 @@ class _GoalEnv(gym.Env[np.ndarray, np.int64]):
     low: np.ndarray
     high: np.ndarray
 
-    def __init__(self) -> None:
+    def __init__(self, n_actions: int | None = None) -> None:
+        """``n_actions``: set the spaces, ``Box(low, high)`` (float32) and ``Discrete(n_actions)``."""
         self.state = np.zeros(len(self.low))
+        if n_actions is not None:
+            self.observation_space = gym.spaces.Box(self.low.astype(np.float32), self.high.astype(np.float32))
+            self.action_space = gym.spaces.Discrete(n_actions)
 
     def transition(self, states: np.ndarray, actions: np.ndarray,
                    rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -103,13 +107,11 @@ class PointMassEnv(_GoalEnv):
         speed = np.full(dims, max_speed)
         self.low = np.concatenate([-np.ones(dims), -speed])
         self.high = np.concatenate([np.ones(dims), speed])
-        self.observation_space = gym.spaces.Box(self.low.astype(np.float32), self.high.astype(np.float32))
-        self.action_space = gym.spaces.Discrete(2 * dims + 1)
         accelerations = np.zeros((2 * dims + 1, dims))
         for axis in range(dims):
             accelerations[1 + 2 * axis, axis], accelerations[2 + 2 * axis, axis] = thrust, -thrust
         self.accelerations = accelerations
-        super().__init__()
+        super().__init__(2 * dims + 1)
 
     def _blocked(self, positions: np.ndarray) -> np.ndarray:
         if self.obstacle is None:
@@ -149,10 +151,7 @@ class UnicycleEnv(_GoalEnv):
     def __init__(self, speed: float = 0.05, turn: float = 0.25) -> None:
         self.low, self.high = np.array([-1.0, -1.0, -np.pi]), np.array([1.0, 1.0, np.pi])
         self.speed, self.turn = float(speed), float(turn)
-        self.observation_space = gym.spaces.Box(self.low.astype(np.float32), self.high.astype(np.float32), (3,),
-                                                np.float32)
-        self.action_space = gym.spaces.Discrete(3)
-        super().__init__()
+        super().__init__(3)
 
     def transition(self, states: np.ndarray, actions: np.ndarray,
                    rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -179,10 +178,7 @@ class PendulumEnv(_GoalEnv):
 
     def __init__(self) -> None:
         self.low, self.high = np.array([-np.pi, -8.0]), np.array([np.pi, 8.0])
-        self.observation_space = gym.spaces.Box(self.low.astype(np.float32), self.high.astype(np.float32), (2,),
-                                                np.float32)
-        self.action_space = gym.spaces.Discrete(3)
-        super().__init__()
+        super().__init__(3)
 
     def transition(self, states: np.ndarray, actions: np.ndarray,
                    rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:

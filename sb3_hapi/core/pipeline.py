@@ -141,8 +141,8 @@ def fit_tree(
         if progress is not None:
             progress(f"fitting {len(hierarchy.candidates)} candidate trees and the flat fit on {len(batch)} samples")
         refit_gamma = horizon_refit_gamma(batch, solver, hierarchy)  # None: longer model rollouts instead
-        result.merge(fit_and_choose(batch, solvers, hierarchy, rng, starts, seed, horizon, progress, None if (
-            refitting := refit_gamma is not None) else SELECTION_HORIZON, first_alone=refitting and first_rng is not None))
+        result.merge(fit_and_choose(batch, solvers, hierarchy, rng, starts, seed, horizon, progress,
+                                    None if (refits := refit_gamma is not None) else SELECTION_HORIZON, first_alone=refits))
         if refit_gamma is not None and first_rng is not None and (at_long_horizon := refit_at_horizon(
                 batch, solver, hierarchy, width_solver, result, first_rng, refit_gamma, progress)) is not None:
             result.merge(at_long_horizon)

@@ -132,7 +132,6 @@ class TransitionModel:
         scale = np.asarray(scale, dtype=np.float64)
         found, lowest = periodic_dimensions(batch.obs, batch.next_obs)
         period, low = (found * scale, lowest * scale) if found.any() else (None, None)
-        torus = cls._torus_of(period, low)
         per_action: list[tuple[cKDTree, np.ndarray] | None] = []
         for a in range(n_actions):
             sel = batch.actions == a
@@ -143,16 +142,14 @@ class TransitionModel:
             steps = (batch.next_obs[sel] - batch.obs[sel]) * scale
             if period is not None:
                 steps = _wrapped(steps, period)
-            per_action.append((torus(states), steps))
-        return cls(scale, int(neighbours), tuple(per_action), torus(batch.next_obs * scale), batch.terminated.copy(),
-                   period, low)
+            per_action.append((cls._tree(states, period, low), steps))
+        return cls(scale, int(neighbours), tuple(per_action), cls._tree(batch.next_obs * scale, period, low),
+                   batch.terminated.copy(), period, low)
 
     @staticmethod
-    def _torus_of(period: np.ndarray | None, low: np.ndarray | None) -> Callable[[np.ndarray], cKDTree]:
+    def _tree(states: np.ndarray, period: np.ndarray | None, low: np.ndarray | None) -> cKDTree:
         """A k-d tree over scaled states, periodic along the periodic dimensions (:meth:`_on_torus` coordinates)."""
-        if period is None or low is None:
-            return cKDTree
-        return lambda states: cKDTree(TransitionModel._on_torus(states, period, low), boxsize=period)
+        return cKDTree(TransitionModel._on_torus(states, period, low), boxsize=period)
 
     @staticmethod
     def _on_torus(states: np.ndarray, period: np.ndarray | None, low: np.ndarray | None) -> np.ndarray:
