@@ -86,6 +86,7 @@ class KLSPIArguments(_Common, total=False):
     dictionary: np.ndarray | None
     ald_threshold: float
     max_dictionary_size: int
+    max_unknowns: int | None
 
 
 class HLSPIArguments(LSPIArguments, _Hierarchy, total=False):

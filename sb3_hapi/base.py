@@ -183,7 +183,8 @@ class PolicyIterationAlgorithm(CollectingAlgorithm):
         config = self.feature_config(**{name: getattr(self, name) for name in config_fields(self.feature_config)})
         low, high = observation_bounds(self.observation_space)
         if isinstance(config, KernelConfig):  # unbounded dimensions: widths from the data's range
-            return config.feature_spec(low, high, width_scale, unbounded_dims(self.observation_space))
+            return config.feature_spec(low, high, width_scale, unbounded_dims(self.observation_space),
+                                       int(self.action_space.n))  # type: ignore[attr-defined]
         return config.feature_spec(low, high, width_scale)  # type: ignore[no-any-return]
 
     def _solver(self, width_scale: float = 1.0) -> PolicyIterationSolver:

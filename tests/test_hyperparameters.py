@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from helpers import MC
 
+from benchmarks.suite.envs import register_suite_envs
 from sb3_hapi import HKLSPI, HLSPI, KLSPI, LSPI, HAPIPolicy, HAPIWarning, PolicyIterationAlgorithm, arguments
 from sb3_hapi.collection import CollectionConfig
 from sb3_hapi.core.config import HierarchyConfig, KernelConfig, PolynomialConfig, SolverConfig
@@ -82,6 +83,7 @@ BAD_ARGUMENTS = [
     (KLSPI, dict(tol=-1.0), ValueError, r"tol must be"),
     (KLSPI, dict(exploration_rate=1.0), ValueError, r"exploration_rate must be a finite number in \[0, 1\)"),
     (KLSPI, dict(max_dictionary_size=0), ValueError, r"max_dictionary_size must be a positive integer"),
+    (KLSPI, dict(max_unknowns=0), ValueError, r"max_unknowns must be a positive integer.*or None"),
     (KLSPI, dict(dictionary=np.zeros((3, 5))), ValueError, r"dictionary has states of dimension 5, observations have 2"),
     (LSPI, dict(degree=0), ValueError, r"degree must be a positive integer.*degree=4"),
     (LSPI, dict(feature_scale=0.0), ValueError, r"feature_scale must be a positive finite number"),
@@ -100,6 +102,16 @@ BAD_ARGUMENTS = [
 def test_bad_hyperparameters_fail_at_construction(algo, kwargs, error, match) -> None:
     with pytest.raises(error, match=match):
         algo("HAPIPolicy", gym.make(MC), **kwargs)
+
+
+def test_the_dictionary_cap_bounds_the_unknowns_of_the_system() -> None:
+    """500 centres up to 5 actions; with more actions at most max_unknowns // n_actions, unless max_unknowns=None."""
+    assert [KernelConfig().dictionary_cap(n) for n in (2, 5, 7, 9)] == [500, 500, 357, 277]
+    assert KernelConfig(max_unknowns=None).dictionary_cap(7) == 500
+    assert KernelConfig(max_dictionary_size=100).dictionary_cap(7) == 100
+    register_suite_envs()
+    spec = HKLSPI("SuitePointMass6D-v0", seed=0).solver.feature_spec  # 7 actions
+    assert getattr(spec, "max_size", None) == 357
 
 
 def test_unknown_policy_and_env_ids_list_the_valid_ones_and_close_matches() -> None:

@@ -16,7 +16,9 @@ from sb3_hapi.core.features import (
     PolynomialFeatures,
     ald_dictionary,
     ald_residuals,
+    covering_dictionary,
     gaussian_kernel,
+    pivoted_dictionary,
 )
 from sb3_hapi.core.lstdq import LSTDQSystem, low_rank_solve, lstdq
 from sb3_hapi.core.policy_iteration import policy_iteration
@@ -124,6 +126,38 @@ def test_ald_sequential_definition() -> None:
         if 1.0 - k_dx @ np.linalg.solve(k_dd, k_dx) > threshold:
             chosen.append(i)
     assert ald_dictionary(states, widths, threshold).indices.tolist() == chosen
+
+
+def test_pivoted_dictionary_is_exact_and_does_not_depend_on_the_sample_order() -> None:
+    rng = np.random.default_rng(2)
+    states, widths = rng.uniform(-1, 1, size=(1500, 3)), np.array([0.3, 0.3, 0.3])
+    dic = pivoted_dictionary(states, widths, 0.05, 40)
+    assert dic.size == 40
+    kdd = gaussian_kernel(dic.centres, dic.centres, widths)
+    np.testing.assert_allclose(dic.cholesky @ dic.cholesky.T, kdd, atol=1e-8)
+    np.testing.assert_array_equal(dic.centres, states[dic.indices])
+    order = rng.permutation(len(states))
+    shuffled = pivoted_dictionary(states[order], widths, 0.05, 40)
+    np.testing.assert_array_equal(np.sort(order[shuffled.indices]), np.sort(dic.indices))
+    # without a binding cap it stops where every residual is at most the threshold, as ALD does
+    full = pivoted_dictionary(states, widths, 0.05, 10_000)
+    assert full.size < 10_000 and np.all(ald_residuals(states, full) <= 0.05 + 1e-9)
+
+
+def test_covering_dictionary_spreads_a_capped_dictionary_over_the_whole_batch() -> None:
+    rng = np.random.default_rng(3)
+    early = rng.uniform([-1.0, -1.0], [0.0, 1.0], size=(2000, 2))  # collected first
+    late = rng.uniform([0.0, -1.0], [1.0, 1.0], size=(2000, 2))  # collected last: the scan's cap comes first
+    states, widths = np.concatenate([early, late]), np.array([0.2, 0.2])
+    uncapped = ald_dictionary(states, widths, 0.05)
+    np.testing.assert_array_equal(covering_dictionary(states, widths, 0.05, None).indices, uncapped.indices)
+    np.testing.assert_array_equal(covering_dictionary(states, widths, 0.05, uncapped.size + 1).indices, uncapped.indices)
+    cap = uncapped.size // 2
+    scanned, covering = ald_dictionary(states, widths, 0.05, cap), covering_dictionary(states, widths, 0.05, cap)
+    assert scanned.size == covering.size == cap
+    assert np.all(scanned.indices < 2000)  # the first half only
+    assert np.mean(covering.indices >= 2000) > 0.4
+    assert np.max(ald_residuals(late, covering)) < np.max(ald_residuals(late, scanned)) - 0.3
 
 
 @pytest.mark.parametrize("seed", range(5))

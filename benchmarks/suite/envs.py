@@ -91,13 +91,14 @@ class PointMassEnv(_GoalEnv):
     ``|v| <= max_speed`` per axis, ``p <- p + v``; a wall (the box's faces, or the ``obstacle`` box) stops the
     move and zeroes the velocity. The goal is the ball of radius 0.15 around ``goal`` (any velocity).
     ``thrust_noise``: standard deviation of Gaussian noise on each axis's acceleration, as a fraction of ``thrust``.
+    ``compass`` (``k = 2``): 9 actions instead, no thrust or ``thrust`` towards one of the 8 compass directions.
     Starts: positions uniform in ``start_low``..``start_high`` (outside goal and obstacle), velocities 0.
     """
 
     def __init__(self, dims: int = 2, thrust: float = 0.01, friction: float = 0.1, max_speed: float = 0.1,
                  goal: tuple[float, ...] | None = None, obstacle: tuple[tuple[float, ...], tuple[float, ...]] | None = None,
                  start_low: tuple[float, ...] | None = None, start_high: tuple[float, ...] | None = None,
-                 thrust_noise: float = 0.0) -> None:
+                 thrust_noise: float = 0.0, compass: bool = False) -> None:
         self.dims, self.thrust, self.friction, self.max_speed = int(dims), float(thrust), float(friction), float(max_speed)
         self.goal = np.zeros(dims) if goal is None else np.asarray(goal, dtype=np.float64)
         self.obstacle = None if obstacle is None else (np.asarray(obstacle[0]), np.asarray(obstacle[1]))
@@ -110,8 +111,13 @@ class PointMassEnv(_GoalEnv):
         accelerations = np.zeros((2 * dims + 1, dims))
         for axis in range(dims):
             accelerations[1 + 2 * axis, axis], accelerations[2 + 2 * axis, axis] = thrust, -thrust
+        if compass:
+            if dims != 2:
+                raise ValueError(f"compass thrusts need dims=2, got dims={dims}")
+            angles = np.arange(8) * np.pi / 4
+            accelerations = np.vstack([np.zeros(2), thrust * np.column_stack([np.cos(angles), np.sin(angles)])])
         self.accelerations = accelerations
-        super().__init__(2 * dims + 1)
+        super().__init__(len(accelerations))
 
     def _blocked(self, positions: np.ndarray) -> np.ndarray:
         if self.obstacle is None:
@@ -199,6 +205,7 @@ SUITE_ENVS: dict[str, tuple[type[_GoalEnv], dict[str, Any], int]] = {
     "SuitePointMass4D-v0": (PointMassEnv, {}, 200),
     "SuitePointMass6D-v0": (PointMassEnv, {"dims": 3}, 300),
     "SuiteNoisyPointMass4D-v0": (PointMassEnv, {"thrust_noise": 0.5}, 200),
+    "SuiteCompassPointMass4D-v0": (PointMassEnv, {"compass": True}, 200),
     # A wall across the middle, the goal above it, starts below it: the way round is to either side.
     "SuiteObstacle4D-v0": (PointMassEnv, {"goal": (0.0, 0.7), "obstacle": ((-0.6, 0.05), (0.6, 0.25)),
                                           "start_low": (-1.0, -1.0), "start_high": (1.0, -0.4)}, 300),

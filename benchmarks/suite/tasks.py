@@ -68,6 +68,8 @@ TASKS: dict[str, Task] = {task.key: task for task in [
          controller=lambda env: ref.point_controller(env.unwrapped.goal)),  # type: ignore[attr-defined]
     Task("noisypointmass4d", "SuiteNoisyPointMass4D-v0", "held-out", "the 4-D point mass with Gaussian thrust noise",
          "uniform position, zero velocity", "controller", controller=lambda env: ref.point_mass_controller(env)),
+    Task("compass4d", "SuiteCompassPointMass4D-v0", "held-out", "the 4-D point mass with 9 thrusts: none, or one of "
+         "the 8 compass directions", "uniform position, zero velocity", "plan", plan={"cells": (100, 100, 40, 40)}),
     Task("obstacle4d", "SuiteObstacle4D-v0", "held-out", "4-D point mass round a wall to a goal above it, 300 steps",
          "positions ~ U[-1, 1] x U[-1, -0.4], zero velocity", "plan", plan={"cells": (100, 100, 40, 40)}),
     Task("unicycle3d", "SuiteUnicycle3D-v0", "held-out", "car-like robot (x, y, heading), constant speed, 3 steering "
@@ -76,7 +78,7 @@ TASKS: dict[str, Task] = {task.key: task for task in [
     Task("pendulum2d", "SuitePendulum2D-v0", "held-out", "pendulum swing-up (angle in [-pi, pi), velocity), 3 "
          "torques too weak to lift it directly, 200 steps", "hanging down: angle pi + U[-0.5, 0.5], velocity "
          "U[-0.5, 0.5]", "plan", plan={"cells": (720, 640)}),
-    Task("pointmass6d", "SuitePointMass6D-v0", "held-out", "6-D point mass (3-D position, velocity), 7 thrusts, 300 steps",
+    Task("pointmass6d", "SuitePointMass6D-v0", "tune", "6-D point mass (3-D position, velocity), 7 thrusts, 300 steps",
          "uniform position, zero velocity", "controller", controller=lambda env: ref.point_mass_controller(env)),
     Task("mountaincar3d", "MountainCar3D-HAPI-v0", "held-out", "3-D mountain car (4-D state, 5 actions), 2000 steps",
          "x, y ~ U[-0.6, -0.4], zero velocity", "controller", controller=lambda env: ref.mountain_car3d_pumping),

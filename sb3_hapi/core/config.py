@@ -30,6 +30,8 @@ GAMMA_RULES = ("auto", "horizon")
 #: Default Gaussian width per state dimension as a fraction of the observation range in up to 2 dimensions:
 #: (0.2, 0.014) on mountain car. See :func:`default_width_fraction` for more dimensions.
 DEFAULT_WIDTH_FRACTION = 0.1
+#: Default cap on the LSTDQ system's unknowns (actions x centres): 500 centres with up to 5 actions.
+MAX_UNKNOWNS = 2_500
 
 
 def default_width_fraction(obs_dim: int) -> float:
@@ -180,13 +182,21 @@ class KernelConfig:
     ald_threshold: float = hyperparameter(0.05, """The ALD threshold delta. A state joins the dictionary when its kernel
         residual against the current centres exceeds delta, so a smaller delta gives a larger dictionary. The paper
         states 0.01 (for the robot), and its configuration files use 0.01.""")
-    max_dictionary_size: int = hyperparameter(500, "Cap on the number of ALD centres.")
+    max_dictionary_size: int = hyperparameter(500, """Cap on the number of ALD centres. Where the samples would give
+        more, the capped centres are spread over all of them (:func:`sb3_hapi.core.features.covering_dictionary`).""")
+    max_unknowns: int | None = hyperparameter(MAX_UNKNOWNS, """Cap on the unknowns of the LSTDQ system, actions x
+        centres, whose solve costs grow with their cube: the ALD dictionary has at most ``max_unknowns // n_actions``
+        centres where that is below ``max_dictionary_size`` (with the default, 500 centres up to 5 actions, 357 with
+        7). ``None``: ``max_dictionary_size`` alone.""")
 
     def __post_init__(self) -> None:
         _set(self, "ald_threshold", check_real("ald_threshold", self.ald_threshold, 0.0, 1.0,
                                                hint="pass the ALD threshold delta, e.g. ald_threshold=0.05"))
         _set(self, "max_dictionary_size", check_integer("max_dictionary_size", self.max_dictionary_size,
                                                         hint="pass a cap on the ALD dictionary, e.g. 500"))
+        if self.max_unknowns is not None:
+            _set(self, "max_unknowns", check_integer("max_unknowns", self.max_unknowns, hint="pass a cap on actions x "
+                                                     f"centres, e.g. {MAX_UNKNOWNS}, or None (max_dictionary_size alone)"))
         if self.kernel_widths is not None:
             widths = np.atleast_1d(_floats("kernel_widths", self.kernel_widths, "give one Gaussian width per observation "
                                            "dimension, e.g. kernel_widths=(0.5, 0.05) on mountain car, or None"))
@@ -219,13 +229,20 @@ class KernelConfig:
             return tuple(float(w) for w in np.maximum(default_width_fraction(len(low)) * (high - low), 1e-12))
         return tuple(float(w) for w in np.broadcast_to(np.asarray(self.kernel_widths, dtype=float), low.shape))
 
+    def dictionary_cap(self, n_actions: int | None) -> int:
+        """The most ALD centres: ``max_dictionary_size``, and at most ``max_unknowns // n_actions``."""
+        if self.max_unknowns is None or n_actions is None:
+            return self.max_dictionary_size
+        return max(1, min(self.max_dictionary_size, self.max_unknowns // max(int(n_actions), 1)))
+
     def feature_spec(self, low: np.ndarray, high: np.ndarray, width_scale: float = 1.0,
-                     unbounded: np.ndarray | None = None) -> FeatureSpec:
+                     unbounded: np.ndarray | None = None, n_actions: int | None = None) -> FeatureSpec:
         """ALD kernel features (or fixed centres) with the widths scaled by ``width_scale``.
 
         :param unbounded: per dimension, whether the observation space has no finite range there; without given
             ``kernel_widths`` such a dimension's width is :func:`default_width_fraction` of the observed range
             (of the batch each dictionary is built from), not of the placeholder bounds ``low``/``high``.
+        :param n_actions: the actions, for the dictionary's cap (:meth:`dictionary_cap`).
         """
         from sb3_hapi.core.solver import AldKernelSpec, FixedFeatureSpec
         self.check_dimension(len(low))
@@ -236,7 +253,7 @@ class KernelConfig:
         if self.kernel_widths is None and unbounded is not None and np.any(unbounded):
             fraction = default_width_fraction(len(low)) * width_scale
             fractions = tuple(fraction if free else None for free in np.asarray(unbounded, dtype=bool))
-        return AldKernelSpec(widths, self.ald_threshold, self.max_dictionary_size, fractions)
+        return AldKernelSpec(widths, self.ald_threshold, self.dictionary_cap(n_actions), fractions)
 
 
 #: One candidate of the model-based choice: ``(beta, width_scale, gamma)``; ``gamma=None`` is the model's own discount.

@@ -17,6 +17,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 __all__ = [
+    "COVERING_POOL",
     "FLOAT32_MIN_ENTRIES",
     "AldDictionary",
     "FeatureMap",
@@ -25,9 +26,11 @@ __all__ = [
     "ald_dictionary",
     "ald_residuals",
     "as_states",
+    "covering_dictionary",
     "feature_dtype",
     "featurise",
     "gaussian_kernel",
+    "pivoted_dictionary",
 ]
 
 FloatArray = np.ndarray
@@ -281,3 +284,59 @@ def ald_dictionary(
             pos = i + 1
     centre_array = np.asarray(centres, dtype=np.float64).reshape(len(centres), n_dim)
     return AldDictionary(centre_array, chol, widths, float(threshold), np.asarray(indices, dtype=np.int64))
+
+
+#: :func:`covering_dictionary` chooses its centres among at most this many states (evenly strided over the batch).
+COVERING_POOL = 20_000
+
+
+def pivoted_dictionary(states: FloatArray, widths: FloatArray, threshold: float, max_size: int,
+                       jitter: float = 1e-10) -> AldDictionary:
+    """Up to ``max_size`` centres among ``states``, each the state worst represented by the centres before it.
+
+    Greedy pivoted Cholesky of the kernel matrix: from the state nearest the mean, every step adds the state of largest
+    ALD residual and updates the residuals of all states (one kernel column, one rank-one step), until ``max_size``
+    centres or every residual is at most ``threshold``. Unlike :func:`ald_dictionary`'s scan it does not depend on
+    the order of ``states``.
+    """
+    states = as_states(states)
+    widths = np.asarray(widths, dtype=np.float64)
+    size = min(int(max_size), len(states))
+    residual = np.ones(len(states))
+    rows = np.zeros((size, len(states)))  # rows[j] = (L^{-1} k_D(x))_j for every state x
+    chosen: list[int] = []
+    # Equal residuals (1 wherever the kernel is cut off) go to the state farthest from the mean, so the choice does
+    # not depend on the order; the first centre is the state nearest the mean.
+    spread = (((states - states.mean(axis=0)) / widths) ** 2).sum(axis=1) if len(states) else np.zeros(0)
+    tie = 1e-9 * spread / max(float(spread.max(initial=0.0)), 1e-300)
+    for j in range(size):
+        i = int(np.argmin(spread)) if j == 0 else int(np.argmax(residual + tie))
+        if residual[i] <= threshold:
+            break
+        pivot = np.sqrt(max(residual[i], jitter))
+        column = gaussian_kernel(states, states[i : i + 1], widths)[:, 0]
+        rows[j] = (column - rows[:j].T @ rows[:j, i]) / pivot
+        residual -= rows[j] ** 2
+        residual[i] = 0.0
+        chosen.append(i)
+    index = np.asarray(chosen, dtype=np.int64)
+    cholesky = np.ascontiguousarray(rows[: len(index)][:, index].T)
+    return AldDictionary(states[index].copy(), cholesky, widths, float(threshold), index)
+
+
+def covering_dictionary(states: FloatArray, widths: FloatArray, threshold: float,
+                        max_size: int | None = None) -> AldDictionary:
+    """:func:`ald_dictionary`, and where ``max_size`` cuts its scan short, :func:`pivoted_dictionary` instead.
+
+    A capped scan keeps the first novel states in sample order, so the states collected last (in goal tasks, often
+    the greedy paths near the goal) get no centres; the pivoted choice spreads the capped centres over the whole
+    batch (among at most :data:`COVERING_POOL` states, evenly strided).
+    """
+    dictionary = ald_dictionary(states, widths, threshold, max_size)
+    if max_size is None or dictionary.size < max_size:
+        return dictionary
+    states = as_states(states)
+    stride = max(1, math.ceil(len(states) / COVERING_POOL))
+    covering = pivoted_dictionary(states[::stride], widths, threshold, max_size)
+    covering.indices *= stride
+    return covering

@@ -13,7 +13,7 @@ import numpy as np
 
 from sb3_hapi.core.bounds import bounded_policy_iteration
 from sb3_hapi.core.config import PAPER_GAMMA, KernelConfig, SolverConfig
-from sb3_hapi.core.features import FeatureMap, ald_dictionary, as_states, feature_dtype, featurise
+from sb3_hapi.core.features import FeatureMap, as_states, covering_dictionary, feature_dtype, featurise
 from sb3_hapi.core.lstdq import LSTDQSystem, q_values
 from sb3_hapi.core.policy_iteration import PolicyIterationInfo
 
@@ -143,7 +143,7 @@ class AldKernelSpec(FeatureSpec):
         return data_widths(np.asarray(self.widths, dtype=np.float64), self.data_fractions, obs)
 
     def build(self, batch: SampleBatch) -> FeatureMap:
-        return ald_dictionary(batch.obs, self.resolved_widths(batch.obs), self.threshold, self.max_size).features()
+        return covering_dictionary(batch.obs, self.resolved_widths(batch.obs), self.threshold, self.max_size).features()
 
 
 #: Quantiles of the observed values whose distance is a dimension's range for :func:`data_widths` (robust to outliers).
