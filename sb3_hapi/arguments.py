@@ -47,6 +47,7 @@ class _Common(TypedDict, total=False):
     tree_refit_freq: int
     train_freq: int | tuple[int, str]
     resolve_growth: float
+    resolve_iterations: int | None
     learning_starts: int
     buffer_size: int
     blas_threads: int | None

@@ -111,6 +111,7 @@ class PolicyIterationAlgorithm(CollectingAlgorithm):
     collection_policy: str = CollectionConfig.collection_policy
     tree_refit_freq: int = CollectionConfig.tree_refit_freq
     resolve_growth: float = CollectionConfig.resolve_growth
+    resolve_iterations: int | None = CollectionConfig.resolve_iterations
     blas_threads: int | None = CollectionConfig.blas_threads
     hierarchy: HierarchyConfig
 

@@ -60,6 +60,12 @@ class CollectionConfig:
     resolve_growth: float = hyperparameter(0.2, """The online estimate is re-solved only once the buffer has grown by
         this fraction since the last solve (and at most every ``train_freq`` steps). This geometric schedule keeps the
         total cost of the re-solves linear in the number of samples. ``0`` re-solves every ``train_freq`` steps.""")
+    resolve_iterations: int | None = hyperparameter(None, """Policy iterations per re-solve of the online estimate
+        after its first solve, each from the previous weights (optimistic policy iteration: the estimate goes on
+        improving from one re-solve to the next as the samples grow). Where the online re-solves take most of
+        ``learn()`` (many actions and centres), a small number such as 3 cuts their cost; it changes what is collected,
+        so check the policy. ``None`` runs every re-solve to convergence (at most ``max_iterations``), as the paper's
+        API does.""")
     learning_starts: int = hyperparameter(0, """Steps before the online estimate may act. Until then every action is a
         held random one.""")
     buffer_size: int = hyperparameter(1_000_000, """Replay buffer capacity. It should hold every collected sample,
@@ -91,6 +97,10 @@ class CollectionConfig:
         _set(self, "train_freq", _check_train_freq(self.train_freq))
         _set(self, "resolve_growth", check_real("resolve_growth", self.resolve_growth, 0.0, closed_low=True,
                                                 hint="pass e.g. resolve_growth=0.2, or 0 to re-solve every train_freq steps"))
+        if self.resolve_iterations is not None:
+            _set(self, "resolve_iterations", check_integer("resolve_iterations", self.resolve_iterations,
+                                                           hint="pass e.g. resolve_iterations=3, or None to run each "
+                                                           "re-solve to convergence"))
         _set(self, "learning_starts", check_integer("learning_starts", self.learning_starts, 0, hint="pass 0 (the "
                                                     "default) or a number of random steps before the first solve"))
         _set(self, "buffer_size", check_integer("buffer_size", self.buffer_size,
@@ -163,11 +173,13 @@ class OnlineCollection:
 
     :param refit: fits a tree on the online batch (Algorithm 1), or ``None`` to collect with the flat estimate only.
     :param refit_every: environment steps between two refits of the combined policy.
+    :param resolve_iterations: policy iterations per re-solve after the first (``None``: to convergence).
     """
 
     def __init__(self, solver: PolicyIterationSolver, rng: np.random.Generator, resolve_growth: float,
-                 refit: Callable[[SampleBatch], DecompositionTree] | None = None, refit_every: int = 250):
-        self.online = OnlinePolicyIteration(solver, rng)
+                 refit: Callable[[SampleBatch], DecompositionTree] | None = None, refit_every: int = 250,
+                 resolve_iterations: int | None = None):
+        self.online = OnlinePolicyIteration(solver, rng, resolve_iterations=resolve_iterations)
         self.resolve_growth, self.refit, self.refit_every = resolve_growth, refit, refit_every
         self.estimate: DecompositionTree | None = None  # the online flat estimate, as a one-node tree
         self.combined: DecompositionTree | None = None

@@ -45,6 +45,7 @@ class CollectingAlgorithm(OffPolicyAlgorithm):
     collection_policy: str
     tree_refit_freq: int
     resolve_growth: float
+    resolve_iterations: int | None
     buffer_size: int
     timings: dict[str, float]
     _explore: StickyEpsilonGreedy
@@ -191,7 +192,7 @@ class CollectingAlgorithm(OffPolicyAlgorithm):
                     assert self.hierarchy is not None
                     return decompose(batch, self.solver, self._fit_rng, self.hierarchy)
             self._collector = OnlineCollection(self.solver, streams.online(self._rng_seed), self.resolve_growth,
-                                               refit, self.tree_refit_freq)
+                                               refit, self.tree_refit_freq, self.resolve_iterations)
         for key, value in self._collector.update(self._new_samples(), self.num_timesteps).items():
             self.logger.record(key, value)
         self._time("online_s", time.perf_counter() - start)

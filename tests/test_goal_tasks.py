@@ -274,6 +274,25 @@ def test_the_suite_tables_quality_against_budgets(tmp_path) -> None:  # type: ig
     assert "| split | 1,500 | 3,000 |" in out.read_text()
 
 
+def test_two_suite_sweeps_are_compared_run_by_run() -> None:
+    from benchmarks.suite import versus
+
+    def run(seed: int, per_start: list[int | None], learn_s: float) -> dict[str, object]:
+        wins = [s for s in per_start if s is not None]
+        return {"task": "point2d", "algo": "hklspi", "seed": seed, "budget": None, "starts": 3, "per_start": per_start,
+                "success": len(wins) / 3, "steps": float(np.mean(wins)), "env_steps": 1000, "learn_s": learn_s}
+
+    reference = {"task": "point2d", "algo": "reference", "seed": 0, "budget": None, "starts": 3, "per_start": [10, 10, 20]}
+    before = [reference, run(0, [10, 12, None], 4.0), run(1, [10, 10, 20], 6.0)]
+    after = [reference, run(0, [10, 11, 30], 2.0), run(1, [10, 10, 20], 3.0), run(2, [10, 10, 20], 3.0)]
+    rows = [line.split(" | ") for line in versus.report(before, after, "cmd").splitlines()
+            if line.startswith("| point2d |")]
+    assert len(rows) == 1 and rows[0][2] == "2"  # seed 2 has no run before: not paired
+    assert rows[0][3].startswith("0.83") and rows[0][4].startswith("1.00")
+    assert rows[0][5:7] == [f"{62 / 60:.2f}", f"{91 / 80:.2f}"]  # successful steps over the reference's, summed
+    assert rows[0][8:] == ["5.0 -> 2.5", "0.50", "4 / 6 |"]
+
+
 def test_the_mountain_car_grid_optima_are_the_searched_ones() -> None:
     """sb3_hapi's known per-start optima come from benchmarks/suite/optima.py (one start checked here)."""
     from benchmarks.suite.optima import RESOLUTIONS, mountain_car_optima

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sb3_hapi import HKLSPI, KLSPI, HAPIWarning
-from sb3_hapi.core import pipeline, selection
+from sb3_hapi.core import choice, pipeline, selection
 from sb3_hapi.core.horizon import GOAL_SHARE, MAX_AUTO_GAMMA, MIN_AUTO_GAMMA, goal_episode_lengths, horizon_gamma
 from sb3_hapi.core.solver import SampleBatch
 
@@ -109,6 +109,14 @@ def test_auto_gamma_is_the_paper_discount_where_the_model_ranks_the_candidates(c
 def test_auto_gamma_refits_the_first_candidate_at_the_horizon_where_the_model_cannot_rank(
         car_runs: dict[str, HKLSPI], monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(selection, "UNINFORMATIVE_FAILURES", -1.0)  # no model ranks: every candidate "fails"
+    starts: list[np.ndarray | None] = []
+    fit_root = choice.fit_root
+
+    def recording(*args, initial_weights=None, **kwargs):  # type: ignore[no-untyped-def]
+        starts.append(None if initial_weights is None else initial_weights.copy())
+        return fit_root(*args, initial_weights=initial_weights, **kwargs)
+
+    monkeypatch.setattr(choice, "fit_root", recording)
     buffer = car_runs["0.9"].replay_buffer
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", HAPIWarning)
@@ -125,6 +133,10 @@ def test_auto_gamma_refits_the_first_candidate_at_the_horizon_where_the_model_ca
     assert horizon.selection_report is not None and horizon.selection_report[0]["chosen"]
     obs = buffer.observations[:3000, 0]
     np.testing.assert_array_equal(auto.tree.predict(obs), horizon.tree.predict(obs))
+    # the refit's root starts from the compared first candidate's root weights
+    warm = [weights for weights in starts if weights is not None]
+    assert auto.last_fit.comparison is not None and len(warm) == 1
+    np.testing.assert_array_equal(warm[0], auto.last_fit.comparison.trees[0].nodes[0].q_function.weights)
 
 
 def test_auto_gamma_fits_only_the_first_candidate_where_it_and_the_flat_fit_cannot_be_ranked(
@@ -144,7 +156,10 @@ def test_auto_gamma_fits_only_the_first_candidate_where_it_and_the_flat_fit_cann
     assert probed.selection_report is not None and full.selection_report is not None and probed.last_fit is not None
     assert [(row["beta"], row["flat"]) for row in probed.selection_report] == [(0.3, False), (None, True), (0.3, False)]
     assert len(full.selection_report) == len(full.hierarchy.candidates) + 2  # every candidate, the flat fit, the refit
-    assert probed.selection_report[0] == full.selection_report[0] and probed.selection_report[1] == full.selection_report[-2]
+    # the same fits (a model rollout's steps are a lower bound once another fit has done better: they may differ)
+    fit = ("beta", "width_scale", "gamma", "flat", "nodes")
+    assert [{key: row[key] for key in fit} for row in probed.selection_report[:2]] == \
+        [{key: row[key] for key in fit} for row in (full.selection_report[0], full.selection_report[-2])]
     assert probed.selection_report[-1] == full.selection_report[-1] and probed.selection_report[-1]["horizon_refit"]
     assert any("were not fitted" in note for note in probed.last_fit.notes)
     assert "fit_candidate_1_s" not in probed.timings and "fit_candidate_1_s" in full.timings

@@ -470,6 +470,32 @@ def test_online_api_incremental_blocks_equal_a_fresh_build() -> None:
     np.testing.assert_allclose(online.system.rhs, fresh.rhs, atol=1e-9)
 
 
+def test_online_resolves_after_the_first_stop_at_resolve_iterations() -> None:
+    """The first solve runs to convergence; later ones run at most ``resolve_iterations`` policy iterations from the
+    previous weights, and the same samples solved to convergence (``None``) reach a fixed point."""
+    from sb3_hapi.core.online import OnlinePolicyIteration
+    from sb3_hapi.core.solver import AldKernelSpec
+
+    rng = np.random.default_rng(7)
+    obs = np.column_stack([rng.uniform(-1.5, 0.5, 2000), rng.uniform(-0.07, 0.07, 2000)])
+    nxt = obs + rng.normal(0, 0.01, obs.shape)
+    acts, term = rng.integers(0, 3, 2000), rng.random(2000) < 0.01
+    batches = [SampleBatch.from_arrays(obs[lo : lo + 500], acts[lo : lo + 500], np.where(term, 100.0, -1.0)[lo : lo + 500],
+                                       nxt[lo : lo + 500], term[lo : lo + 500]) for lo in range(0, 2000, 500)]
+    solver = PolicyIterationSolver(AldKernelSpec((0.3, 0.03), 0.1, 300), 3, 0.9, max_iterations=30)
+    runs = {}
+    for cap in (2, None):
+        online, iterations = OnlinePolicyIteration(solver, np.random.default_rng(0), resolve_iterations=cap), []
+        for batch in batches:
+            online.add(batch)
+            online.solve()
+            assert online.info is not None
+            iterations.append(online.info.iterations)
+        runs[cap] = iterations
+    assert runs[2][0] == runs[None][0] > 2  # the first solve is the same, run to its end
+    assert all(n <= 2 for n in runs[2][1:]) and max(runs[None][1:]) > 2
+
+
 def test_restricted_system_equals_a_fresh_build_of_the_relabelled_subset() -> None:
     """A HAPI child system derived by removing and relabelling rows equals one built from scratch."""
     rng = np.random.default_rng(8)

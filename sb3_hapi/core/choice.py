@@ -314,7 +314,8 @@ def refit_at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarch
     """``gamma="auto"``: where the model-based choice of ``chosen`` could not rank its candidates (every one fails
     from most starts in the model, :func:`~sb3_hapi.core.selection.informative`), the first candidate refitted on
     ``batch`` at ``gamma`` (the horizon's, :func:`horizon_refit_gamma`), with the features (ALD dictionary) of its
-    compared fit and from ``rng`` (the generator the first candidate drew from).
+    compared fit. Its root's policy iteration starts from that fit's root weights (with ``shared_features``; else
+    from a random policy drawn from ``rng``, the generator the first candidate drew from).
 
     ``None`` where the model could rank the candidates. The stage's report and comparison are ``chosen``'s with the
     refitted tree added last (timed as ``horizon_s``).
@@ -326,11 +327,17 @@ def refit_at_horizon(batch: SampleBatch, solver: PolicyIterationSolver, hierarch
     if progress is not None:
         progress(f"every candidate fails from most starts in the model: refitting at the horizon's gamma={gamma:.3f}",
                  passing=True)
-    features = comparison.trees[0].nodes[0].q_function.features
+    first = comparison.trees[0].nodes[0].q_function
     refit = replace(candidate_solver(solver, scale, None, width_solver), gamma=gamma, gamma_rule=None,
-                    feature_spec=FixedFeatureSpec(features))
+                    feature_spec=FixedFeatureSpec(first.features))
+
+    def grow() -> DecompositionTree:
+        if not hierarchy.shared_features:
+            return decompose(batch, refit, rng, hierarchy, beta)
+        return decompose(batch, refit, rng, hierarchy, beta, root=fit_root(batch, refit, rng, initial_weights=first.weights))
+
     out = TreeStage()
-    out.tree = timed(out.timings, "horizon_s", lambda: decompose(batch, refit, rng, hierarchy, beta))
+    out.tree = timed(out.timings, "horizon_s", grow)
     out.report = [{**row, "chosen": False} for row in report] + [{
         "beta": beta, "width_scale": scale, "gamma": gamma, "flat": False, "nodes": len(out.tree), "chosen": True,
         "informative_model": False, "model_horizon": comparison.horizon, "horizon_refit": True,

@@ -3,7 +3,8 @@
 Samples arrive a few at a time; re-solving must not rebuild everything. New samples are featurised
 once and added to the fixed blocks of the normal equations; the policy-dependent blocks are
 updated only for samples whose greedy next action changed; each solve is warm-started from the
-previous weights. An ALD dictionary grows with the data: when it gains centres, only the new
+previous weights and, after the first, may stop after a few iterations (optimistic policy iteration). An ALD
+dictionary grows with the data: when it gains centres, only the new
 feature columns of the stored samples are computed and bordered onto the blocks.
 """
 
@@ -28,6 +29,8 @@ class OnlinePolicyIteration:
 
     solver: PolicyIterationSolver
     rng: np.random.Generator
+    #: Policy iterations per solve after the first (``None``: to convergence, at most the solver's ``max_iterations``).
+    resolve_iterations: int | None = None
     batch: SampleBatch | None = None
     dictionary: AldDictionary | None = None
     feature_map: FeatureMap | None = None
@@ -76,7 +79,8 @@ class OnlinePolicyIteration:
             self._extended = True
 
     def solve(self) -> QFunction | None:
-        """Re-solve on all samples so far (warm-started); ``None`` while there are no samples."""
+        """Re-solve on all samples so far (warm-started; after the first solve at most ``resolve_iterations`` policy
+        iterations); ``None`` while there are no samples."""
         if self._extended:
             raise RuntimeError("OnlinePolicyIteration.solve after extend(): the batch holds samples its system never saw")
         if self._pending:
@@ -115,6 +119,9 @@ class OnlinePolicyIteration:
         elif self.weights.shape != shape:
             # ALD only appends centres: keep the old weights, new centres start at zero.
             self.weights = np.pad(self.weights, ((0, 0), (0, shape[1] - self.weights.shape[1])))
-        self.weights, self.info = bounded_policy_iteration(self.system, self.weights, self.solver.max_iterations,
+        iterations = self.solver.max_iterations
+        if self.info is not None and self.resolve_iterations is not None:
+            iterations = min(iterations, self.resolve_iterations)
+        self.weights, self.info = bounded_policy_iteration(self.system, self.weights, iterations,
                                                            self.solver.tol, self.solver.ridge, self.solver.bound_values)
         return QFunction(self.feature_map, self.weights)

@@ -260,11 +260,13 @@ class RootFit:
     values: np.ndarray  # V_1 at the samples' states
 
 
-def fit_root(batch: SampleBatch, solver: PolicyIterationSolver, rng: np.random.Generator) -> RootFit:
-    """API on the whole batch from a random policy drawn from ``rng`` (the root of :func:`decompose`)."""
+def fit_root(batch: SampleBatch, solver: PolicyIterationSolver, rng: np.random.Generator,
+             initial_weights: np.ndarray | None = None) -> RootFit:
+    """API on the whole batch (the root of :func:`decompose`) from ``initial_weights`` (of the same features), else
+    from a random policy drawn from ``rng``."""
     feature_map = solver.feature_spec.build(batch)
     system = solver.build_system(batch, feature_map)
-    q_function, info = solver.solve_system(system, feature_map, rng, None)
+    q_function, info = solver.solve_system(system, feature_map, rng, initial_weights)
     return RootFit(feature_map, system, q_function, info, system.values(q_function.weights))
 
 
