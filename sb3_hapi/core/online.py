@@ -1,11 +1,10 @@
 """The online API estimate used during adaptive sample collection (section III-B-1).
 
-Samples arrive a few at a time; re-solving must not rebuild everything. New samples are featurised
-once and added to the fixed blocks of the normal equations; the policy-dependent blocks are
-updated only for samples whose greedy next action changed; each solve is warm-started from the
-previous weights and, after the first, may stop after a few iterations (optimistic policy iteration). An ALD
-dictionary grows with the data: when it gains centres, only the new
-feature columns of the stored samples are computed and bordered onto the blocks.
+Samples arrive a few at a time; re-solving must not rebuild everything. New samples are featurised once and added to
+the fixed blocks of the normal equations; the policy-dependent blocks are updated only for samples whose greedy next
+action changed; each solve is warm-started from the previous weights (with ``resolve_iterations``, a re-solve stops
+after that many iterations: optimistic policy iteration). An ALD dictionary grows with the data: when it gains
+centres, only the new feature columns of the stored samples are computed and bordered onto the blocks.
 """
 
 from __future__ import annotations
