@@ -285,6 +285,21 @@ def test_policy_iteration_solves_by_low_rank_updates_equal_fresh_solves(monkeypa
     np.testing.assert_allclose(system.matrix(), fresh.matrix(), atol=1e-9)
 
 
+def test_moving_more_samples_than_a_chunk_between_blocks_gives_the_fresh_cross_blocks() -> None:
+    """Every sample changes its next action at once: each block's signed product runs over several row chunks."""
+    rng = np.random.default_rng(9)
+    f, f2 = rng.normal(size=(3000, 600)), rng.normal(size=(3000, 600))  # 600 features: 1,024-row chunks
+    a, r = rng.integers(0, 2, 3000), rng.normal(size=3000)
+    system = LSTDQSystem(f, a, r, f2, 2, 0.9)
+    system.set_policy(np.zeros(3000, dtype=np.int64))
+    system.cross  # noqa: B018  (the deferred moves happen here)
+    system.set_policy(np.ones(3000, dtype=np.int64))
+    fresh = LSTDQSystem(f, a, r, f2, 2, 0.9)
+    fresh.set_policy(np.ones(3000, dtype=np.int64))
+    np.testing.assert_allclose(system.cross, fresh.cross, atol=1e-9)
+    assert np.abs(system.cross[:, 0]).max() < 1e-9  # every sample left the blocks of next action 0
+
+
 def test_float32_kernel_features_are_the_float64_ones_rounded() -> None:
     from sb3_hapi.core.features import featurise
 
