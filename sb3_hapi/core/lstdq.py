@@ -399,22 +399,14 @@ class LSTDQSystem:
     def _move(self, rows: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
         """Move ``f(x_i) f(x'_i)^T`` from block ``(a_i, old_i)`` (``-1``: not counted) to ``(a_i, new_i)``: one signed
         product per block, ``sum_i s_i f(x_i) f(x'_i)^T`` over the samples entering (``s_i = 1``) or leaving (``-1``) it."""
-        n_a = self.n_actions
-        counted = old >= 0
+        n_a, counted = self.n_actions, old >= 0
         rows = np.concatenate([rows, rows[counted]])
-        targets = np.concatenate([new, old[counted]])
         signs = np.concatenate([np.ones(len(new)), -np.ones(int(counted.sum()))])
-        code = self.actions[rows] * n_a + targets
-        order = np.argsort(code, kind="stable")
-        rows, code, signs = rows[order], code[order], signs[order]
-        starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]]) if len(code) else np.zeros(0, dtype=np.int64)
-        step = _chunk_rows(self.n_features)
-        for start, end in zip(starts, [*starts[1:], len(rows)], strict=True):
-            a, b = divmod(int(code[start]), n_a)
-            for lo in range(start, end, step):
-                sel, hi = rows[lo : min(lo + step, end)], min(lo + step, end)
-                signed_next = self._take(self._next_features, sel) * signs[lo:hi, None]
-                self._blocks[a, b] += self._take(self._features, sel).T @ signed_next
+        code = self.actions[rows] * n_a + np.concatenate([new, old[counted]])
+        for value, at in _grouped_chunks(np.arange(len(rows)), code, _chunk_rows(self.n_features)):
+            a, b = divmod(value, n_a)
+            signed_next = self._take(self._next_features, rows[at]) * signs[at, None]
+            self._blocks[a, b] += self._take(self._features, rows[at]).T @ signed_next
 
     def greedy(self, weights: np.ndarray) -> np.ndarray:
         """Greedy next actions ``(m,)`` of ``weights`` at every sample's successor (eq. 8's improvement step)."""
