@@ -373,7 +373,7 @@ class LSTDQSystem:
         for rows in (drop_idx, relabel_idx):  # their successor features leave the cross blocks
             rows = rows[live[rows]]
             if rows.size:
-                child._accumulate_from(self, rows, held[rows], -1.0)
+                child._accumulate_from(self, rows, held[rows], -np.ones(len(rows)))
         rewards = self.rewards[keep_idx]
         delta = boundary_reward - rewards[relabel_local]
         for a in range(self.n_actions):
@@ -389,24 +389,22 @@ class LSTDQSystem:
         child._absorbing = _GrowingRows(absorbing)
         return child
 
-    def _accumulate_from(self, source: LSTDQSystem, rows: np.ndarray, next_actions: np.ndarray, sign: float) -> None:
-        """Add ``sign * f(x_i) f(x'_i)^T`` (rows of ``source``) to block ``(a_i, next_actions_i)``."""
+    def _accumulate_from(self, source: LSTDQSystem, rows: np.ndarray, next_actions: np.ndarray, signs: np.ndarray) -> None:
+        """Add ``s_i f(x_i) f(x'_i)^T`` (rows of ``source``, signs ``s_i``) to block ``(a_i, next_actions_i)``: one signed
+        product per block."""
         code = source.actions[rows] * self.n_actions + next_actions
-        for value, sel in _grouped_chunks(rows, code, _chunk_rows(source.n_features)):
+        for value, at in _grouped_chunks(np.arange(len(rows)), code, _chunk_rows(source.n_features)):
             a, b = divmod(value, self.n_actions)
-            self._blocks[a, b] += sign * (source._take(source._features, sel).T @ source._take(source._next_features, sel))
+            sel = rows[at]
+            signed_next = source._take(source._next_features, sel) * signs[at, None]
+            self._blocks[a, b] += source._take(source._features, sel).T @ signed_next
 
     def _move(self, rows: np.ndarray, old: np.ndarray, new: np.ndarray) -> None:
-        """Move ``f(x_i) f(x'_i)^T`` from block ``(a_i, old_i)`` (``-1``: not counted) to ``(a_i, new_i)``: one signed
-        product per block, ``sum_i s_i f(x_i) f(x'_i)^T`` over the samples entering (``s_i = 1``) or leaving (``-1``) it."""
-        n_a, counted = self.n_actions, old >= 0
-        rows = np.concatenate([rows, rows[counted]])
-        signs = np.concatenate([np.ones(len(new)), -np.ones(int(counted.sum()))])
-        code = self.actions[rows] * n_a + np.concatenate([new, old[counted]])
-        for value, at in _grouped_chunks(np.arange(len(rows)), code, _chunk_rows(self.n_features)):
-            a, b = divmod(value, n_a)
-            signed_next = self._take(self._next_features, rows[at]) * signs[at, None]
-            self._blocks[a, b] += self._take(self._features, rows[at]).T @ signed_next
+        """Move ``f(x_i) f(x'_i)^T`` from block ``(a_i, old_i)`` (``-1``: not counted) to ``(a_i, new_i)``: the samples
+        entering a block minus those leaving it, in one product per block."""
+        counted = old >= 0
+        self._accumulate_from(self, np.concatenate([rows, rows[counted]]), np.concatenate([new, old[counted]]),
+                              np.concatenate([np.ones(len(rows)), -np.ones(int(counted.sum()))]))
 
     def greedy(self, weights: np.ndarray) -> np.ndarray:
         """Greedy next actions ``(m,)`` of ``weights`` at every sample's successor (eq. 8's improvement step)."""
