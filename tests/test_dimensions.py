@@ -36,13 +36,40 @@ def test_unbounded_dimensions_take_their_widths_from_the_data() -> None:
     env.observation_space = space
     spec = KLSPI(env, seed=0)._feature_spec(1.25)
     assert spec.data_fractions == (None, 0.125)  # type: ignore[attr-defined]
-    obs = np.column_stack([np.linspace(-1, 0, 201), np.linspace(-30.0, 70.0, 201)])
+    obs = np.column_stack([np.linspace(-1.5, 0, 201), np.linspace(-30.0, 70.0, 201)])  # the first fills its range
     batch = SampleBatch(obs, np.zeros(201, dtype=np.int64), -np.ones(201), obs, np.zeros(201, dtype=bool))
     widths = spec.build(batch).widths  # type: ignore[attr-defined]
     np.testing.assert_allclose(widths, [0.25, 0.125 * 98.0])  # 0.1 x 1.25 of the bound range, of the q1-q99 range
     np.testing.assert_array_equal(data_widths(np.array([2.0, 3.0]), (None, 0.1), obs[:, :1].repeat(2, 1) * 0),
                                   [2.0, 3.0])  # no spread: the width stays
     assert KLSPI(env, seed=0, kernel_widths=0.3)._feature_spec().data_fractions is None  # type: ignore[attr-defined]
+
+
+def test_loose_bounds_narrow_the_final_fits_widths_to_the_samples_span() -> None:
+    """A bounded dimension whose samples span less than half its range (Acrobot's velocities: about a fifth) gets the
+    default fraction of that span in the final fit's dictionary; one the samples fill keeps the bound range's width,
+    and the online estimate (``resolved_widths`` of a first batch) keeps it everywhere."""
+    from sb3_hapi.core.solver import LOOSE_BOUND_SPAN, SampleBatch, loose_bound_widths
+
+    space = spaces.Box(np.array([-1.0, -10.0, -10.0]), np.array([1.0, 10.0, 10.0]), dtype=np.float64)
+    env = gym.make("MountainCar-HAPI-v0")
+    env.observation_space = space
+    spec = KLSPI(env, seed=0)._feature_spec()
+    fraction = default_width_fraction(3)
+    assert spec.bound_ranges == (2.0, 20.0, 20.0)  # type: ignore[attr-defined]
+    rng = np.random.default_rng(0)
+    obs = np.column_stack([rng.uniform(-1, 1, 2000), rng.uniform(-2, 2, 2000), rng.uniform(-6, 6, 2000)])
+    batch = SampleBatch(obs, np.zeros(2000, dtype=np.int64), -np.ones(2000), obs, np.zeros(2000, dtype=bool))
+    spans = np.quantile(obs, 0.99, axis=0) - np.quantile(obs, 0.01, axis=0)
+    widths = spec.build(batch).widths  # type: ignore[attr-defined]
+    # dimension 1 spans a fifth of its range: loose; dimension 2 spans 0.59 of it (above LOOSE_BOUND_SPAN): kept
+    assert spans[1] < LOOSE_BOUND_SPAN * 20.0 < spans[2]
+    np.testing.assert_allclose(widths, [fraction * 2.0, fraction * spans[1], fraction * 20.0])
+    np.testing.assert_allclose(spec.resolved_widths(obs), fraction * np.array([2.0, 20.0, 20.0]))  # type: ignore[attr-defined]
+    # a candidate's width_scale scales the narrowed width too; given widths are never narrowed
+    np.testing.assert_allclose(KLSPI(env, seed=0)._feature_spec(1.25).build(batch).widths, 1.25 * widths)  # type: ignore[attr-defined]
+    assert KLSPI(env, seed=0, kernel_widths=0.3)._feature_spec().bound_ranges is None  # type: ignore[attr-defined]
+    np.testing.assert_array_equal(loose_bound_widths(np.array([1.0, 2.0]), (None, 5.0), obs[:, :2] * 0), [1.0, 2.0])
 
 
 def test_a_task_with_unbounded_observations_in_its_own_units_is_learned() -> None:

@@ -175,7 +175,10 @@ class KernelConfig:
         fraction keeps it about as large as in 2-D (:func:`sb3_hapi.core.config.default_width_fraction`). A dimension
         whose observation space has an infinite bound has no range to take this fraction of: its width is the fraction
         of the range the samples span there (their 1%-99% quantiles), taken from the batch each dictionary is built
-        from (:func:`sb3_hapi.core.solver.data_widths`).""")
+        from (:func:`sb3_hapi.core.solver.data_widths`). So is, in the final fit, a bounded dimension whose samples
+        span less than half its range (a loose bound, such as Acrobot's velocities:
+        :func:`sb3_hapi.core.solver.loose_bound_widths`); the online estimate keeps the bound range's width there,
+        as its first batch does not yet span the task.""")
     dictionary: np.ndarray | None = hyperparameter(None, """A fixed array of centres ``(n, d)`` (eq. 47; the paper's
         chain: ``{10 i | i = -9..9}``). ``None`` builds an approximately-linearly-dependent (ALD) dictionary from the
         samples' states.""", compare=False)
@@ -249,11 +252,13 @@ class KernelConfig:
         widths = tuple(w * width_scale for w in self.widths(low, high))
         if self.dictionary is not None:
             return FixedFeatureSpec(KernelFeatures(self.dictionary, np.asarray(widths)))
-        fractions = None
-        if self.kernel_widths is None and unbounded is not None and np.any(unbounded):
+        fractions = ranges = None
+        if self.kernel_widths is None and unbounded is not None:
+            free = np.asarray(unbounded, dtype=bool)
             fraction = default_width_fraction(len(low)) * width_scale
-            fractions = tuple(fraction if free else None for free in np.asarray(unbounded, dtype=bool))
-        return AldKernelSpec(widths, self.ald_threshold, self.dictionary_cap(n_actions), fractions)
+            fractions = tuple(fraction if f else None for f in free) if free.any() else None
+            ranges = tuple(None if f else float(size) for f, size in zip(free, high - low, strict=True))
+        return AldKernelSpec(widths, self.ald_threshold, self.dictionary_cap(n_actions), fractions, ranges)
 
 
 #: One candidate of the model-based choice: ``(beta, width_scale, gamma)``; ``gamma=None`` is the model's own discount.

@@ -24,7 +24,9 @@ __all__ = [
     "FixedFeatureSpec",
     "QFunction",
     "SampleBatch",
+    "LOOSE_BOUND_SPAN",
     "data_widths",
+    "loose_bound_widths",
 ]
 
 
@@ -131,23 +133,60 @@ class AldKernelSpec(FeatureSpec):
 
     ``data_fractions``: per dimension, ``None`` keeps ``widths``; a fraction sets the width to that fraction of the
     batch's observed range there (:func:`data_widths`; for dimensions whose observation space is unbounded).
+    ``bound_ranges``: per dimension, the observation range ``widths`` were taken from (``None``: not checked); where a
+    whole batch's samples span less than :data:`LOOSE_BOUND_SPAN` of it, :meth:`build` narrows the width to the same
+    fraction of their span (:func:`loose_bound_widths`).
     """
 
     widths: tuple[float, ...]
     threshold: float = KernelConfig.ald_threshold
     max_size: int | None = KernelConfig.max_dictionary_size
     data_fractions: tuple[float | None, ...] | None = None
+    bound_ranges: tuple[float | None, ...] | None = None
 
-    def resolved_widths(self, obs: np.ndarray) -> np.ndarray:
-        """The widths for states like ``obs`` (``(m, d)``): ``widths``, with the data-range ones filled in."""
-        return data_widths(np.asarray(self.widths, dtype=np.float64), self.data_fractions, obs)
+    def resolved_widths(self, obs: np.ndarray, whole_batch: bool = False) -> np.ndarray:
+        """The widths for states like ``obs`` (``(m, d)``): ``widths``, with the data-range ones filled in, and with
+        ``whole_batch`` (the batch a final fit is built from) the loose bounds' ones narrowed."""
+        widths = data_widths(np.asarray(self.widths, dtype=np.float64), self.data_fractions, obs)
+        return loose_bound_widths(widths, self.bound_ranges, obs) if whole_batch else widths
 
     def build(self, batch: SampleBatch) -> FeatureMap:
-        return covering_dictionary(batch.obs, self.resolved_widths(batch.obs), self.threshold, self.max_size).features()
+        widths = self.resolved_widths(batch.obs, whole_batch=True)
+        return covering_dictionary(batch.obs, widths, self.threshold, self.max_size).features()
 
 
 #: Quantiles of the observed values whose distance is a dimension's range for :func:`data_widths` (robust to outliers).
 DATA_RANGE_QUANTILES = (0.01, 0.99)
+
+
+#: A bounded dimension whose samples span less than this fraction of its observation range has a loose bound (a
+#: Gymnasium ``Box`` declared far wider than the task goes: Acrobot's velocities): :func:`loose_bound_widths`.
+LOOSE_BOUND_SPAN = 0.5
+
+
+def _observed_spans(obs: np.ndarray, dims: list[int]) -> np.ndarray:
+    """The ``q99 - q1`` range of ``obs`` along each of ``dims`` (:data:`DATA_RANGE_QUANTILES`)."""
+    low, high = np.quantile(np.asarray(obs, dtype=np.float64)[:, dims], DATA_RANGE_QUANTILES, axis=0)
+    return np.asarray(high - low)
+
+
+def loose_bound_widths(widths: np.ndarray, ranges: tuple[float | None, ...] | None, obs: np.ndarray) -> np.ndarray:
+    """``widths`` with each dimension whose samples span less than :data:`LOOSE_BOUND_SPAN` of its range (``ranges``;
+    ``None``: not checked) scaled by ``span / range``: the same fraction of the observed range as of the bound range.
+
+    A bound the samples stay far from says nothing of the task's scale, so such a dimension is treated as unbounded
+    (:func:`data_widths`); one the samples approach keeps the width of its bound range.
+    """
+    out = np.array(widths, dtype=np.float64)
+    if ranges is None or len(obs) == 0:
+        return out
+    dims = [i for i, size in enumerate(ranges) if size is not None and size > 0]
+    if dims:
+        for i, span in zip(dims, _observed_spans(obs, dims), strict=True):
+            size = float(ranges[i])  # type: ignore[arg-type]
+            if 0 < span < LOOSE_BOUND_SPAN * size:
+                out[i] *= span / size
+    return out
 
 
 def data_widths(widths: np.ndarray, fractions: tuple[float | None, ...] | None, obs: np.ndarray) -> np.ndarray:
@@ -160,8 +199,7 @@ def data_widths(widths: np.ndarray, fractions: tuple[float | None, ...] | None, 
         return out
     dims = [i for i, fraction in enumerate(fractions) if fraction is not None]
     if dims:
-        low, high = np.quantile(np.asarray(obs, dtype=np.float64)[:, dims], DATA_RANGE_QUANTILES, axis=0)
-        for i, span in zip(dims, high - low, strict=True):
+        for i, span in zip(dims, _observed_spans(obs, dims), strict=True):
             fraction = float(fractions[i])  # type: ignore[arg-type]
             out[i] = fraction * span if span > 0 else (out[i] if np.isfinite(out[i]) and out[i] > 0 else fraction)
     return out
