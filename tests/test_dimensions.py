@@ -72,6 +72,29 @@ def test_loose_bounds_narrow_the_final_fits_widths_to_the_samples_span() -> None
     np.testing.assert_array_equal(loose_bound_widths(np.array([1.0, 2.0]), (None, 5.0), obs[:, :2] * 0), [1.0, 2.0])
 
 
+def test_a_task_whose_box_is_declared_far_wider_than_it_goes_is_learned() -> None:
+    """Mountain car with its velocity bound declared 10 x wider than the dynamics go (as a user may write a Box): the
+    final fit takes that dimension's width from the samples, and the policy is within 1.1 x the searched optimum
+    from five grid starts (with the bound range's width: 939 steps against the optimum's 434)."""
+    from gymnasium.wrappers import TransformObservation
+
+    from sb3_hapi.experiments.starts import MOUNTAIN_CAR_GRID
+
+    def make() -> gym.Env:
+        env = gym.make("MountainCar-HAPI-v0")
+        space = env.observation_space
+        assert isinstance(space, spaces.Box)
+        loose = spaces.Box(space.low * np.array([1.0, 10.0]), space.high * np.array([1.0, 10.0]), dtype=space.dtype)
+        return TransformObservation(env, lambda o: o, loose)
+
+    model = HKLSPI(make(), seed=0).learn()
+    optima = dict(MOUNTAIN_CAR_GRID)
+    starts = [-0.6, -0.55, -0.5, -0.45, -0.4]
+    rollouts = [goal_rollout(model, make(), options={"state": (p, 0.0)}) for p in starts]
+    assert all(r.success for r in rollouts)
+    assert sum(r.steps for r in rollouts) <= 1.1 * sum(optima[p] for p in starts)
+
+
 def test_a_task_with_unbounded_observations_in_its_own_units_is_learned() -> None:
     """Mountain car observed in centimetres and thousandths (x100, x1000) through a Box(-inf, inf) space: with the
     widths from the data HKLSPI reaches the goal from every start (placeholder bounds [-1, 1] gave 0 of 5)."""
