@@ -144,14 +144,12 @@ class AldKernelSpec(FeatureSpec):
     data_fractions: tuple[float | None, ...] | None = None
     bound_ranges: tuple[float | None, ...] | None = None
 
-    def resolved_widths(self, obs: np.ndarray, whole_batch: bool = False) -> np.ndarray:
-        """The widths for states like ``obs`` (``(m, d)``): ``widths``, with the data-range ones filled in, and with
-        ``whole_batch`` (the batch a final fit is built from) the loose bounds' ones narrowed."""
-        widths = data_widths(np.asarray(self.widths, dtype=np.float64), self.data_fractions, obs)
-        return loose_bound_widths(widths, self.bound_ranges, obs) if whole_batch else widths
+    def resolved_widths(self, obs: np.ndarray) -> np.ndarray:
+        """The widths for states like ``obs`` (``(m, d)``): ``widths``, with the data-range ones filled in."""
+        return data_widths(np.asarray(self.widths, dtype=np.float64), self.data_fractions, obs)
 
     def build(self, batch: SampleBatch) -> FeatureMap:
-        widths = self.resolved_widths(batch.obs, whole_batch=True)
+        widths = loose_bound_widths(self.resolved_widths(batch.obs), self.bound_ranges, batch.obs)
         return covering_dictionary(batch.obs, widths, self.threshold, self.max_size).features()
 
 
@@ -164,7 +162,7 @@ DATA_RANGE_QUANTILES = (0.01, 0.99)
 LOOSE_BOUND_SPAN = 0.5
 
 
-def _observed_spans(obs: np.ndarray, dims: list[int]) -> np.ndarray:
+def _observed_spans(obs: np.ndarray, dims: list[int] | np.ndarray) -> np.ndarray:
     """The ``q99 - q1`` range of ``obs`` along each of ``dims`` (:data:`DATA_RANGE_QUANTILES`)."""
     low, high = np.quantile(np.asarray(obs, dtype=np.float64)[:, dims], DATA_RANGE_QUANTILES, axis=0)
     return np.asarray(high - low)
@@ -178,14 +176,13 @@ def loose_bound_widths(widths: np.ndarray, ranges: tuple[float | None, ...] | No
     (:func:`data_widths`); one the samples approach keeps the width of its bound range.
     """
     out = np.array(widths, dtype=np.float64)
-    if ranges is None or len(obs) == 0:
+    sizes = np.array([np.nan if size is None else size for size in ranges or ()], dtype=np.float64)
+    dims = np.flatnonzero(sizes > 0)
+    if dims.size == 0 or len(obs) == 0:
         return out
-    dims = [i for i, size in enumerate(ranges) if size is not None and size > 0]
-    if dims:
-        for i, span in zip(dims, _observed_spans(obs, dims), strict=True):
-            size = float(ranges[i])  # type: ignore[arg-type]
-            if 0 < span < LOOSE_BOUND_SPAN * size:
-                out[i] *= span / size
+    spans, sizes = _observed_spans(obs, dims), sizes[dims]
+    loose = (spans > 0) & (spans < LOOSE_BOUND_SPAN * sizes)
+    out[dims[loose]] *= spans[loose] / sizes[loose]
     return out
 
 
