@@ -163,3 +163,102 @@ def test_the_3d_car_is_learned_from_five_goal_episodes() -> None:
     hapi_wins = sum(goal_rollout(model, CAR3D, seed=s).success for s in range(10))
     flat_wins = sum(goal_rollout(flat, CAR3D, seed=s).success for s in range(10))
     assert hapi_wins >= 2 and flat_wins < hapi_wins
+
+
+def _heading_walk(n: int, seed: int, turning: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """States ``(x, heading)`` of a walk whose heading turns by 0.3 rad a step, kept in ``[-pi, pi)``, and their
+    successors; ``x`` moves by 0.05 and is clipped at its bounds ``[-1, 1]``."""
+    rng = np.random.default_rng(seed)
+    x, heading = np.zeros(n + 1), np.zeros(n + 1)
+    for t in range(n):
+        x[t + 1] = np.clip(x[t] + rng.choice([-0.05, 0.05]), -1.0, 1.0)
+        turn = 0.3 * rng.choice([-1.0, 1.0]) if turning else 0.0
+        heading[t + 1] = (heading[t] + turn + np.pi) % (2 * np.pi) - np.pi
+    states = np.column_stack([x, heading])
+    return states[:-1], states[1:]
+
+
+def test_a_periodic_kernel_is_the_gaussian_of_the_chord_and_continuous_across_the_wrap() -> None:
+    """Along a dimension with period P the kernel takes the chord ``(P / pi) sin(pi |x - y| / P)`` of the circle of
+    circumference P instead of ``|x - y|``: two headings either side of pi are as close as on the circle, close ones
+    about as the plain Gaussian has them; without periods it is eq. 50."""
+    from sb3_hapi.core.features import KernelFeatures, gaussian_kernel
+
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(-np.pi, np.pi, (9, 3)), rng.uniform(-np.pi, np.pi, (6, 3))
+    widths, periods = np.array([0.5, 0.7, 0.9]), np.array([0.0, 2 * np.pi, 0.0])
+    d = x[:, None, :] - y[None]
+    chord = 2.0 * np.sin(np.abs(d[..., 1]) / 2.0)
+    expected = np.exp(-((d[..., 0] / 0.5) ** 2 + (chord / 0.7) ** 2 + (d[..., 2] / 0.9) ** 2))
+    np.testing.assert_allclose(gaussian_kernel(x, y, widths, periods=periods), expected, atol=1e-14)
+    features = KernelFeatures(y, widths, periods)
+    np.testing.assert_allclose(features(x[:2]), expected[:2], atol=1e-14)  # the per-step path
+    np.testing.assert_allclose(features(x), expected, atol=1e-14)
+    seam = np.array([[0.0, np.pi - 0.01, 0.0], [0.0, -np.pi + 0.01, 0.0]])
+    assert gaussian_kernel(seam[:1], seam[1:], widths, periods=periods)[0, 0] > 0.99
+    assert gaussian_kernel(seam[:1], seam[1:], widths)[0, 0] < 1e-10
+    close = np.array([[0.0, 0.3, 0.0], [0.0, 0.4, 0.0]])
+    assert gaussian_kernel(close[:1], close[1:], widths, periods=periods)[0, 0] == pytest.approx(
+        gaussian_kernel(close[:1], close[1:], widths)[0, 0], rel=1e-4)
+    np.testing.assert_array_equal(gaussian_kernel(x, y, widths, periods=np.zeros(3)), gaussian_kernel(x, y, widths))
+
+
+def test_wrapped_periods_finds_the_dimensions_that_wrap_around_their_bounds() -> None:
+    """A heading kept in ``[-pi, pi)`` that turns past pi wraps; a position clipped at its bounds does not, nor does a
+    value re-drawn at random (it jumps everywhere, not only from one bound to the other); no wrap gives ``None``."""
+    from sb3_hapi.core.solver import wrapped_periods
+
+    bounds = ((-1.0, 1.0), (-np.pi, np.pi))
+    obs, nxt = _heading_walk(3000, 0)
+    np.testing.assert_allclose(wrapped_periods(obs, nxt, bounds), [0.0, 2 * np.pi])  # type: ignore[arg-type]
+    assert wrapped_periods(obs, nxt, (bounds[0], None)) is None  # an unbounded dimension is never checked
+    assert wrapped_periods(*_heading_walk(3000, 0, turning=False), bounds) is None
+    rng = np.random.default_rng(1)
+    drawn = rng.uniform(-np.pi, np.pi, (3001, 1))
+    assert wrapped_periods(drawn[:-1], drawn[1:], bounds[1:]) is None
+
+
+def test_the_final_fit_takes_a_periodic_kernel_where_the_samples_wrap() -> None:
+    """The final fit's dictionary is periodic along a heading that wraps and plain along a position clipped at its
+    bounds; the online estimate keeps the plain kernel (its samples, and so what is collected, are as before)."""
+    from sb3_hapi.core.online import OnlinePolicyIteration
+    from sb3_hapi.core.solver import SampleBatch
+
+    space = spaces.Box(np.array([-1.0, -np.pi]), np.array([1.0, np.pi]), dtype=np.float64)
+    env = gym.make("MountainCar-HAPI-v0")
+    env.observation_space = space
+    model = KLSPI(env, seed=0)
+    obs, nxt = _heading_walk(2000, 0)
+    terminated = np.zeros(2000, dtype=bool)
+    terminated[::97] = True
+    batch = SampleBatch(obs, np.arange(2000) % 2, np.where(terminated, 0.0, -1.0), nxt, terminated)
+    fitted = model._feature_spec().build(batch)
+    np.testing.assert_allclose(fitted.periods, [0.0, 2 * np.pi])  # type: ignore[attr-defined]
+    still, still_next = _heading_walk(2000, 0, turning=False)
+    straight = SampleBatch(still, batch.actions, batch.rewards, still_next, batch.terminated)
+    assert model._feature_spec().build(straight).periods is None  # type: ignore[attr-defined]
+    online = OnlinePolicyIteration(model._solver(), np.random.default_rng(0))
+    online.add(batch)
+    online.solve()
+    assert online.dictionary is not None and online.dictionary.periods is None
+
+
+def test_a_pendulum_observed_as_its_wrapped_angle_is_learned_across_the_wrap() -> None:
+    """The suite's pendulum swing-up keeps its angle in ``[-pi, pi)`` and starts hanging down, across the wrap. With
+    the final fit's periodic kernel, seed 2 reaches the goal from the suite's 20 starts within 1.3 x the searched
+    reference's steps (74.3 steps against the reference's 42.3 with the plain kernel, 50.2 with the periodic one)."""
+    import json
+    from pathlib import Path
+
+    from benchmarks.suite.run import evaluate
+    from benchmarks.suite.tasks import TASKS, make_env
+
+    task = TASKS["pendulum2d"]
+    records = Path(__file__).resolve().parents[1] / "benchmarks" / "records" / "suite.jsonl"
+    reference = next(r for r in map(json.loads, records.read_text().splitlines())
+                     if r["task"] == "pendulum2d" and r["algo"] == "reference")
+    model = HKLSPI(make_env(task), seed=2).learn()
+    assert model.tree is not None and "periodic=[0]" in str(model.tree)  # the printout names the wrapping angle
+    result = evaluate(model, task, 20)
+    assert all(s is not None for s in result["per_start"])
+    assert sum(result["per_start"]) <= 1.3 * sum(reference["per_start"])

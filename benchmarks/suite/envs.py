@@ -12,7 +12,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["PendulumEnv", "PointEnv", "PointMassEnv", "UnicycleEnv", "register_suite_envs"]
+__all__ = ["AcrobotAngles", "PendulumEnv", "PointEnv", "PointMassEnv", "UnicycleEnv", "register_suite_envs"]
 
 GOAL_RADIUS = 0.15
 
@@ -196,6 +196,20 @@ class PendulumEnv(_GoalEnv):
     def sample_start(self) -> np.ndarray:
         angle = (np.pi + self.np_random.uniform(-0.5, 0.5) + np.pi) % (2 * np.pi) - np.pi
         return np.array([angle, self.np_random.uniform(-0.5, 0.5)])
+
+
+class AcrobotAngles(gym.ObservationWrapper[np.ndarray, np.int64, np.ndarray]):
+    """Gymnasium's ``Acrobot-v1`` observed as a user may write it: its two link angles (wrapped to ``[-pi, pi]``) and
+    angular velocities, ``(theta1, theta2, dtheta1, dtheta2)``, instead of the angles' cosines and sines."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        high = np.array([np.pi, np.pi, 4 * np.pi, 9 * np.pi], dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-high, high, dtype=np.float32)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        cos1, sin1, cos2, sin2, speed1, speed2 = np.asarray(observation, dtype=np.float64)
+        return np.array([np.arctan2(sin1, cos1), np.arctan2(sin2, cos2), speed1, speed2], dtype=np.float32)
 
 
 #: id -> (constructor keyword arguments, time limit)

@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from benchmarks.suite import references as ref
-from benchmarks.suite.envs import register_suite_envs
+from benchmarks.suite.envs import AcrobotAngles, register_suite_envs
 from sb3_hapi.wrappers import GoalReward
 
 __all__ = ["START_SEED", "TASKS", "Task", "evaluation_starts", "make_env"]
@@ -63,6 +63,9 @@ TASKS: dict[str, Task] = {task.key: task for task in [
     Task("acrobot", "Acrobot-v1", "tune", "Gymnasium Acrobot-v1 as it is: -1 per step, 6-D observation, 500 steps",
          "Gymnasium's: angles and velocities ~ U[-0.1, 0.1]", "controller",
          controller=lambda env: ref.acrobot_energy_pumping),
+    Task("acrobot-angles", "Acrobot-v1", "held-out", "Acrobot-v1 observed as its wrapped link angles and velocities "
+         "(4-D), 500 steps", "Gymnasium's: angles and velocities ~ U[-0.1, 0.1]", "controller", wrapper=AcrobotAngles,
+         reference_of="acrobot"),
     Task("slippoint2d", "SuiteSlipPoint2D-v0", "held-out", "the 2-D point, each move in a random direction w.p. 0.2",
          "uniform on [-1, 1]^2 outside the goal", "controller",
          controller=lambda env: ref.point_controller(env.unwrapped.goal)),  # type: ignore[attr-defined]

@@ -253,12 +253,13 @@ class KernelConfig:
         if self.dictionary is not None:
             return FixedFeatureSpec(KernelFeatures(self.dictionary, np.asarray(widths)))
         fractions = ranges = None
+        free = ~np.isfinite(high - low) if unbounded is None else np.asarray(unbounded, dtype=bool)
         if self.kernel_widths is None and unbounded is not None:
-            free = np.asarray(unbounded, dtype=bool)
             fraction = default_width_fraction(len(low)) * width_scale
             fractions = tuple(fraction if f else None for f in free) if free.any() else None
             ranges = tuple(None if f else float(size) for f, size in zip(free, high - low, strict=True))
-        return AldKernelSpec(widths, self.ald_threshold, self.dictionary_cap(n_actions), fractions, ranges)
+        bounds = tuple(None if f else (float(lo), float(hi)) for f, lo, hi in zip(free, low, high, strict=True))
+        return AldKernelSpec(widths, self.ald_threshold, self.dictionary_cap(n_actions), fractions, ranges, bounds)
 
 
 #: One candidate of the model-based choice: ``(beta, width_scale, gamma)``; ``gamma=None`` is the model's own discount.

@@ -31,6 +31,7 @@ __all__ = [
     "featurise",
     "gaussian_kernel",
     "pivoted_dictionary",
+    "wrapped_embedding",
 ]
 
 FloatArray = np.ndarray
@@ -90,15 +91,45 @@ class PolynomialFeatures:
         return np.hstack([np.ones((len(x), 1)), powers.reshape(len(x), -1)])
 
 
-def gaussian_kernel(x: FloatArray, y: FloatArray, widths: FloatArray, dtype: type = np.float64) -> FloatArray:
+def _periodic(periods: FloatArray | None) -> bool:
+    return periods is not None and bool(np.any(np.asarray(periods) > 0))
+
+
+def wrapped_embedding(states: FloatArray, widths: FloatArray, periods: FloatArray | None) -> tuple[FloatArray, FloatArray]:
+    """``states`` ``(m, d)`` with each periodic dimension (``periods[j] > 0``) replaced by its point
+    ``(R cos t, R sin t)``, ``t = 2 pi x_j / P``, on the circle of circumference ``P = periods[j]``
+    (``R = P / (2 pi)``), and ``widths`` with that dimension's width repeated for both coordinates.
+
+    The Gaussian kernel (eq. 50) of the embedded states takes the chord ``2 R sin(pi |x_j - y_j| / P)`` along such a
+    dimension: about ``|x_j - y_j|`` for close states, and continuous where an angle wraps from ``P/2`` to ``-P/2``.
+    """
+    states = np.asarray(states, dtype=np.float64)
+    widths = np.asarray(widths, dtype=np.float64)
+    if not _periodic(periods):
+        return states, widths
+    periods = np.asarray(periods, dtype=np.float64)
+    wrapped = np.flatnonzero(periods > 0)
+    angles = states[:, wrapped] * (2.0 * np.pi / periods[wrapped])
+    radii = periods[wrapped] / (2.0 * np.pi)
+    plain = np.flatnonzero(~(periods > 0))
+    embedded = np.hstack([states[:, plain], radii * np.cos(angles), radii * np.sin(angles)])
+    return embedded, np.concatenate([widths[plain], widths[wrapped], widths[wrapped]])
+
+
+def gaussian_kernel(x: FloatArray, y: FloatArray, widths: FloatArray, dtype: type = np.float64,
+                    periods: FloatArray | None = None) -> FloatArray:
     """Gaussian kernel matrix of eqs. (47) and (50): ``exp(-sum_j ((x_j - y_j) / sigma_j)^2)``.
 
     :param x: states ``(m, d)``.
     :param y: states ``(n, d)``.
     :param widths: kernel widths ``sigma`` ``(d,)``, one per state dimension.
     :param dtype: of the result (``np.float32``: computed in float64 a block at a time, stored rounded).
+    :param periods: per dimension, its period where it wraps (an angle), else 0 (:func:`wrapped_embedding`);
+        ``None``: no dimension wraps.
     :return: kernel matrix ``(m, n)``.
     """
+    if _periodic(periods):
+        (x, _), (y, widths) = wrapped_embedding(x, widths, periods), wrapped_embedding(y, widths, periods)
     x = np.asarray(x, dtype=np.float64)
     ys = np.asarray(y, dtype=np.float64) / widths
     y_sq = (ys * ys).sum(1)
@@ -142,7 +173,7 @@ def featurise(feature_map: FeatureMap, states: FloatArray, dtype: type = np.floa
         return feature_map(states)
     states = as_states(states)
     if isinstance(feature_map, KernelFeatures) and len(states) > 4:
-        return gaussian_kernel(states, feature_map.centres, feature_map.widths, dtype)
+        return gaussian_kernel(states, feature_map.centres, feature_map.widths, dtype, feature_map.periods)
     out: FloatArray = np.empty((len(states), feature_map.n_features), dtype=dtype)
     step = max(_KERNEL_ROWS, (1 << 19) // max(feature_map.n_features, 1))
     for lo in range(0, len(states), step):
@@ -156,10 +187,12 @@ class KernelFeatures:
 
     :param centres: dictionary states ``(n, d)``.
     :param widths: Gaussian widths ``(d,)``.
+    :param periods: per dimension, its period where it wraps, else 0 (``None``: none wraps; :func:`gaussian_kernel`).
     """
 
     centres: FloatArray
     widths: FloatArray
+    periods: FloatArray | None = None
 
     @property
     def n_features(self) -> int:
@@ -167,17 +200,19 @@ class KernelFeatures:
 
     @cached_property
     def _scaled_centres(self) -> FloatArray:
-        return np.asarray(self.centres, dtype=np.float64) / self.widths
+        centres, widths = wrapped_embedding(self.centres, self.widths, self.periods)
+        return centres / widths
 
     def __call__(self, states: FloatArray) -> FloatArray:
         states = as_states(states)
         if len(states) <= 4:  # the per-step path of sample collection: a direct difference beats the GEMM trick
-            diff = (states / self.widths)[:, None, :] - self._scaled_centres
+            states, widths = wrapped_embedding(states, self.widths, self.periods)
+            diff = (states / widths)[:, None, :] - self._scaled_centres
             sq = np.einsum("mnd,mnd->mn", diff, diff)
             out = np.exp(-sq)
             out[sq > _KERNEL_CUTOFF] = 0.0
             return out
-        return gaussian_kernel(states, self.centres, self.widths)
+        return gaussian_kernel(states, self.centres, self.widths, periods=self.periods)
 
 
 @dataclass
@@ -192,13 +227,15 @@ class AldDictionary:
     widths: FloatArray
     threshold: float
     indices: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    #: Per dimension, its period where it wraps, else 0 (``None``: none wraps; :func:`gaussian_kernel`).
+    periods: FloatArray | None = None
 
     @property
     def size(self) -> int:
         return int(len(self.centres))
 
     def features(self) -> KernelFeatures:
-        return KernelFeatures(self.centres, self.widths)
+        return KernelFeatures(self.centres, self.widths, self.periods)
 
 
 def ald_residuals(states: FloatArray, dictionary: AldDictionary) -> FloatArray:
@@ -206,7 +243,7 @@ def ald_residuals(states: FloatArray, dictionary: AldDictionary) -> FloatArray:
     states = as_states(states)
     if dictionary.size == 0:
         return np.ones(len(states))
-    k = gaussian_kernel(dictionary.centres, states, dictionary.widths)  # (n, m)
+    k = gaussian_kernel(dictionary.centres, states, dictionary.widths, periods=dictionary.periods)  # (n, m)
     z = solve_triangular(dictionary.cholesky, k, lower=True, check_finite=False)
     return np.maximum(1.0 - (z * z).sum(0), 0.0)
 
@@ -220,6 +257,7 @@ def ald_dictionary(
     index_offset: int = 0,
     chunk_size: int = 8192,
     jitter: float = 1e-10,
+    periods: FloatArray | None = None,
 ) -> AldDictionary:
     """Sparsify ``states`` by approximate linear dependence (Engel et al.; KLSPI's dictionary).
 
@@ -234,12 +272,15 @@ def ald_dictionary(
     :param max_size: cap on the dictionary size (``None``: no cap).
     :param initial: a dictionary to extend (incremental use during sample collection).
     :param index_offset: added to the recorded sample indices of new centres.
+    :param periods: per dimension, its period where it wraps, else 0 (:func:`gaussian_kernel`; ``initial``'s
+        when it is given).
     :return: the dictionary; every scanned state has residual ``<= threshold`` unless the cap was hit.
     """
     states = as_states(states)
     widths = np.asarray(widths, dtype=np.float64)
     cap = np.inf if max_size is None else int(max_size)
     if initial is not None:
+        periods = initial.periods
         centres = list(initial.centres)
         chol = initial.cholesky.copy()
         indices = list(initial.indices)
@@ -255,7 +296,7 @@ def ald_dictionary(
         cols = max(n, 1) + 64
         z = np.zeros((cols, len(chunk)))
         if n:
-            kd = gaussian_kernel(np.asarray(centres).reshape(n, n_dim), chunk, widths)
+            kd = gaussian_kernel(np.asarray(centres).reshape(n, n_dim), chunk, widths, periods=periods)
             z[:n] = solve_triangular(chol, kd, lower=True, check_finite=False)
         residual = 1.0 - (z[:n] ** 2).sum(0)
         pos = 0
@@ -267,7 +308,7 @@ def ald_dictionary(
             n = len(centres)
             pivot = np.sqrt(max(residual[i], jitter))
             # New Cholesky row: [z[:n, i]^T, pivot]; new coordinate of the remaining chunk states.
-            k_new = gaussian_kernel(chunk[i:], chunk[i : i + 1], widths)[:, 0]
+            k_new = gaussian_kernel(chunk[i:], chunk[i : i + 1], widths, periods=periods)[:, 0]
             z_new = (k_new - z[:n, i:].T @ z[:n, i]) / pivot
             if n + 1 > len(z):
                 z = np.vstack([z, np.zeros((len(z), len(chunk)))])
@@ -283,15 +324,21 @@ def ald_dictionary(
             indices.append(index_offset + start + i)
             pos = i + 1
     centre_array = np.asarray(centres, dtype=np.float64).reshape(len(centres), n_dim)
-    return AldDictionary(centre_array, chol, widths, float(threshold), np.asarray(indices, dtype=np.int64))
+    return AldDictionary(centre_array, chol, widths, float(threshold), np.asarray(indices, dtype=np.int64),
+                         _kept_periods(periods))
 
 
 #: :func:`covering_dictionary` chooses its centres among at most this many states (evenly strided over the batch).
 COVERING_POOL = 20_000
 
 
+def _kept_periods(periods: FloatArray | None) -> FloatArray | None:
+    """``periods`` as stored by a dictionary: ``None`` where no dimension wraps."""
+    return np.asarray(periods, dtype=np.float64) if _periodic(periods) else None
+
+
 def pivoted_dictionary(states: FloatArray, widths: FloatArray, threshold: float, max_size: int,
-                       jitter: float = 1e-10) -> AldDictionary:
+                       jitter: float = 1e-10, periods: FloatArray | None = None) -> AldDictionary:
     """Up to ``max_size`` centres among ``states``, each the state worst represented by the centres before it.
 
     Greedy pivoted Cholesky of the kernel matrix: from the state nearest the mean, every step adds the state of largest
@@ -314,29 +361,29 @@ def pivoted_dictionary(states: FloatArray, widths: FloatArray, threshold: float,
         if residual[i] <= threshold:
             break
         pivot = np.sqrt(max(residual[i], jitter))
-        column = gaussian_kernel(states, states[i : i + 1], widths)[:, 0]
+        column = gaussian_kernel(states, states[i : i + 1], widths, periods=periods)[:, 0]
         rows[j] = (column - rows[:j].T @ rows[:j, i]) / pivot
         residual -= rows[j] ** 2
         residual[i] = 0.0
         chosen.append(i)
     index = np.asarray(chosen, dtype=np.int64)
     cholesky = np.ascontiguousarray(rows[: len(index)][:, index].T)
-    return AldDictionary(states[index].copy(), cholesky, widths, float(threshold), index)
+    return AldDictionary(states[index].copy(), cholesky, widths, float(threshold), index, _kept_periods(periods))
 
 
 def covering_dictionary(states: FloatArray, widths: FloatArray, threshold: float,
-                        max_size: int | None = None) -> AldDictionary:
+                        max_size: int | None = None, periods: FloatArray | None = None) -> AldDictionary:
     """:func:`ald_dictionary`, and where ``max_size`` cuts its scan short, :func:`pivoted_dictionary` instead.
 
     A capped scan keeps the first novel states in sample order, so the states collected last (in goal tasks, often
     the greedy paths near the goal) get no centres; the pivoted choice spreads the capped centres over the whole
     batch (among at most :data:`COVERING_POOL` states, evenly strided).
     """
-    dictionary = ald_dictionary(states, widths, threshold, max_size)
+    dictionary = ald_dictionary(states, widths, threshold, max_size, periods=periods)
     if max_size is None or dictionary.size < max_size:
         return dictionary
     states = as_states(states)
     stride = max(1, math.ceil(len(states) / COVERING_POOL))
-    covering = pivoted_dictionary(states[::stride], widths, threshold, max_size)
+    covering = pivoted_dictionary(states[::stride], widths, threshold, max_size, periods=periods)
     covering.indices *= stride
     return covering

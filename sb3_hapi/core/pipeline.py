@@ -269,7 +269,7 @@ def node_action_counts(tree: DecompositionTree, batch: SampleBatch, n_actions: i
 def feature_condition(feature_map: FeatureMap, obs: np.ndarray) -> float:
     """Condition number of a dictionary's kernel matrix (kernel features) or of the feature Gram matrix on ``obs``."""
     if isinstance(feature_map, KernelFeatures):
-        gram = gaussian_kernel(feature_map.centres, feature_map.centres, feature_map.widths)
+        gram = gaussian_kernel(feature_map.centres, feature_map.centres, feature_map.widths, periods=feature_map.periods)
     else:
         features = feature_map(obs[:: max(1, len(obs) // 2000)])
         gram = features.T @ features

@@ -27,6 +27,8 @@ __all__ = [
     "LOOSE_BOUND_SPAN",
     "data_widths",
     "loose_bound_widths",
+    "WRAP_EDGE",
+    "wrapped_periods",
 ]
 
 
@@ -136,6 +138,8 @@ class AldKernelSpec(FeatureSpec):
     ``bound_ranges``: per dimension, the observation range ``widths`` were taken from (``None``: not checked); where a
     whole batch's samples span less than :data:`LOOSE_BOUND_SPAN` of it, :meth:`build` narrows the width to the same
     fraction of their span (:func:`loose_bound_widths`).
+    ``wrap_bounds``: per dimension, its observation bounds ``(low, high)`` (``None``: unbounded); a dimension whose
+    samples wrap around them (an angle) gets a periodic kernel (:func:`wrapped_periods`).
     """
 
     widths: tuple[float, ...]
@@ -143,14 +147,19 @@ class AldKernelSpec(FeatureSpec):
     max_size: int | None = KernelConfig.max_dictionary_size
     data_fractions: tuple[float | None, ...] | None = None
     bound_ranges: tuple[float | None, ...] | None = None
+    wrap_bounds: tuple[tuple[float, float] | None, ...] | None = None
 
     def resolved_widths(self, obs: np.ndarray) -> np.ndarray:
         """The widths for states like ``obs`` (``(m, d)``): ``widths``, with the data-range ones filled in."""
         return data_widths(np.asarray(self.widths, dtype=np.float64), self.data_fractions, obs)
 
+    def periods(self, batch: SampleBatch) -> np.ndarray | None:
+        """Per dimension, its period where ``batch``'s transitions wrap (else 0); ``None`` where none wraps."""
+        return None if self.wrap_bounds is None else wrapped_periods(batch.obs, batch.next_obs, self.wrap_bounds)
+
     def build(self, batch: SampleBatch) -> FeatureMap:
         widths = loose_bound_widths(self.resolved_widths(batch.obs), self.bound_ranges, batch.obs)
-        return covering_dictionary(batch.obs, widths, self.threshold, self.max_size).features()
+        return covering_dictionary(batch.obs, widths, self.threshold, self.max_size, self.periods(batch)).features()
 
 
 #: Quantiles of the observed values whose distance is a dimension's range for :func:`data_widths` (robust to outliers).
@@ -184,6 +193,41 @@ def loose_bound_widths(widths: np.ndarray, ranges: tuple[float | None, ...] | No
     loose = (spans > 0) & (spans < LOOSE_BOUND_SPAN * sizes)
     out[dims[loose]] *= spans[loose] / sizes[loose]
     return out
+
+
+#: A transition wraps around a dimension's bounds when it jumps from within this fraction of the range of one bound to
+#: within it of the other (:func:`wrapped_periods`).
+WRAP_EDGE = 0.1
+
+
+def wrapped_periods(obs: np.ndarray, next_obs: np.ndarray,
+                    bounds: tuple[tuple[float, float] | None, ...]) -> np.ndarray | None:
+    """Per dimension, its range ``high - low`` where the transitions ``obs -> next_obs`` wrap around its ``bounds``
+    (an angle kept in ``[-pi, pi)`` that turns past ``pi``), else 0; ``None`` where no dimension wraps.
+
+    A transition wraps when it jumps by more than half the range, from within :data:`WRAP_EDGE` of the range of one
+    bound to within it of the other. A dimension wraps when some transition does and at least half of its jumps of more
+    than half the range are such wraps (a value that also jumps elsewhere is reset or re-drawn, not an angle).
+    Unlike the model's test from the samples alone (:func:`sb3_hapi.core.selection.periodic_dimensions`), it needs no
+    short ordinary steps, so it also finds an angle that turns fast (Acrobot's links).
+    """
+    dims = np.array([i for i, bound in enumerate(bounds) if bound is not None], dtype=np.int64)
+    if dims.size == 0 or len(obs) == 0:
+        return None
+    low = np.array([bounds[i][0] for i in dims])  # type: ignore[index]
+    high = np.array([bounds[i][1] for i in dims])  # type: ignore[index]
+    size = high - low
+    before, after = np.asarray(obs, dtype=np.float64)[:, dims], np.asarray(next_obs, dtype=np.float64)[:, dims]
+    jumps = np.abs(after - before) > 0.5 * size
+    near_low, near_high = (before - low < WRAP_EDGE * size), (high - before < WRAP_EDGE * size)
+    lands_low, lands_high = (after - low < WRAP_EDGE * size), (high - after < WRAP_EDGE * size)
+    wraps = (jumps & ((near_low & lands_high) | (near_high & lands_low))).sum(axis=0)
+    periodic = (size > 0) & np.isfinite(size) & (wraps > 0) & (2 * wraps >= jumps.sum(axis=0))
+    if not periodic.any():
+        return None
+    periods = np.zeros(len(bounds))
+    periods[dims[periodic]] = size[periodic]
+    return periods
 
 
 def data_widths(widths: np.ndarray, fractions: tuple[float | None, ...] | None, obs: np.ndarray) -> np.ndarray:

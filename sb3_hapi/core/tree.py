@@ -115,18 +115,31 @@ class _FeaturePlan:
         start: dict[int, tuple[object, int]] = {}  # id(map) -> (its group's key, its first column there)
         for fmap in maps:
             if id(fmap) not in start:
-                key: object = (np.asarray(fmap.widths).tobytes() if isinstance(fmap, KernelFeatures) else id(fmap))
+                key: object = ((np.asarray(fmap.widths).tobytes(), _periods_key(fmap.periods))
+                               if isinstance(fmap, KernelFeatures) else id(fmap))
                 members = groups.setdefault(key, [])
                 start[id(fmap)] = (key, sum(m.n_features for m in members))
                 members.append(fmap)
         index = {key: i for i, key in enumerate(groups)}
         stacked = tuple(
             members[0] if len(members) == 1 else
-            KernelFeatures(np.concatenate([m.centres for m in members]), members[0].widths)  # type: ignore[attr-defined]
+            KernelFeatures(np.concatenate([m.centres for m in members]), members[0].widths,  # type: ignore[attr-defined]
+                           members[0].periods)  # type: ignore[attr-defined]
             for members in groups.values()
         )
         columns = tuple((index[key], lo, lo + f.n_features) for f in maps for key, lo in [start[id(f)]])
         return cls(maps, stacked, columns)
+
+
+def _periodic_note(features: FeatureMap) -> str:
+    """`` periodic=[j, ...]``: the dimensions along which a kernel map wraps (empty where none does)."""
+    periods = getattr(features, "periods", None)
+    return "" if periods is None else f" periodic={np.flatnonzero(np.asarray(periods) > 0).tolist()}"
+
+
+def _periods_key(periods: np.ndarray | None) -> bytes:
+    """A kernel map's periods as a grouping key (``None``: no dimension wraps)."""
+    return b"" if periods is None else np.asarray(periods, dtype=np.float64).tobytes()
 
 
 @dataclass
@@ -194,6 +207,7 @@ class DecompositionTree:
                 f"features={node.q_function.features.n_features} iterations={node.info.iterations} ({node.info.stop_reason})"
                 + ("" if node.changed_actions is None else f" changed={node.changed_actions:.3f}")
                 + ("" if node.info.ridge_factor == 1.0 else f" ridge x{node.info.ridge_factor:g}")
+                + _periodic_note(node.q_function.features)
             )
         return "\n".join(lines)
 
