@@ -262,3 +262,29 @@ def test_a_pendulum_observed_as_its_wrapped_angle_is_learned_across_the_wrap() -
     result = evaluate(model, task, 20)
     assert all(s is not None for s in result["per_start"])
     assert sum(result["per_start"]) <= 1.3 * sum(reference["per_start"])
+
+
+def test_a_cosine_and_sine_pair_counts_as_one_angle_in_the_default_widths() -> None:
+    """Acrobot observes each link angle as its cosine and sine: the final fit counts each such pair as one dimension
+    for the default width fraction (``100 ** (-1/4)`` of each range in Acrobot's 6-D observation, not
+    ``100 ** (-1/6)``), and gives the pair that fraction of the angle's period ``2 pi``, the kernel of the angle
+    observed directly; given widths are never changed."""
+    from sb3_hapi.core.solver import SampleBatch, circle_pairs
+
+    rng = np.random.default_rng(0)
+    angles = rng.uniform(-np.pi, np.pi, (2000, 2))
+    speeds = rng.uniform(-1.0, 1.0, (2000, 2)) * np.array([4 * np.pi, 9 * np.pi])  # the whole velocity range
+    obs = np.column_stack([np.cos(angles[:, 0]), np.sin(angles[:, 0]), np.cos(angles[:, 1]), np.sin(angles[:, 1]),
+                           speeds])
+    assert circle_pairs(obs) == [(0, 1), (2, 3)]
+    assert circle_pairs(rng.uniform(-1, 1, (100, 3))) == []
+    batch = SampleBatch(obs, np.zeros(2000, dtype=np.int64), -np.ones(2000), obs, np.zeros(2000, dtype=bool))
+    model = KLSPI("Acrobot-v1", seed=0)
+    fraction = default_width_fraction(4)
+    ranges = np.array([2.0, 2.0, 2.0, 2.0, 8 * np.pi, 18 * np.pi])
+    np.testing.assert_allclose(model._feature_spec().widths, default_width_fraction(6) * ranges, rtol=1e-6)  # type: ignore[attr-defined]
+    expected = fraction * np.array([2 * np.pi] * 4 + [8 * np.pi, 18 * np.pi])
+    np.testing.assert_allclose(model._feature_spec().build(batch).widths, expected, rtol=1e-6)  # type: ignore[attr-defined]
+    np.testing.assert_allclose(model._feature_spec(1.25).build(batch).widths, 1.25 * expected, rtol=1e-6)  # type: ignore[attr-defined]
+    given = KLSPI("Acrobot-v1", seed=0, kernel_widths=0.3)._feature_spec()
+    np.testing.assert_allclose(given.build(batch).widths, 0.3)  # type: ignore[attr-defined]

@@ -178,7 +178,9 @@ class KernelConfig:
         from (:func:`sb3_hapi.core.solver.data_widths`). So is, in the final fit, a bounded dimension whose samples
         span less than half its range (a loose bound, such as Acrobot's velocities:
         :func:`sb3_hapi.core.solver.loose_bound_widths`); the online estimate keeps the bound range's width there,
-        as its first batch does not yet span the task.""")
+        as its first batch does not yet span the task. The final fit also counts an angle observed as its cosine and
+        sine (Acrobot) as one dimension, with the fraction of its period ``2 pi`` as the pair's width
+        (:func:`sb3_hapi.core.solver.circle_widths`).""")
     dictionary: np.ndarray | None = hyperparameter(None, """A fixed array of centres ``(n, d)`` (eq. 47; the paper's
         chain: ``{10 i | i = -9..9}``). ``None`` builds an approximately-linearly-dependent (ALD) dictionary from the
         samples' states.""", compare=False)
@@ -259,7 +261,9 @@ class KernelConfig:
             fractions = tuple(fraction if f else None for f in free) if free.any() else None
             ranges = tuple(None if f else float(size) for f, size in zip(free, high - low, strict=True))
         bounds = tuple(None if f else (float(lo), float(hi)) for f, lo, hi in zip(free, low, high, strict=True))
-        return AldKernelSpec(widths, self.ald_threshold, self.dictionary_cap(n_actions), fractions, ranges, bounds)
+        default = default_width_fraction(len(low)) if self.kernel_widths is None else None
+        return AldKernelSpec(widths, self.ald_threshold, self.dictionary_cap(n_actions), fractions, ranges, bounds,
+                             default)
 
 
 #: One candidate of the model-based choice: ``(beta, width_scale, gamma)``; ``gamma=None`` is the model's own discount.

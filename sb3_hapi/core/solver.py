@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from sb3_hapi.core.bounds import bounded_policy_iteration
-from sb3_hapi.core.config import PAPER_GAMMA, KernelConfig, SolverConfig
+from sb3_hapi.core.config import PAPER_GAMMA, KernelConfig, SolverConfig, default_width_fraction
 from sb3_hapi.core.features import FeatureMap, as_states, covering_dictionary, feature_dtype, featurise
 from sb3_hapi.core.lstdq import LSTDQSystem, q_values
 from sb3_hapi.core.policy_iteration import PolicyIterationInfo
@@ -28,6 +28,9 @@ __all__ = [
     "data_widths",
     "loose_bound_widths",
     "WRAP_EDGE",
+    "CIRCLE_TOLERANCE",
+    "circle_pairs",
+    "circle_widths",
     "wrapped_periods",
 ]
 
@@ -140,6 +143,8 @@ class AldKernelSpec(FeatureSpec):
     fraction of their span (:func:`loose_bound_widths`).
     ``wrap_bounds``: per dimension, its observation bounds ``(low, high)`` (``None``: unbounded); a dimension whose
     samples wrap around them (an angle) gets a periodic kernel (:func:`wrapped_periods`).
+    ``default_fraction``: the fraction of each range default ``widths`` were taken at; with it, :meth:`build` counts
+    a pair of dimensions that are an angle's cosine and sine as one dimension (:func:`circle_widths`).
     """
 
     widths: tuple[float, ...]
@@ -148,6 +153,8 @@ class AldKernelSpec(FeatureSpec):
     data_fractions: tuple[float | None, ...] | None = None
     bound_ranges: tuple[float | None, ...] | None = None
     wrap_bounds: tuple[tuple[float, float] | None, ...] | None = None
+    #: The fraction of each range the default ``widths`` were taken at (``None``: given widths, never changed).
+    default_fraction: float | None = None
 
     def resolved_widths(self, obs: np.ndarray) -> np.ndarray:
         """The widths for states like ``obs`` (``(m, d)``): ``widths``, with the data-range ones filled in."""
@@ -158,7 +165,10 @@ class AldKernelSpec(FeatureSpec):
         return None if self.wrap_bounds is None else wrapped_periods(batch.obs, batch.next_obs, self.wrap_bounds)
 
     def build(self, batch: SampleBatch) -> FeatureMap:
-        widths = loose_bound_widths(self.resolved_widths(batch.obs), self.bound_ranges, batch.obs)
+        widths = self.resolved_widths(batch.obs)
+        if self.default_fraction is not None and self.bound_ranges is not None:
+            widths = circle_widths(widths, self.default_fraction, self.bound_ranges, circle_pairs(batch.obs))
+        widths = loose_bound_widths(widths, self.bound_ranges, batch.obs)
         return covering_dictionary(batch.obs, widths, self.threshold, self.max_size, self.periods(batch)).features()
 
 
@@ -228,6 +238,43 @@ def wrapped_periods(obs: np.ndarray, next_obs: np.ndarray,
     periods = np.zeros(len(bounds))
     periods[dims[periodic]] = size[periodic]
     return periods
+
+
+#: Two dimensions are the cosine and sine of one angle when ``x_i^2 + x_j^2`` is within this of 1 on every sample.
+CIRCLE_TOLERANCE = 1e-4
+
+
+def circle_pairs(obs: np.ndarray) -> list[tuple[int, int]]:
+    """The pairs ``(i, j)`` of dimensions that are the cosine and sine of one angle, ``x_i^2 + x_j^2 = 1`` on every
+    sample (within :data:`CIRCLE_TOLERANCE`), each dimension in at most one pair, first ones first."""
+    squares = np.asarray(obs, dtype=np.float64) ** 2
+    if len(squares) == 0:
+        return []
+    on_circle = np.abs(squares[:, :, None] + squares[:, None, :] - 1.0).max(axis=0) <= CIRCLE_TOLERANCE
+    pairs: list[tuple[int, int]] = []
+    used: set[int] = set()
+    for i, j in zip(*np.nonzero(np.triu(on_circle, 1)), strict=True):
+        if i not in used and j not in used:
+            pairs.append((int(i), int(j)))
+            used.update((int(i), int(j)))
+    return pairs
+
+
+def circle_widths(widths: np.ndarray, fraction: float, ranges: tuple[float | None, ...],
+                  pairs: list[tuple[int, int]]) -> np.ndarray:
+    """Default ``widths`` (taken at ``fraction`` of each range) where ``pairs`` of dimensions are one angle each: the
+    fraction of :func:`~sb3_hapi.core.config.default_width_fraction` for one dimension per pair, and each pair's
+    width that fraction of the angle's period ``2 pi`` (the kernel of the angle observed directly, periodic)."""
+    if not pairs:
+        return widths
+    scaled = default_width_fraction(len(widths) - len(pairs)) / fraction
+    out = np.array(widths, dtype=np.float64) * scaled
+    for pair in pairs:
+        for i in pair:
+            size = ranges[i]
+            if size:
+                out[i] *= 2.0 * np.pi / size
+    return out
 
 
 def data_widths(widths: np.ndarray, fractions: tuple[float | None, ...] | None, obs: np.ndarray) -> np.ndarray:
