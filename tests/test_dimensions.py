@@ -1,6 +1,8 @@
-"""Beyond the paper's 2-D tasks: default widths by dimension, collection before the first goal, the 3-D car."""
+"""Beyond the paper's 2-D tasks: default widths by dimension, angles, collection before the first goal, the 3-D car."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -243,12 +245,12 @@ def test_the_final_fit_takes_a_periodic_kernel_where_the_samples_wrap() -> None:
     assert online.dictionary is not None and online.dictionary.periods is None
 
 
-def test_a_pendulum_observed_as_its_wrapped_angle_is_learned_across_the_wrap() -> None:
+def test_a_pendulum_observed_as_its_wrapped_angle_is_learned_across_the_wrap(tmp_path: Path) -> None:
     """The suite's pendulum swing-up keeps its angle in ``[-pi, pi)`` and starts hanging down, across the wrap. With
     the final fit's periodic kernel, seed 2 reaches the goal from the suite's 20 starts within 1.3 x the searched
-    reference's steps (74.3 steps against the reference's 42.3 with the plain kernel, 50.2 with the periodic one)."""
+    reference's steps (74.3 steps against the reference's 42.3 with the plain kernel, 50.2 with the periodic one);
+    the saved model keeps the periodic kernel."""
     import json
-    from pathlib import Path
 
     from benchmarks.suite.run import evaluate
     from benchmarks.suite.tasks import TASKS, make_env
@@ -262,6 +264,11 @@ def test_a_pendulum_observed_as_its_wrapped_angle_is_learned_across_the_wrap() -
     result = evaluate(model, task, 20)
     assert all(s is not None for s in result["per_start"])
     assert sum(result["per_start"]) <= 1.3 * sum(reference["per_start"])
+    model.save(tmp_path / "pendulum.zip")
+    loaded = HKLSPI.load(tmp_path / "pendulum.zip")
+    obs = np.random.default_rng(0).uniform([-np.pi, -8.0], [np.pi, 8.0], (500, 2))
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    assert "periodic=[0]" in str(loaded.tree)
 
 
 def test_a_cosine_and_sine_pair_counts_as_one_angle_in_the_default_widths() -> None:
