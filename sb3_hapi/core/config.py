@@ -254,16 +254,13 @@ class KernelConfig:
         widths = tuple(w * width_scale for w in self.widths(low, high))
         if self.dictionary is not None:
             return FixedFeatureSpec(KernelFeatures(self.dictionary, np.asarray(widths)))
-        fractions = ranges = None
+        fractions = default = None
         free = ~np.isfinite(high - low) if unbounded is None else np.asarray(unbounded, dtype=bool)
         if self.kernel_widths is None and unbounded is not None:
-            fraction = default_width_fraction(len(low)) * width_scale
-            fractions = tuple(fraction if f else None for f in free) if free.any() else None
-            ranges = tuple(None if f else float(size) for f, size in zip(free, high - low, strict=True))
+            default = default_width_fraction(len(low))
+            fractions = tuple(default * width_scale if f else None for f in free) if free.any() else None
         bounds = tuple(None if f else (float(lo), float(hi)) for f, lo, hi in zip(free, low, high, strict=True))
-        default = default_width_fraction(len(low)) if self.kernel_widths is None else None
-        return AldKernelSpec(widths, self.ald_threshold, self.dictionary_cap(n_actions), fractions, ranges, bounds,
-                             default)
+        return AldKernelSpec(widths, self.ald_threshold, self.dictionary_cap(n_actions), fractions, bounds, default)
 
 
 #: One candidate of the model-based choice: ``(beta, width_scale, gamma)``; ``gamma=None`` is the model's own discount.

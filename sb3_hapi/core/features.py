@@ -272,8 +272,7 @@ def ald_dictionary(
     :param max_size: cap on the dictionary size (``None``: no cap).
     :param initial: a dictionary to extend (incremental use during sample collection).
     :param index_offset: added to the recorded sample indices of new centres.
-    :param periods: per dimension, its period where it wraps, else 0 (:func:`gaussian_kernel`; ``initial``'s
-        when it is given).
+    :param periods: per dimension, its period where it wraps, else 0 (``initial``'s when given; :func:`gaussian_kernel`).
     :return: the dictionary; every scanned state has residual ``<= threshold`` unless the cap was hit.
     """
     states = as_states(states)
@@ -287,16 +286,18 @@ def ald_dictionary(
     else:
         centres, chol, indices = [], np.zeros((0, 0)), []
     n_dim = states.shape[1]
+    points, point_widths = wrapped_embedding(states, widths, periods)  # embedded once: plain kernels over them
+    centre_points = list(wrapped_embedding(np.asarray(centres).reshape(len(centres), n_dim), widths, periods)[0])
     for start in range(0, len(states), chunk_size):
         if len(centres) >= cap:
             break
-        chunk = states[start : start + chunk_size]
+        chunk, chunk_points = states[start : start + chunk_size], points[start : start + chunk_size]
         n = len(centres)
         # z[:, j] = L^{-1} k_D(x_j): the chunk's coordinates on the current (orthogonalised) dictionary.
         cols = max(n, 1) + 64
         z = np.zeros((cols, len(chunk)))
         if n:
-            kd = gaussian_kernel(np.asarray(centres).reshape(n, n_dim), chunk, widths, periods=periods)
+            kd = gaussian_kernel(np.asarray(centre_points).reshape(n, points.shape[1]), chunk_points, point_widths)
             z[:n] = solve_triangular(chol, kd, lower=True, check_finite=False)
         residual = 1.0 - (z[:n] ** 2).sum(0)
         pos = 0
@@ -308,7 +309,7 @@ def ald_dictionary(
             n = len(centres)
             pivot = np.sqrt(max(residual[i], jitter))
             # New Cholesky row: [z[:n, i]^T, pivot]; new coordinate of the remaining chunk states.
-            k_new = gaussian_kernel(chunk[i:], chunk[i : i + 1], widths, periods=periods)[:, 0]
+            k_new = gaussian_kernel(chunk_points[i:], chunk_points[i : i + 1], point_widths)[:, 0]
             z_new = (k_new - z[:n, i:].T @ z[:n, i]) / pivot
             if n + 1 > len(z):
                 z = np.vstack([z, np.zeros((len(z), len(chunk)))])
@@ -321,6 +322,7 @@ def ald_dictionary(
             new_chol[n, n] = pivot
             chol = new_chol
             centres.append(chunk[i].copy())
+            centre_points.append(chunk_points[i].copy())
             indices.append(index_offset + start + i)
             pos = i + 1
     centre_array = np.asarray(centres, dtype=np.float64).reshape(len(centres), n_dim)
@@ -356,12 +358,13 @@ def pivoted_dictionary(states: FloatArray, widths: FloatArray, threshold: float,
     # not depend on the order; the first centre is the state nearest the mean.
     spread = (((states - states.mean(axis=0)) / widths) ** 2).sum(axis=1) if len(states) else np.zeros(0)
     tie = 1e-9 * spread / max(float(spread.max(initial=0.0)), 1e-300)
+    points, point_widths = wrapped_embedding(states, widths, periods)  # the kernel's coordinates, embedded once
     for j in range(size):
         i = int(np.argmin(spread)) if j == 0 else int(np.argmax(residual + tie))
         if residual[i] <= threshold:
             break
         pivot = np.sqrt(max(residual[i], jitter))
-        column = gaussian_kernel(states, states[i : i + 1], widths, periods=periods)[:, 0]
+        column = gaussian_kernel(points, points[i : i + 1], point_widths)[:, 0]
         rows[j] = (column - rows[:j].T @ rows[:j, i]) / pivot
         residual -= rows[j] ** 2
         residual[i] = 0.0

@@ -138,23 +138,28 @@ class AldKernelSpec(FeatureSpec):
 
     ``data_fractions``: per dimension, ``None`` keeps ``widths``; a fraction sets the width to that fraction of the
     batch's observed range there (:func:`data_widths`; for dimensions whose observation space is unbounded).
-    ``bound_ranges``: per dimension, the observation range ``widths`` were taken from (``None``: not checked); where a
-    whole batch's samples span less than :data:`LOOSE_BOUND_SPAN` of it, :meth:`build` narrows the width to the same
-    fraction of their span (:func:`loose_bound_widths`).
     ``wrap_bounds``: per dimension, its observation bounds ``(low, high)`` (``None``: unbounded); a dimension whose
     samples wrap around them (an angle) gets a periodic kernel (:func:`wrapped_periods`).
-    ``default_fraction``: the fraction of each range default ``widths`` were taken at; with it, :meth:`build` counts
-    a pair of dimensions that are an angle's cosine and sine as one dimension (:func:`circle_widths`).
+    ``default_fraction``: the fraction of each range default ``widths`` were taken at (``None``: given widths, never
+    changed). With it, where a whole batch's samples span less than :data:`LOOSE_BOUND_SPAN` of a bounded dimension's
+    range (:attr:`bound_ranges`), :meth:`build` narrows the width to the same fraction of their span
+    (:func:`loose_bound_widths`), and it counts a pair of dimensions that are an angle's cosine and sine as one
+    dimension (:func:`circle_widths`).
     """
 
     widths: tuple[float, ...]
     threshold: float = KernelConfig.ald_threshold
     max_size: int | None = KernelConfig.max_dictionary_size
     data_fractions: tuple[float | None, ...] | None = None
-    bound_ranges: tuple[float | None, ...] | None = None
     wrap_bounds: tuple[tuple[float, float] | None, ...] | None = None
-    #: The fraction of each range the default ``widths`` were taken at (``None``: given widths, never changed).
     default_fraction: float | None = None
+
+    @property
+    def bound_ranges(self) -> tuple[float | None, ...] | None:
+        """Per bounded dimension, the observation range default ``widths`` were taken from; ``None`` for given widths."""
+        if self.default_fraction is None or self.wrap_bounds is None:
+            return None
+        return tuple(None if bound is None else bound[1] - bound[0] for bound in self.wrap_bounds)
 
     def resolved_widths(self, obs: np.ndarray) -> np.ndarray:
         """The widths for states like ``obs`` (``(m, d)``): ``widths``, with the data-range ones filled in."""
@@ -165,10 +170,10 @@ class AldKernelSpec(FeatureSpec):
         return None if self.wrap_bounds is None else wrapped_periods(batch.obs, batch.next_obs, self.wrap_bounds)
 
     def build(self, batch: SampleBatch) -> FeatureMap:
-        widths = self.resolved_widths(batch.obs)
-        if self.default_fraction is not None and self.bound_ranges is not None:
-            widths = circle_widths(widths, self.default_fraction, self.bound_ranges, circle_pairs(batch.obs))
-        widths = loose_bound_widths(widths, self.bound_ranges, batch.obs)
+        widths, ranges = self.resolved_widths(batch.obs), self.bound_ranges
+        if self.default_fraction is not None and ranges is not None:
+            widths = circle_widths(widths, self.default_fraction, ranges, circle_pairs(batch.obs))
+        widths = loose_bound_widths(widths, ranges, batch.obs)
         return covering_dictionary(batch.obs, widths, self.threshold, self.max_size, self.periods(batch)).features()
 
 
@@ -250,13 +255,20 @@ def circle_pairs(obs: np.ndarray) -> list[tuple[int, int]]:
     squares = np.asarray(obs, dtype=np.float64) ** 2
     if len(squares) == 0:
         return []
-    on_circle = np.abs(squares[:, :, None] + squares[:, None, :] - 1.0).max(axis=0) <= CIRCLE_TOLERANCE
+    # only dimensions within [-1, 1] can be a cosine or a sine: one (m, k) comparison per candidate, not (m, d, d)
+    candidates = np.flatnonzero(squares.max(axis=0) <= 1.0 + CIRCLE_TOLERANCE)
     pairs: list[tuple[int, int]] = []
     used: set[int] = set()
-    for i, j in zip(*np.nonzero(np.triu(on_circle, 1)), strict=True):
-        if i not in used and j not in used:
-            pairs.append((int(i), int(j)))
-            used.update((int(i), int(j)))
+    for n, i in enumerate(candidates):
+        if i in used:
+            continue
+        rest = candidates[n + 1 :]
+        rest = rest[[j not in used for j in rest]]
+        on_circle = np.abs(squares[:, [i]] + squares[:, rest] - 1.0).max(axis=0, initial=0.0) <= CIRCLE_TOLERANCE
+        if on_circle.any():
+            j = int(rest[np.flatnonzero(on_circle)[0]])
+            pairs.append((int(i), j))
+            used.update((int(i), j))
     return pairs
 
 
